@@ -1,0 +1,131 @@
+"""The DeepCAD (Onshape) JSON reader (format.md section 2).
+
+:func:`load_json` gives the model in its own units, its loops and profiles in canonical order,
+each extrusion of n profiles split into n sketch-extrude pairs (the 2nd..nth of a new body
+become joins). Every problem is a CADFormatError naming the file and the reason.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from typing import Any
+
+import numpy as np
+
+from . import macro as M
+from .curves import Arc, Circle, Curve, Line, canonical_loop, canonical_profile, Profile
+from .errors import CADError, CADFormatError
+from .plane import SketchPlane
+from .sequence import CADSequence, Extrude
+
+
+def _vec(d: dict, keys: str = "xyz") -> np.ndarray:
+    return np.array([float(d[k]) for k in keys], dtype=np.float64)
+
+
+def _arc(c: dict) -> Arc:
+    start, end, center = _vec(c["start_point"], "xy"), _vec(c["end_point"], "xy"), _vec(c["center_point"], "xy")
+    radius = float(c["radius"])
+    a0, a1 = float(c["start_angle"]), float(c["end_angle"])
+    sweep = abs(a1 - a0)
+    if not (radius > 0 and 0 < sweep < 2 * math.pi + 1e-9):
+        raise CADFormatError(f"arc {c.get('curve')} with radius {radius}, sweep {sweep}")
+    # The angles run from reference_vector about the normal; start_point/end_point need not
+    # be the angle-order ends, so the sense of start -> end comes from the arc's mid point.
+    ref = _vec(c["reference_vector"], "xy")
+    sign = 1.0 if float(c["normal"]["z"]) >= 0 else -1.0
+    mid_angle = sign * (a0 + a1) / 2
+    cm, sm = math.cos(mid_angle), math.sin(mid_angle)
+    mid = center + radius * np.array([cm * ref[0] - sm * ref[1], sm * ref[0] + cm * ref[1]]) / np.hypot(*ref)
+    turn = (mid[0] - start[0]) * (end[1] - mid[1]) - (mid[1] - start[1]) * (end[0] - mid[0])
+    return Arc(start, end, center, radius, min(sweep, 2 * math.pi), bool(turn > 0))
+
+
+def _curve(c: dict) -> Curve:
+    kind = c.get("type")
+    if kind == "Line3D":
+        return Line(_vec(c["start_point"], "xy"), _vec(c["end_point"], "xy"))
+    if kind == "Arc3D":
+        return _arc(c)
+    if kind == "Circle3D":
+        radius = float(c["radius"])
+        if not radius > 0:
+            raise CADFormatError(f"circle {c.get('curve')} of radius {radius}")
+        return Circle(_vec(c["center_point"], "xy"), radius)
+    raise CADFormatError(f"unsupported curve type {kind!r}")
+
+
+def _profile(d: dict) -> Profile:
+    loops = d["loops"]
+    if not loops:
+        raise CADFormatError("profile without loops")
+    out = []
+    for lp in loops:
+        curves = [_curve(c) for c in lp["profile_curves"]]
+        if not curves:
+            raise CADFormatError("loop without curves")
+        out.append(canonical_loop(curves))
+    return canonical_profile(out)
+
+
+def _plane(t: dict) -> SketchPlane:
+    return SketchPlane(_vec(t["origin"]), _vec(t["x_axis"]), _vec(t["y_axis"]), _vec(t["z_axis"]))
+
+
+def _extrudes(data: dict, ext: dict) -> list[Extrude]:
+    entities = data["entities"]
+    start = ext.get("start_extent", {}).get("type", "ProfilePlaneStartDefinition")
+    if start != "ProfilePlaneStartDefinition":
+        raise CADFormatError(f"unsupported start extent {start!r}")
+    op_name, type_name = ext["operation"], ext["extent_type"]
+    if op_name not in M.EXTRUDE_OPERATIONS:
+        raise CADFormatError(f"unsupported operation {op_name!r}")
+    if type_name not in M.EXTENT_TYPES:
+        raise CADFormatError(f"unsupported extent type {type_name!r}")
+    operation, extent_type = M.EXTRUDE_OPERATIONS.index(op_name), M.EXTENT_TYPES.index(type_name)
+    e1 = float(ext["extent_one"]["distance"]["value"])
+    e2 = float(ext["extent_two"]["distance"]["value"]) if extent_type == M.TWO_SIDED else 0.0
+    refs = ext["profiles"]      # an extrusion of no profile adds nothing (as in the release)
+    out = []
+    for k, ref in enumerate(refs):
+        sketch = entities[ref["sketch"]]
+        profile = _profile(sketch["profiles"][ref["profile"]])
+        op = M.JOIN if (operation == M.NEW_BODY and k > 0) else operation
+        out.append(Extrude(profile, _plane(sketch["transform"]), profile.bbox_size(), e1, e2, op, extent_type))
+    return out
+
+
+def parse_json(data: dict[str, Any], name: str | None = None) -> CADSequence:
+    """A DeepCAD JSON document (already parsed) as a CADSequence in model units."""
+    try:
+        extrudes: list[Extrude] = []
+        for item in data["sequence"]:
+            if item["type"] == "ExtrudeFeature":
+                extrudes.extend(_extrudes(data, data["entities"][item["entity"]]))
+            elif item["type"] != "Sketch":
+                raise CADFormatError(f"unsupported feature {item['type']!r}")
+        if not extrudes:
+            raise CADFormatError("no extrusion")
+        box = data["properties"]["bounding_box"]
+        bbox = np.stack([_vec(box["min_point"]), _vec(box["max_point"])])
+    except CADError as e:
+        raise e.with_source(name) if name else e
+    except (KeyError, TypeError, ValueError, IndexError, AttributeError) as e:
+        what = f"missing key {e}" if isinstance(e, KeyError) else f"{type(e).__name__}: {e}"
+        raise CADFormatError(f"malformed JSON ({what})", name) from e
+    return CADSequence(extrudes, bbox, False, name)
+
+
+def load_json(path: str | os.PathLike) -> CADSequence:
+    """Read a DeepCAD JSON file (format.md section 2) as a CADSequence in its own units."""
+    path = os.fspath(path)
+    try:
+        with open(path, encoding="utf-8") as f:
+            data = json.load(f)
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise CADFormatError(f"cannot read JSON ({e})", path) from e
+    if not isinstance(data, dict):
+        raise CADFormatError("top level is not an object", path)
+    return parse_json(data, path)
