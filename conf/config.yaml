@@ -1,0 +1,16 @@
+# The root config. `python -m deepcad_lit` trains the autoencoder on the built-in
+# procedural data; `task=NAME` picks another job, `+experiment=NAME` an experiment.
+defaults:
+  - _self_
+  - task: train
+  - paths: default
+  - hydra: default
+  - data: procedural
+  - model: autoencoder
+  - trainer: cpu
+  - callbacks: default
+  - logger: default
+  - experiment: null
+  - optional local: default
+
+seed: 0
