@@ -21,12 +21,13 @@ from .plane import SketchPlane
 from .sequence import CADSequence, Extrude
 
 
-def _vec(d: dict, keys: str = "xyz") -> np.ndarray:
+def parse_point(d: dict, keys: str = "xyz") -> np.ndarray:
+    """A JSON point {x, y, z} as an array of the named coordinates."""
     return np.array([float(d[k]) for k in keys], dtype=np.float64)
 
 
 def _arc(c: dict) -> Arc:
-    start, end, center = _vec(c["start_point"], "xy"), _vec(c["end_point"], "xy"), _vec(c["center_point"], "xy")
+    start, end, center = parse_point(c["start_point"], "xy"), parse_point(c["end_point"], "xy"), parse_point(c["center_point"], "xy")
     radius = float(c["radius"])
     a0, a1 = float(c["start_angle"]), float(c["end_angle"])
     sweep = abs(a1 - a0)
@@ -34,7 +35,7 @@ def _arc(c: dict) -> Arc:
         raise CADFormatError(f"arc {c.get('curve')} with radius {radius}, sweep {sweep}")
     # The angles run from reference_vector about the normal; start_point/end_point need not
     # be the angle-order ends, so the sense of start -> end comes from the arc's mid point.
-    ref = _vec(c["reference_vector"], "xy")
+    ref = parse_point(c["reference_vector"], "xy")
     sign = 1.0 if float(c["normal"]["z"]) >= 0 else -1.0
     mid_angle = sign * (a0 + a1) / 2
     cm, sm = math.cos(mid_angle), math.sin(mid_angle)
@@ -46,18 +47,19 @@ def _arc(c: dict) -> Arc:
 def _curve(c: dict) -> Curve:
     kind = c.get("type")
     if kind == "Line3D":
-        return Line(_vec(c["start_point"], "xy"), _vec(c["end_point"], "xy"))
+        return Line(parse_point(c["start_point"], "xy"), parse_point(c["end_point"], "xy"))
     if kind == "Arc3D":
         return _arc(c)
     if kind == "Circle3D":
         radius = float(c["radius"])
         if not radius > 0:
             raise CADFormatError(f"circle {c.get('curve')} of radius {radius}")
-        return Circle(_vec(c["center_point"], "xy"), radius)
+        return Circle(parse_point(c["center_point"], "xy"), radius)
     raise CADFormatError(f"unsupported curve type {kind!r}")
 
 
-def _profile(d: dict) -> Profile:
+def parse_profile(d: dict) -> Profile:
+    """A JSON profile {loops: [{profile_curves}]} in canonical order (format.md section 3 step 1)."""
     loops = d["loops"]
     if not loops:
         raise CADFormatError("profile without loops")
@@ -70,8 +72,9 @@ def _profile(d: dict) -> Profile:
     return canonical_profile(out)
 
 
-def _plane(t: dict) -> SketchPlane:
-    return SketchPlane(_vec(t["origin"]), _vec(t["x_axis"]), _vec(t["y_axis"]), _vec(t["z_axis"]))
+def parse_plane(t: dict) -> SketchPlane:
+    """A JSON sketch transform {origin, x_axis, y_axis, z_axis} as a SketchPlane."""
+    return SketchPlane(parse_point(t["origin"]), parse_point(t["x_axis"]), parse_point(t["y_axis"]), parse_point(t["z_axis"]))
 
 
 def _extrudes(data: dict, ext: dict) -> list[Extrude]:
@@ -91,9 +94,9 @@ def _extrudes(data: dict, ext: dict) -> list[Extrude]:
     out = []
     for k, ref in enumerate(refs):
         sketch = entities[ref["sketch"]]
-        profile = _profile(sketch["profiles"][ref["profile"]])
+        profile = parse_profile(sketch["profiles"][ref["profile"]])
         op = M.JOIN if (operation == M.NEW_BODY and k > 0) else operation
-        out.append(Extrude(profile, _plane(sketch["transform"]), profile.bbox_size(), e1, e2, op, extent_type))
+        out.append(Extrude(profile, parse_plane(sketch["transform"]), profile.bbox_size(), e1, e2, op, extent_type))
     return out
 
 
@@ -109,7 +112,7 @@ def parse_json(data: dict[str, Any], name: str | None = None) -> CADSequence:
         if not extrudes:
             raise CADFormatError("no extrusion")
         box = data["properties"]["bounding_box"]
-        bbox = np.stack([_vec(box["min_point"]), _vec(box["max_point"])])
+        bbox = np.stack([parse_point(box["min_point"]), parse_point(box["max_point"])])
     except CADError as e:
         raise e.with_source(name) if name else e
     except (KeyError, TypeError, ValueError, IndexError, AttributeError) as e:
