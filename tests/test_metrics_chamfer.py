@@ -1,0 +1,249 @@
+"""Chamfer distance (functional and ChamferDistance), the summaries, InvalidRatio: against
+a plain numpy brute force written here, on both backends.
+
+Agreement is asserted as an *absolute* 1e-6 on clouds inside the [-1, 1] cube (the float32
+expansion |a|^2 + |b|^2 - 2 a.b; see deepcad_lit.metrics.functional), which is the last digit
+the tables print (CD x 10^3 to 3 decimals).
+"""
+
+from __future__ import annotations
+
+import doctest
+
+import numpy as np
+import pytest
+import scipy.stats
+import torch
+
+from deepcad_lit.metrics import ChamferDistance, InvalidRatio
+from deepcad_lit.metrics import _native
+from deepcad_lit.metrics import chamfer as chamfer_module
+from deepcad_lit.metrics import functional as F
+from deepcad_lit.metrics import invalid as invalid_module
+
+ATOL = 1e-6
+BACKENDS = ["torch", pytest.param("native", marks=pytest.mark.skipif(
+    _native.load() is None, reason=f"native kernel unavailable: {_native.unavailable_reason}"))]
+
+
+def np_nearest(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Brute force, float64: squared distance of each point of a to b, and of b to a."""
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    d = ((a[:, None, :] - b[None, :, :]) ** 2).sum(-1)
+    return d.min(axis=1), d.min(axis=0)
+
+
+def np_chamfer(a: np.ndarray, b: np.ndarray) -> float:
+    d_ab, d_ba = np_nearest(a, b)
+    return float(d_ab.mean() + d_ba.mean())
+
+
+def clouds(seed: int, n: int, points: int, offset: float = 0.0) -> torch.Tensor:
+    g = torch.Generator().manual_seed(seed)
+    return torch.rand(n, points, 3, generator=g) * 2 - 1 + offset
+
+
+def test_doctests():
+    for module in (chamfer_module, invalid_module):
+        assert doctest.testmod(module).failed == 0
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_chamfer_distance_against_brute_force(backend, monkeypatch):
+    a, b = clouds(0, 5, 300), clouds(1, 5, 170)          # N != M, M not a multiple of 24
+    expected = [np_chamfer(x, y) for x, y in zip(a.numpy(), b.numpy())]
+    got = F.chamfer_distance(a, b, backend=backend)
+    assert got.shape == (5,) and got.dtype == torch.float32
+    np.testing.assert_allclose(got.double().numpy(), expected, rtol=0, atol=ATOL)
+    monkeypatch.setattr(F, "_NATIVE_PAIRS", 2)           # the native path's pair chunks
+    got = F.chamfer_distance(a, b, backend=backend)
+    np.testing.assert_allclose(got.double().numpy(), expected, rtol=0, atol=ATOL)
+
+
+def test_nearest_squared_distances_against_brute_force():
+    a, b = clouds(2, 3, 200), clouds(3, 3, 90)
+    # A small block size exercises the row blocks and the running column minimum.
+    d_ab, d_ba = F.nearest_squared_distances(a, b, block_entries=1000)
+    for k in range(3):
+        e_ab, e_ba = np_nearest(a[k].numpy(), b[k].numpy())
+        np.testing.assert_allclose(d_ab[k].double().numpy(), e_ab, rtol=0, atol=ATOL)
+        np.testing.assert_allclose(d_ba[k].double().numpy(), e_ba, rtol=0, atol=ATOL)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_pairwise_chamfer_against_brute_force(backend):
+    A, B = clouds(4, 7, 150), clouds(5, 5, 110)
+    expected = np.array([[np_chamfer(x, y) for y in B.numpy()] for x in A.numpy()])
+    for chunk, block_entries in [(64, None), (3, 5000), (2, 1000)]:
+        got = F.pairwise_chamfer(A, B, chunk=chunk, block_entries=block_entries,
+                                 backend=backend)
+        assert got.shape == (7, 5)
+        np.testing.assert_allclose(got.double().numpy(), expected, rtol=0, atol=ATOL)
+    # The pairwise matrix's diagonal is the paired distance.
+    np.testing.assert_allclose(F.pairwise_chamfer(A[:5], B, backend=backend).diagonal().numpy(),
+                               F.chamfer_distance(A[:5], B, backend=backend).numpy(),
+                               rtol=0, atol=ATOL)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_clouds_far_from_the_origin_keep_their_precision(backend):
+    # In [99, 101]^3 the plain expansion would lose ~3 digits (|p|^2 ~ 3e4); the shift to
+    # the clouds' box centre keeps the cube's accuracy.
+    A, B = clouds(6, 3, 120, offset=100.0), clouds(7, 4, 100, offset=100.0)
+    expected = np.array([[np_chamfer(x, y) for y in B.numpy()] for x in A.numpy()])
+    got = F.pairwise_chamfer(A, B, backend=backend).double().numpy()
+    np.testing.assert_allclose(got, expected, rtol=0, atol=ATOL)
+    np.testing.assert_allclose(F.chamfer_distance(A, B[:3], backend=backend).double().numpy(),
+                               expected.diagonal(), rtol=0, atol=ATOL)
+
+
+def test_float64_clouds_are_computed_in_float64():
+    A, B = clouds(8, 3, 80).double(), clouds(9, 2, 60).double()
+    expected = np.array([[np_chamfer(x, y) for y in B.numpy()] for x in A.numpy()])
+    got = F.pairwise_chamfer(A, B)
+    assert got.dtype == torch.float64
+    np.testing.assert_allclose(got.numpy(), expected, rtol=1e-12, atol=0)
+
+
+@pytest.mark.skipif(_native.load() is None, reason="native kernel unavailable")
+def test_backends_agree_on_larger_clouds():
+    A, B = clouds(10, 1, 2000), clouds(11, 2, 2000)
+    native = F.pairwise_chamfer(A, B, backend="native").double()
+    torch_path = F.pairwise_chamfer(A, B, backend="torch").double()
+    torch.testing.assert_close(native, torch_path, rtol=0, atol=ATOL)
+
+
+def test_identical_clouds_are_at_distance_zero():
+    a = clouds(12, 2, 500)
+    for backend in ("torch", "auto"):
+        assert F.chamfer_distance(a, a, backend=backend).abs().max() < ATOL
+
+
+def test_empty_sets():
+    a = clouds(13, 2, 10)
+    assert F.chamfer_distance(a[:0], a[:0]).shape == (0,)
+    assert F.pairwise_chamfer(a[:0], a).shape == (0, 2)
+    assert F.pairwise_chamfer(a, a[:0]).shape == (2, 0)
+
+
+def test_bad_clouds_are_a_clear_error():
+    a = clouds(14, 2, 10)
+    with pytest.raises(ValueError, match=r"\(B, N, 3\)"):
+        F.chamfer_distance(a[..., :2], a)
+    with pytest.raises(ValueError, match="hold 2 and 1"):
+        F.chamfer_distance(a, a[:1])
+    bad = a.clone()
+    bad[1, 3, 0] = float("nan")
+    with pytest.raises(ValueError, match="B: cloud 1 has non-finite"):
+        F.pairwise_chamfer(a, bad)
+    with pytest.raises(RuntimeError, match="float32 CPU clouds only"):
+        F.pairwise_chamfer(a.double(), a.double(), backend="native")
+    with pytest.raises(ValueError, match="without points"):
+        F.pairwise_chamfer(a, a[:, :0])
+    with pytest.raises(ValueError, match="backend"):
+        F.pairwise_chamfer(a, a, backend="fast")
+
+
+def test_native_backend_falls_back_when_unavailable(monkeypatch, tmp_path):
+    monkeypatch.setenv("DEEPCAD_LIT_NATIVE", "0")
+    monkeypatch.setattr(_native, "_tried", False)
+    monkeypatch.setattr(_native, "_loaded", None)
+    assert _native.load() is None and "DEEPCAD_LIT_NATIVE" in _native.unavailable_reason
+    a, b = clouds(15, 2, 50), clouds(16, 3, 40)
+    expected = np.array([[np_chamfer(x, y) for y in b.numpy()] for x in a.numpy()])
+    np.testing.assert_allclose(F.pairwise_chamfer(a, b).double().numpy(), expected,
+                               rtol=0, atol=ATOL)
+    with pytest.raises(RuntimeError, match="unavailable"):
+        F.pairwise_chamfer(a, b, backend="native")
+
+
+def test_native_kernel_builds_into_a_fresh_cache(monkeypatch, tmp_path):
+    if _native._compiler() is None:
+        pytest.skip("no C compiler")
+    monkeypatch.setenv("DEEPCAD_LIT_CACHE", str(tmp_path))
+    monkeypatch.setattr(_native, "_tried", False)
+    monkeypatch.setattr(_native, "_loaded", None)
+    lib = _native.load()
+    assert lib is not None, _native.unavailable_reason
+    built = list((tmp_path / "kernels").iterdir())
+    assert len(built) == 1 and built[0].suffix == ".so"          # no temp files left over
+    a, b = clouds(17, 2, 64), clouds(18, 2, 30)
+    expected = [np_chamfer(x, y) for x, y in zip(a.numpy(), b.numpy())]
+    np.testing.assert_allclose(F.chamfer_distance(a, b, backend="native").double().numpy(),
+                               expected, rtol=0, atol=ATOL)
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device")
+def test_cuda_matches_cpu():
+    A, B = clouds(19, 5, 300), clouds(20, 6, 200)
+    cpu = F.pairwise_chamfer(A, B, backend="torch")
+    gpu = F.pairwise_chamfer(A.cuda(), B.cuda())
+    assert gpu.device.type == "cuda"
+    torch.testing.assert_close(gpu.cpu(), cpu, rtol=0, atol=ATOL)
+    torch.testing.assert_close(F.chamfer_distance(A.cuda(), B[:5].cuda()).cpu(),
+                               cpu.diagonal(), rtol=0, atol=ATOL)
+
+
+# --- summaries ------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("n", [1, 2, 3, 9, 10, 11, 19, 20, 21, 37])
+@pytest.mark.parametrize("proportion", [0.0, 0.1, 0.25])
+def test_trimmed_mean_and_median_follow_scipy_and_numpy(n, proportion):
+    x = np.random.default_rng(n).normal(size=n)
+    assert float(F.trimmed_mean(torch.as_tensor(x), proportion)) == pytest.approx(
+        scipy.stats.trim_mean(x, proportion), abs=1e-12)
+    assert float(F.median(torch.as_tensor(x))) == pytest.approx(np.median(x), abs=1e-12)
+
+
+def test_chamfer_metric_against_brute_force_over_several_updates():
+    pred, target = clouds(21, 23, 120), clouds(22, 23, 90)
+    metric = ChamferDistance()
+    metric.update(pred[:0], target[:0])                       # B = 0 changes nothing
+    for k in range(0, 23, 5):
+        metric.update(pred[k:k + 5], target[k:k + 5])
+    got = metric.compute()
+    values = np.array([np_chamfer(x, y) for x, y in zip(pred.numpy(), target.numpy())])
+    assert set(got) == {"median", "mean", "trimmed_mean"}
+    assert float(got["median"]) == pytest.approx(np.median(values), abs=ATOL)
+    assert float(got["mean"]) == pytest.approx(values.mean(), abs=ATOL)
+    assert float(got["trimmed_mean"]) == pytest.approx(scipy.stats.trim_mean(values, 0.1),
+                                                       abs=ATOL)
+    # The 10 % trimmed mean of 23 values drops 2 each side, so it differs from the mean.
+    assert abs(scipy.stats.trim_mean(values, 0.1) - values.mean()) > 10 * ATOL
+    metric.reset()
+    with pytest.warns(UserWarning, match="before the ``update``"):
+        assert all(v.isnan() for v in metric.compute().values())
+
+
+def test_chamfer_metric_options():
+    with pytest.raises(ValueError, match="trim_proportion"):
+        ChamferDistance(trim_proportion=0.5)
+    with pytest.raises(ValueError, match="backend"):
+        ChamferDistance(backend="gpu")
+    pred, target = clouds(23, 10, 40), clouds(24, 10, 40)
+    values = np.array([np_chamfer(x, y) for x, y in zip(pred.numpy(), target.numpy())])
+    metric = ChamferDistance(trim_proportion=0.2, backend="torch")
+    metric.update(pred, target)
+    assert float(metric.compute()["trimmed_mean"]) == pytest.approx(
+        scipy.stats.trim_mean(values, 0.2), abs=ATOL)
+
+
+# --- invalid ratio ---------------------------------------------------------------------------
+
+def test_invalid_ratio_from_flags_and_counts():
+    metric = InvalidRatio()
+    with pytest.warns(UserWarning, match="before the ``update``"):
+        assert metric.compute().isnan()
+    metric.update(torch.tensor([True, False, True]))
+    metric.update(torch.zeros(0, dtype=torch.bool))
+    metric.update(n_invalid=2, n_total=5)
+    assert float(metric.compute()) == pytest.approx(3 / 8)
+    assert float(F.invalid_ratio(torch.tensor([False, False, True]))) == pytest.approx(2 / 3)
+    with pytest.raises(ValueError, match="bool"):
+        metric.update(torch.tensor([1, 0]))
+    with pytest.raises(ValueError, match="n_invalid <= n_total"):
+        metric.update(n_invalid=3, n_total=2)
+    with pytest.raises(ValueError, match="not both"):
+        metric.update(torch.tensor([True]), n_invalid=0, n_total=1)
+    with pytest.raises(ValueError, match="both n_invalid and n_total"):
+        metric.update(n_invalid=1)
