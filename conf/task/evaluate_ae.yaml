@@ -1,0 +1,22 @@
+# @package _global_
+# The autoencoder's Table 2 line: ACC_cmd, ACC_param, CD (median/mean/trimmed, x 10^3),
+# invalid ratio; per_model.csv, metrics.json and table.md in the run dir.
+#   python -m deepcad_lit task=evaluate_ae predictions=DIR [gt_json=DIR] [method=Ours]
+#   python -m deepcad_lit task=evaluate_ae ckpt=PATH [data=...]   (reconstructs first)
+task_name: evaluate_ae
+entry: deepcad_lit.tasks.evaluate_ae.run
+predictions: null   # folder of result files (out_vec, gt_vec); null: reconstruct with ckpt
+ckpt: null          # an autoencoder checkpoint (used when predictions is null)
+out: null           # where reconstruct writes (null: <run dir>/predictions)
+device: cpu         # of the reconstruction
+overwrite: false
+method: Ours        # the table line's name
+gt_json: null       # unquantised JSON tree (XXXX/ID.json or flat); null: the data config's source
+gt_points: auto     # auto: JSON where found, else gt_vec | json: JSON only | vec: gt_vec only
+n_points: 2000      # points per surface
+eta: 3              # ACC_param tolerance in levels
+trim: 0.1           # trimmed mean: this share cut from each end (scipy.stats.trim_mean)
+workers: null       # processes; null: all cores
+timeout: 30         # seconds per model (build + sample); past it the model is invalid
+cache_dir: ${paths.cache_dir}/clouds   # sampled clouds kept between runs; null: none
+progress: true

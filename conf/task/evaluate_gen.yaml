@@ -1,0 +1,24 @@
+# @package _global_
+# COV, MMD, JSD of generated shapes against the test set (the paper's Table 3, its units:
+# COV in %, MMD and JSD x 10^2); metrics.json and table.md in the run dir.
+#   python -m deepcad_lit task=evaluate_gen generated=DIR [reference=DATA_ROOT] [method=DeepCAD]
+task_name: evaluate_gen
+entry: deepcad_lit.tasks.evaluate_gen.run
+generated: ???          # folder of h5 files, dataset out_vec or vec, one generated shape each
+reference: null         # data folder (split file + cad_vec/ or vectors.h5); null: data.root
+reference_split: test
+reference_split_file: null   # null: <reference>/train_val_test_split.json
+reference_json: null    # unquantised JSON tree of the reference; null: the data config's source
+reference_points: json  # json: from the JSON where found, else the vector | vec: the vectors
+method: DeepCAD         # the table line's name
+n_reference: 1000
+n_generated: 3000
+n_points: 2000
+repeats: 3
+jsd_resolution: 28      # JSD grid cells per axis on [-1, 1]
+device: cpu             # of the pairwise Chamfer distances (cuda: much faster)
+chunk: 64              # clouds per tile of the pairwise Chamfer matrix
+workers: null
+timeout: 30
+cache_dir: ${paths.cache_dir}/clouds
+progress: true
