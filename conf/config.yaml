@@ -1,5 +1,6 @@
 # The root config. `python -m deepcad_lit` trains the autoencoder on the built-in
-# procedural data; `task=NAME` picks another job, `+experiment=NAME` an experiment.
+# procedural data; `task=NAME` picks another job, `+experiment=NAME` an experiment
+# (appended last, so it overrides everything; there is no experiment by default).
 defaults:
   - _self_
   - task: train
@@ -10,7 +11,6 @@ defaults:
   - trainer: cpu
   - callbacks: default
   - logger: default
-  - experiment: null
   - optional local: default
 
 seed: 0

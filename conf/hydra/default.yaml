@@ -2,9 +2,7 @@ run:
   dir: ${paths.log_dir}/${task_name}/runs/${now:%Y-%m-%d_%H-%M-%S}
 sweep:
   dir: ${paths.log_dir}/${task_name}/multiruns/${now:%Y-%m-%d_%H-%M-%S}
-  subdir: ${hydra.job.num}_${hydra.job.override_dirname}
+  # the job number only: override values can be paths, which would nest folders
+  subdir: ${hydra.job.num}
 job:
   chdir: false
-  config:
-    override_dirname:
-      exclude_keys: [ckpt_path, trainer, hydra.launcher]

@@ -1,0 +1,13 @@
+# @package _global_
+# Alt-Regr (Table 2): continuous parameters regressed (MSE on values in [-1, 1]), commands and
+# the discrete parameters f, b, u by cross-entropy (supplement). The regression head and the
+# value embedding follow from the representation (quantized: false).
+defaults:
+  - override /model: autoencoder
+
+method: Alt-Regr
+tags: [autoencoder, ablation, regr]
+
+data:
+  representation: regr
+  augment: false

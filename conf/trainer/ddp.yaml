@@ -1,0 +1,12 @@
+# Multi-GPU, multi-node DistributedDataParallel: devices GPUs on each of num_nodes nodes
+# (e.g. trainer.devices=4 trainer.num_nodes=2; under SLURM with hydra/launcher=submitit_slurm,
+# whose tasks_per_node and nodes follow these two). The batch size is per process.
+defaults:
+  - default
+
+strategy: ddp
+accelerator: gpu
+devices: -1                 # every visible GPU
+num_nodes: 1
+sync_batchnorm: false       # the network has LayerNorm only
+use_distributed_sampler: true

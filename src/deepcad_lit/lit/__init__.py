@@ -1,0 +1,5 @@
+"""LightningModules: the training loops of the networks of ``deepcad_lit.models``."""
+
+from .autoencoder import CADAutoencoder
+
+__all__ = ["CADAutoencoder"]

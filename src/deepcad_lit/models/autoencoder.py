@@ -1,0 +1,331 @@
+"""The DeepCAD Transformer autoencoder (paper section 3.2; supplement "Network Architecture").
+
+Encoder: command embedding -> 4 post-norm Transformer blocks (8 heads, feed-forward 512,
+dropout 0.1) -> mean over the non-padding rows -> Linear + tanh -> z (256).
+Decoder: learned constant embeddings (one per row) -> 4 blocks of the same size, each
+conditioned on z -> a command head (6 logits per row) and a parameter head (n_args x 257 logits
+per row). Feed-forward, not autoregressive: all 60 rows come out at once.
+
+Decisions the paper leaves open (format.md section 7 settles most):
+
+- Non-padding rows = the rows up to AND including the first EOS: the first EOS ends the model
+  (format.md section 1: "after the last extrusion one EOS; then EOS padding"), the rest is
+  padding. The encoder's attention ignores the padding rows and z averages the rest; the command
+  loss covers exactly the same rows.
+- z conditions every decoder layer as a one-token memory for cross-attention. Attention over a
+  single key has weight 1, so that cross-attention is exactly ``W_o (W_v z + b_v) + b_o``: a
+  linear map of z added (residual + LayerNorm) to every row. We compute it in that closed form --
+  the paper's "attending to the latent vector z" and the release's per-layer projection of z are
+  the same function, and this costs one (B, d) matmul per layer instead of an attention.
+- The parameter head keeps 257 classes (class 0 = unused), the release's choice, so every
+  parameter has a target; the loss scores used parameters only (mask from the gt command), so
+  class 0 is only ever learned through the embedding side.
+- The regression variant (Alt-Regr, ``quantized=False``): the parameter head emits per parameter
+  ``1 + n_discrete_classes`` numbers: channel 0 is the regressed value (continuous parameters,
+  MSE), channels 1.. the logits of a discrete parameter (f, b, u; cross-entropy).
+
+Shapes: B batch, L = max_len rows (60), n = n_args, C = n_arg_classes (257).
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from ..cad import macro
+from .embedding import CommandEmbedding
+
+# The largest class count of a discrete parameter: f (2), b (4 operations), u (3 extent types).
+N_DISCRETE_CLASSES = max(2, len(macro.EXTRUDE_OPERATIONS), len(macro.EXTENT_TYPES))
+
+
+def valid_rows(command: torch.Tensor, eos_idx: int = macro.EOS_IDX) -> torch.Tensor:
+    """(B, L) int -> (B, L) bool: the rows up to and including the first EOS.
+
+    >>> valid_rows(torch.tensor([[4, 0, 5, 3, 3]])).tolist()
+    [[True, True, True, True, False]]
+    """
+    is_eos = (command == eos_idx).long()
+    return (is_eos.cumsum(dim=1) - is_eos) == 0
+
+
+class Packing:
+    """The valid rows of a padded (B, L) batch, packed into T = mask.sum() rows.
+
+    The encoder's linear layers, norms and dropouts run on the packed rows only (the real
+    models average ~15 of 60 rows, so this is ~4x less work); attention scatters them back into
+    the padded layout for the fused kernel.
+    """
+
+    def __init__(self, mask: torch.Tensor):
+        self.mask = mask                                          # (B, L) bool
+        self.shape = mask.shape
+        self.index = mask.flatten().nonzero().squeeze(1)          # (T,) flat row positions
+        self.batch_index = self.index // mask.shape[1]            # (T,) the model of each row
+        self.counts = mask.sum(dim=1)                             # (B,) rows per model
+
+    def pad(self, x: torch.Tensor) -> torch.Tensor:
+        """(T, c) -> (B, L, c), zeros at the padding."""
+        batch, length = self.shape
+        out = x.new_zeros(batch * length, x.shape[-1]).index_copy(0, self.index, x)
+        return out.view(batch, length, -1)
+
+    def unpad(self, x: torch.Tensor) -> torch.Tensor:
+        """(B, L, c) -> (T, c)."""
+        return x.reshape(-1, x.shape[-1]).index_select(0, self.index)
+
+    def mean(self, x: torch.Tensor) -> torch.Tensor:
+        """(T, c) -> (B, c): the mean over each model's rows."""
+        total = x.new_zeros(self.shape[0], x.shape[-1]).index_add(0, self.batch_index, x)
+        return total / self.counts.unsqueeze(1).to(x.dtype)
+
+
+class Dropout(nn.Dropout):
+    """``nn.Dropout`` whose mask on the CPU is drawn as ``uniform >= p``: the same Bernoulli
+    distribution, but ``uniform_`` is several times faster there than the ``bernoulli_`` that
+    ``F.dropout`` draws with (dropout was ~9% of a CPU training step). Elsewhere: F.dropout."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if not self.training or self.p == 0 or x.device.type != "cpu":
+            return super().forward(x)
+        keep = torch.rand_like(x).ge_(self.p).mul_(1.0 / (1.0 - self.p))
+        return x * keep
+
+
+class SelfAttention(nn.Module):
+    """Multi-head self-attention on torch's fused ``scaled_dot_product_attention``.
+
+    ``attn_dropout`` (dropout on the attention weights) is 0 by default: on CPU it forces the
+    unfused math kernel, ~10x slower with a key mask, while the blocks' residual and
+    feed-forward dropout (``dropout``) stays as the paper has it.
+    """
+
+    def __init__(self, d_model: int, n_heads: int, attn_dropout: float = 0.0):
+        super().__init__()
+        if d_model % n_heads:
+            raise ValueError(f"d_model={d_model} is not a multiple of n_heads={n_heads}")
+        self.n_heads, self.attn_dropout = n_heads, attn_dropout
+        self.qkv = nn.Linear(d_model, 3 * d_model)
+        self.out = nn.Linear(d_model, d_model)
+
+    def forward(self, x: torch.Tensor, packing: Packing | None = None) -> torch.Tensor:
+        """x (B, L, d), or packed rows (T, d) with their ``packing`` (keys limited to the
+        model's own valid rows) -> the same shape."""
+        qkv = self.qkv(x)
+        if packing is not None:
+            qkv = packing.pad(qkv)
+        batch, length, d3 = qkv.shape
+        d = d3 // 3
+        q, k, v = (qkv.view(batch, length, 3, self.n_heads, d // self.n_heads)
+                   .permute(2, 0, 3, 1, 4))
+        mask = None if packing is None else packing.mask[:, None, None, :]
+        y = F.scaled_dot_product_attention(
+            q, k, v, attn_mask=mask, dropout_p=self.attn_dropout if self.training else 0.0)
+        y = y.transpose(1, 2).reshape(batch, length, d)
+        return self.out(y if packing is None else packing.unpad(y))
+
+
+class TransformerBlock(nn.Module):
+    """A post-norm Transformer block ("standard layer normalization", supplement), optionally
+    conditioned on a global vector (the decoder's z, see the module docstring)."""
+
+    def __init__(self, d_model: int, n_heads: int, dim_ff: int, dropout: float,
+                 d_cond: int | None = None, attn_dropout: float = 0.0):
+        super().__init__()
+        self.attn = SelfAttention(d_model, n_heads, attn_dropout)
+        self.norm_attn = nn.LayerNorm(d_model)
+        self.cond = None if d_cond is None else nn.Linear(d_cond, d_model)
+        self.norm_cond = None if d_cond is None else nn.LayerNorm(d_model)
+        self.ff = nn.Sequential(nn.Linear(d_model, dim_ff), nn.ReLU(), Dropout(dropout),
+                                nn.Linear(dim_ff, d_model))
+        self.norm_ff = nn.LayerNorm(d_model)
+        self.drop = Dropout(dropout)
+
+    def forward(self, x: torch.Tensor, packing: Packing | None = None,
+                cond: torch.Tensor | None = None, keep: Packing | None = None) -> torch.Tensor:
+        """x (B, L, d) or packed (T, d); cond (B, d_cond) -> the shape of x.
+
+        x may be (1, L, d) with cond (B, d_cond): the decoder's first block, whose input (the
+        learned queries) is the same for every model -- its attention runs once, not B times.
+        ``keep``: return only these rows, packed (T, d). Everything after the attention works
+        row by row, so the rows nobody reads need not go through it.
+        """
+        a = self.attn(x, packing)
+        if cond is not None and x.shape[0] != cond.shape[0]:
+            x, a = (t.expand(cond.shape[0], -1, -1) for t in (x, a))
+        if keep is not None:
+            x, a = keep.unpad(x), keep.unpad(a)
+        x = self.norm_attn(x + self.drop(a))
+        if self.cond is not None:
+            c = self.cond(cond)
+            c = c[keep.batch_index] if keep is not None else c[:, None, :]
+            x = self.norm_cond(x + self.drop(c))
+        return self.norm_ff(x + self.drop(self.ff(x)))
+
+
+class CADTransformer(nn.Module):
+    """The autoencoder: (command (B, L), args (B, L, n)) -> z (B, d_z) -> logits.
+
+    Args:
+        n_args: parameters per row; from the representation (16 for the release vector).
+        d_model, n_heads, n_layers_enc, n_layers_dec, dim_ff, dropout: Transformer sizes.
+        d_z: latent size.
+        arg_embed_dim: size of one parameter's embedding (paper 256, release 64).
+        n_commands, max_len, n_arg_classes: the format (6, 60, 257).
+        quantized: False for the regression representation (Alt-Regr).
+        discrete_args: indices of the discrete parameters (regression only: they keep a
+            classification head).
+        n_discrete_classes: classes of a discrete parameter (regression only).
+        attn_dropout: dropout on the attention weights (see ``SelfAttention``).
+    """
+
+    def __init__(self, n_args: int = macro.N_ARGS, d_model: int = 256, n_heads: int = 8,
+                 n_layers_enc: int = 4, n_layers_dec: int = 4, dim_ff: int = 512,
+                 dropout: float = 0.1, d_z: int = 256, arg_embed_dim: int = 256,
+                 n_commands: int = macro.N_COMMANDS, max_len: int = macro.MAX_TOTAL_LEN,
+                 n_arg_classes: int = macro.ARGS_N_CLASSES, quantized: bool = True,
+                 discrete_args: tuple[int, ...] | list[int] = (),
+                 n_discrete_classes: int = N_DISCRETE_CLASSES, attn_dropout: float = 0.0):
+        super().__init__()
+        # the constructor's arguments: enough to rebuild this network (a checkpoint keeps them)
+        self.config = dict(
+            n_args=n_args, d_model=d_model, n_heads=n_heads, n_layers_enc=n_layers_enc,
+            n_layers_dec=n_layers_dec, dim_ff=dim_ff, dropout=dropout, d_z=d_z,
+            arg_embed_dim=arg_embed_dim, n_commands=n_commands, max_len=max_len,
+            n_arg_classes=n_arg_classes, quantized=quantized,
+            discrete_args=[int(i) for i in discrete_args],
+            n_discrete_classes=n_discrete_classes, attn_dropout=attn_dropout)
+        self.n_args, self.max_len, self.quantized = n_args, max_len, quantized
+        self.n_arg_classes = n_arg_classes
+        self.discrete_args = tuple(int(i) for i in discrete_args)
+        self.n_discrete_classes = n_discrete_classes
+        self.embedding = CommandEmbedding(n_args, d_model, arg_embed_dim, n_commands, max_len,
+                                          n_arg_classes, quantized, dropout)
+        self.encoder = nn.ModuleList(
+            TransformerBlock(d_model, n_heads, dim_ff, dropout, attn_dropout=attn_dropout)
+            for _ in range(n_layers_enc))
+        self.bottleneck = nn.Linear(d_model, d_z)
+        self.decoder_queries = nn.Parameter(torch.randn(max_len, d_model))
+        self.decoder = nn.ModuleList(
+            TransformerBlock(d_model, n_heads, dim_ff, dropout, d_cond=d_z,
+                             attn_dropout=attn_dropout)
+            for _ in range(n_layers_dec))
+        self.command_head = nn.Linear(d_model, n_commands)
+        self.n_out = n_arg_classes if quantized else 1 + n_discrete_classes
+        self.args_head = nn.Linear(d_model, n_args * self.n_out)
+
+    @classmethod
+    def from_representation(cls, representation, **kwargs) -> "CADTransformer":
+        """Size the network for a representation (a name or a ``data.variants`` object):
+        its n_args, whether it is quantised, its discrete parameters."""
+        if isinstance(representation, str):
+            from ..data.variants import get_representation
+            representation = get_representation(representation)
+        return cls(n_args=representation.n_args, quantized=representation.quantized,
+                   discrete_args=tuple(representation.discrete_args), **kwargs)
+
+    # --- encoder ---------------------------------------------------------------------
+    def encode(self, command: torch.Tensor, args: torch.Tensor) -> torch.Tensor:
+        """command (B, L) int, args (B, L, n) (int levels, or float for regression) -> z (B, d_z).
+
+        Only the non-padding rows are embedded and encoded (packed, see ``Packing``): padding
+        rows are masked out of attention and of the mean, so they would change nothing.
+        Columns past the longest model of the batch are cut first (a shorter padded layout
+        for attention).
+        """
+        mask = valid_rows(command)
+        length = int(mask.sum(dim=1).max())
+        mask = mask[:, :length].contiguous()
+        packing = Packing(mask)
+        positions = torch.arange(length, device=command.device).expand_as(mask)[mask]
+        x = self.embedding(command[:, :length][mask], args[:, :length][mask], positions)
+        for block in self.encoder:
+            x = block(x, packing)
+        return torch.tanh(self.bottleneck(packing.mean(x)))
+
+    # --- decoder ---------------------------------------------------------------------
+    def decode_hidden(self, z: torch.Tensor, rows: torch.Tensor | None = None) -> torch.Tensor:
+        """z (B, d_z) -> the last decoder block's output (B, L, d); given rows (B, L) bool,
+        only those rows, packed (T, d) in row-major order (``out[rows]`` of the full result):
+        training reads only the rows the loss scores, and the last block's work after its
+        attention is row by row."""
+        x = self.decoder_queries.unsqueeze(0)        # (1, L, d): expanded by the first block
+        last = len(self.decoder) - 1
+        keep = None if rows is None else Packing(rows)
+        for i, block in enumerate(self.decoder):
+            x = block(x, cond=z, keep=keep if i == last else None)
+        return x
+
+    def command_logits(self, hidden: torch.Tensor) -> torch.Tensor:
+        """(..., d) -> (..., n_commands)."""
+        return self.command_head(hidden)
+
+    def args_logits(self, hidden: torch.Tensor, arg_mask: torch.Tensor | None = None
+                    ) -> torch.Tensor:
+        """The parameter head.
+
+        hidden (..., d) -> (..., n, n_out); or, given arg_mask (..., n) bool, only the masked
+        entries in row-major order (``out[arg_mask]`` of the full result) as (K, n_out).
+        The masked form computes K rows of logits instead of B*L*n -- about 20x less work for
+        the loss, which only reads used parameters.
+        """
+        if arg_mask is None:
+            return self.args_head(hidden).unflatten(-1, (self.n_args, self.n_out))
+        # unbind, not weight[j]: its backward stacks the 16 gradients once instead of
+        # accumulating 16 full-size zero-padded copies
+        weights = self.args_head.weight.view(self.n_args, self.n_out, -1).unbind(0)
+        biases = self.args_head.bias.view(self.n_args, self.n_out).unbind(0)
+        parts, flat_index = [], []
+        positions = torch.arange(arg_mask.numel(), device=hidden.device).view(arg_mask.shape)
+        for j in range(self.n_args):
+            rows = arg_mask[..., j]
+            parts.append(F.linear(hidden[rows], weights[j], biases[j]))
+            flat_index.append(positions[..., j][rows])
+        order = torch.argsort(torch.cat(flat_index))
+        return torch.cat(parts)[order]
+
+    def decode(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """z (B, d_z) -> (command logits (B, L, 6), parameter output (B, L, n, n_out))."""
+        hidden = self.decode_hidden(z)
+        return self.command_logits(hidden), self.args_logits(hidden)
+
+    def forward(self, command: torch.Tensor, args: torch.Tensor
+                ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Reconstruct: (command (B, L), args (B, L, n)) -> ``decode(encode(...))``."""
+        return self.decode(self.encode(command, args))
+
+    # --- prediction ------------------------------------------------------------------
+    @torch.no_grad()
+    def predict(self, z: torch.Tensor, cmd_args_mask: torch.Tensor
+                ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Decode z into the representation's arrays by argmax.
+
+        cmd_args_mask (n_commands, n) bool: the parameters each command uses.
+        Returns command (B, L) int64 and args (B, L, n): int64 classes minus 1 (so -1 =
+        unused), or for regression float32 values with the discrete parameters' argmax;
+        unused parameters of the predicted command are -1.
+        """
+        return self.predict_from_hidden(self.decode_hidden(z), cmd_args_mask)
+
+    @torch.no_grad()
+    def predict_from_hidden(self, hidden: torch.Tensor, cmd_args_mask: torch.Tensor
+                            ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``predict`` from ``decode_hidden(z)`` (B, L, d). Only the parameters that the
+        predicted commands use are computed."""
+        command = self.command_logits(hidden).argmax(-1)
+        used = cmd_args_mask.to(hidden.device)[command]
+        out = self.args_logits(hidden, used)
+        if self.quantized:
+            args = torch.full(used.shape, macro.PAD_VAL, dtype=torch.long, device=hidden.device)
+            args[used] = out.argmax(-1) - 1
+            return command, args
+        values = out[:, 0].float()
+        discrete = torch.zeros(self.n_args, dtype=torch.bool, device=hidden.device)
+        discrete[list(self.discrete_args)] = True
+        is_discrete = discrete.expand_as(used)[used]
+        values[is_discrete] = out[is_discrete, 1:].argmax(-1).float()
+        args = torch.full(used.shape, float(macro.PAD_VAL), dtype=torch.float32,
+                          device=hidden.device)
+        args[used] = values
+        return command, args

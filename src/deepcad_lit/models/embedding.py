@@ -1,0 +1,86 @@
+"""The command embedding of DeepCAD (paper section 3.2, "Embedding").
+
+``e(C_i) = e_cmd + e_param + e_pos`` in R^d:
+
+- ``e_cmd = W_cmd delta_c``: a learned vector per command type;
+- ``e_param = W_a flat(W_b delta_p)``: every parameter (an int in [-1, 255], shifted by +1 so that
+  "unused" = -1 is class 0 of 257) is embedded by ONE shared matrix W_b (``arg_embed_dim`` x 257;
+  the paper's 256, the release's 64), the ``n_args`` embeddings are concatenated and projected to
+  d by W_a (d x n_args*arg_embed_dim);
+- ``e_pos = W_pos delta_i``: a learned vector per row index.
+
+Speed: ``W_a flat(W_b delta_p)`` is linear in the one-hot vectors, so it equals
+``sum_j T[j, p_j]`` with the table ``T[j] = W_a[:, j] W_b`` (n_args x 257 x d). Building T costs
+n_args*257*E*d multiply-adds once per step; the direct form costs n_args*E*d per row. For more
+than 257 rows (any training batch) the table is the cheaper of the two -- 60x cheaper at batch
+256 -- and it has the same parameters and gradients. Fewer rows (one model at inference) take the
+direct form.
+
+For the regression representation (Alt-Regr, continuous parameters in [-1, 1]) the parameters
+are not classes: ``e_param = W_a p`` on the raw values (unused = -1, which the command embedding
+disambiguates).
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+
+class CommandEmbedding(nn.Module):
+    """Embed a batch of command rows.
+
+    Args:
+        n_args: parameters per row (16 for the release vector).
+        d_model: embedding size d.
+        arg_embed_dim: size of one parameter's embedding (W_b's rows).
+        n_commands: command types.
+        max_len: rows per sequence (positional embeddings).
+        n_arg_classes: classes per quantised parameter (256 levels + "unused").
+        quantized: False for the regression representation (float parameters).
+        dropout: dropout on the summed embedding.
+    """
+
+    def __init__(self, n_args: int, d_model: int, arg_embed_dim: int, n_commands: int,
+                 max_len: int, n_arg_classes: int, quantized: bool = True, dropout: float = 0.1):
+        super().__init__()
+        self.n_args, self.n_arg_classes, self.quantized = n_args, n_arg_classes, quantized
+        self.command = nn.Embedding(n_commands, d_model)
+        if quantized:
+            self.arg = nn.Embedding(n_arg_classes, arg_embed_dim)          # W_b, shared
+            self.arg_proj = nn.Linear(n_args * arg_embed_dim, d_model)     # W_a
+            offsets = torch.arange(n_args) * n_arg_classes
+            self.register_buffer("arg_offsets", offsets, persistent=False)
+        else:
+            self.arg_proj = nn.Linear(n_args, d_model)
+        self.pos = nn.Embedding(max_len, d_model)
+        self.dropout = nn.Dropout(dropout)
+
+    def arg_table(self) -> torch.Tensor:
+        """T (n_args * n_arg_classes, d): row ``j * 257 + c`` is parameter j at class c."""
+        d = self.arg_proj.out_features
+        w_a = self.arg_proj.weight.view(d, self.n_args, -1).transpose(0, 1)   # (n_args, d, E)
+        table = torch.matmul(self.arg.weight, w_a.transpose(1, 2))            # (n_args, C, d)
+        return table.reshape(self.n_args * self.n_arg_classes, d)
+
+    def embed_args(self, args: torch.Tensor) -> torch.Tensor:
+        """args (..., n_args) -> e_param (..., d)."""
+        if not self.quantized:
+            return self.arg_proj(args.to(self.arg_proj.weight.dtype))
+        classes = args.long() + 1                                        # -1 (unused) -> 0
+        rows = classes.numel() // self.n_args
+        if rows <= self.n_arg_classes:                                   # few rows: direct form
+            return self.arg_proj(self.arg(classes).flatten(-2))
+        index = (classes + self.arg_offsets).view(rows, self.n_args)
+        out = F.embedding_bag(index, self.arg_table(), mode="sum") + self.arg_proj.bias
+        return out.view(*args.shape[:-1], -1)
+
+    def forward(self, command: torch.Tensor, args: torch.Tensor,
+                positions: torch.Tensor | None = None) -> torch.Tensor:
+        """command (...) int, args (..., n_args), positions (...) int row indices
+        (default: the last axis of command is the row axis) -> (..., d)."""
+        if positions is None:
+            positions = torch.arange(command.shape[-1], device=command.device)
+        e = self.command(command.long()) + self.embed_args(args) + self.pos(positions)
+        return self.dropout(e)

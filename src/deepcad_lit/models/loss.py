@@ -1,0 +1,98 @@
+"""The reconstruction loss of DeepCAD (paper eq. 3) with the masks of format.md section 7.
+
+    L = sum_i CE(t_hat_i, t_i) + beta * sum_i sum_j CE(p_hat_ij, p_ij),   beta = 2
+
+- the command term covers the rows up to and including the first EOS of the ground truth;
+- the parameter term covers the parameters that the ground truth's command uses
+  (``cmd_args_mask[t_i]``), so unused (-1) parameters and padding rows add nothing.
+
+Each sum is taken as a mean over its terms (the number of scored rows, resp. parameters), so the
+learning rate does not depend on batch size or sequence length; beta weighs the two means.
+
+Regression (Alt-Regr, supplement): continuous parameters by MSE on their values in [-1, 1],
+the discrete ones (f, b, u) by cross-entropy, both inside the parameter term.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from .autoencoder import valid_rows
+
+
+class LossMasks(NamedTuple):
+    rows: torch.Tensor     # (B, L) bool: rows up to and including the first EOS
+    args: torch.Tensor     # (B, L, n) bool: the parameters the gt command uses, in those rows
+
+
+class CADLoss(nn.Module):
+    """Eq. 3.
+
+    Args:
+        cmd_args_mask: (n_commands, n_args) bool, the parameters each command uses (from the
+            representation).
+        beta: weight of the parameter term.
+        quantized: False for the regression representation.
+        discrete_args: the discrete parameters' indices (regression only).
+    """
+
+    def __init__(self, cmd_args_mask, beta: float = 2.0, quantized: bool = True,
+                 discrete_args: tuple[int, ...] | list[int] = ()):
+        super().__init__()
+        mask = torch.as_tensor(cmd_args_mask, dtype=torch.bool)
+        self.register_buffer("cmd_args_mask", mask, persistent=False)
+        discrete = torch.zeros(mask.shape[1], dtype=torch.bool)
+        discrete[list(discrete_args)] = True
+        self.register_buffer("discrete", discrete, persistent=False)
+        self.beta, self.quantized = beta, quantized
+
+    def masks(self, command: torch.Tensor) -> LossMasks:
+        """command (B, L) int -> the rows and parameters that the loss scores."""
+        rows = valid_rows(command)
+        return LossMasks(rows, self.cmd_args_mask[command.long()] & rows.unsqueeze(-1))
+
+    def forward(self, cmd_logits: torch.Tensor, args_out: torch.Tensor, command: torch.Tensor,
+                args: torch.Tensor, masks: LossMasks | None = None) -> dict[str, torch.Tensor]:
+        """
+        Args:
+            cmd_logits: (B, L, n_commands), or (T, n_commands) already taken at ``masks.rows``
+                (``CADTransformer.decode_hidden(z, masks.rows)``).
+            args_out: (B, L, n, n_out) the full parameter head, or (K, n_out) already taken at
+                ``masks.args`` (``CADTransformer.args_logits(hidden, masks.args)``).
+            command: (B, L) int, the ground truth.
+            args: (B, L, n) the ground truth (int levels with -1 unused; float for regression).
+            masks: from ``self.masks(command)`` (computed here when omitted).
+
+        Returns:
+            dict of scalar tensors ``loss`` (the total), ``loss_cmd``, ``loss_args``.
+        """
+        if masks is None:
+            masks = self.masks(command)
+        if cmd_logits.dim() > 2:
+            cmd_logits = cmd_logits[masks.rows]
+        loss_cmd = F.cross_entropy(cmd_logits.float(), command[masks.rows].long())
+        if args_out.dim() > 2:
+            args_out = args_out[masks.args]
+        target = args[masks.args]
+        if self.quantized:   # sum / count rather than mean: a batch of no parameters gives 0
+            loss_args = (F.cross_entropy(args_out.float(), target.long() + 1, reduction="sum")
+                         / max(int(target.numel()), 1))
+        else:
+            is_discrete = self.discrete.expand_as(masks.args)[masks.args]
+            loss_args = self._regression(args_out.float(), target, is_discrete)
+        return {"loss": loss_cmd + self.beta * loss_args, "loss_cmd": loss_cmd,
+                "loss_args": loss_args}
+
+    @staticmethod
+    def _regression(out: torch.Tensor, target: torch.Tensor, is_discrete: torch.Tensor
+                    ) -> torch.Tensor:
+        """Mean over the used parameters of MSE (continuous) and CE (discrete) terms."""
+        n = max(int(target.numel()), 1)
+        cont = ~is_discrete
+        mse = F.mse_loss(out[cont, 0], target[cont].float(), reduction="sum")
+        ce = F.cross_entropy(out[is_discrete, 1:], target[is_discrete].long(), reduction="sum")
+        return (mse + ce) / n

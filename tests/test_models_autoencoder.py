@@ -1,0 +1,305 @@
+"""The autoencoder network and its loss: shapes, masks, and that every shortcut (the fused
+embedding table, the packed encoder, the shared first decoder attention, the masked parameter
+head) computes what the textbook form does. Batches are real models of ../shared/data."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+import torch.nn.functional as F
+
+from deepcad_lit.cad import CADError, load_json, macro
+from deepcad_lit.data.dataset import pad_encoded
+from deepcad_lit.data.variants import get_representation
+from deepcad_lit.models import CADLoss, CADTransformer, valid_rows
+
+SMALL = dict(d_model=32, n_heads=4, n_layers_enc=2, n_layers_dec=2, dim_ff=64, d_z=32,
+             arg_embed_dim=8)
+
+
+@pytest.fixture(scope="module")
+def real_vectors(deepcad_json_dir) -> list[np.ndarray]:
+    """24 real release vectors (unpadded), of different lengths."""
+    vecs = []
+    for path in sorted(deepcad_json_dir.glob("*.json")):
+        try:
+            vecs.append(load_json(path).to_vector())
+        except (CADError, ValueError):
+            continue                                 # beyond the dataset's limits
+        if len(vecs) == 24:
+            break
+    assert len({len(v) for v in vecs}) > 5
+    return vecs
+
+
+@pytest.fixture(scope="module")
+def batch(real_vectors) -> tuple[torch.Tensor, torch.Tensor]:
+    v = torch.from_numpy(np.stack([macro.pad_vector(x) for x in real_vectors]))
+    return v[..., 0], v[..., 1:]
+
+
+def small_net(seed: int = 0, **kwargs) -> CADTransformer:
+    torch.manual_seed(seed)
+    return CADTransformer(**{**SMALL, **kwargs})
+
+
+def test_paper_configuration_sizes():
+    net = CADTransformer()
+    assert (net.n_args, net.max_len, net.n_arg_classes) == (16, 60, 257)
+    assert len(net.encoder) == len(net.decoder) == 4
+    assert net.embedding.arg.weight.shape == (257, 256)                 # W_b
+    assert net.embedding.arg_proj.weight.shape == (256, 16 * 256)       # W_a
+    assert net.args_head.out_features == 16 * 257
+    assert net.command_head.out_features == macro.N_COMMANDS
+    n = sum(p.numel() for p in net.parameters())
+    assert 6e6 < n < 7.5e6                    # the release (64-wide W_b) has 5.92M
+
+
+def test_valid_rows_are_the_rows_through_the_first_eos(real_vectors, batch):
+    command, _ = batch
+    rows = valid_rows(command)
+    assert rows.sum(dim=1).tolist() == [len(v) for v in real_vectors]
+    first_eos = (command == macro.EOS_IDX).int().argmax(dim=1)
+    assert (command[torch.arange(len(command)), first_eos] == macro.EOS_IDX).all()
+    assert rows[torch.arange(len(command)), first_eos].all()
+
+
+def test_shapes_and_latent_range(batch):
+    command, args = batch
+    net = small_net().eval()
+    z = net.encode(command, args)
+    assert z.shape == (len(command), SMALL["d_z"])
+    assert z.abs().max() < 1                                            # tanh
+    cmd_logits, args_logits = net.decode(z)
+    assert cmd_logits.shape == (len(command), 60, macro.N_COMMANDS)
+    assert args_logits.shape == (len(command), 60, 16, 257)
+
+
+def test_latent_ignores_padding_and_the_rest_of_the_batch(batch):
+    """The packed encoder: z of a model depends on its rows through the first EOS only."""
+    command, args = batch
+    net = small_net().eval()
+    with torch.no_grad():
+        z = net.encode(command, args)
+        alone = torch.cat([net.encode(command[i:i + 1], args[i:i + 1]) for i in range(4)])
+        noisy_cmd, noisy_args = command.clone(), args.clone()
+        pad = ~valid_rows(command)
+        noisy_cmd[pad] = torch.randint(0, macro.N_COMMANDS, (int(pad.sum()),))
+        noisy_args[pad] = torch.randint(-1, 256, (int(pad.sum()), 16))
+        z_noisy = net.encode(noisy_cmd, noisy_args)
+    torch.testing.assert_close(alone, z[:4], atol=1e-5, rtol=1e-4)
+    torch.testing.assert_close(z_noisy, z, atol=1e-5, rtol=1e-4)
+    # ...and it does depend on the model's own rows
+    changed = args.clone()
+    changed[0, 1, :2] = (changed[0, 1, :2] + 50) % 256
+    with torch.no_grad():
+        assert not torch.allclose(net.encode(command, changed)[0], z[0])
+
+
+def test_decoder_rows_are_per_model(batch):
+    """The first decoder block runs its attention once for all models; each model's
+    output must still be its own decoding."""
+    command, args = batch
+    net = small_net().eval()
+    with torch.no_grad():
+        z = net.encode(command, args)
+        together = net.decode_hidden(z[:5])
+        alone = torch.cat([net.decode_hidden(z[i:i + 1]) for i in range(5)])
+    torch.testing.assert_close(together, alone, atol=1e-5, rtol=1e-4)
+    assert not torch.allclose(together[0], together[1])
+
+
+def test_fused_embedding_table_is_the_textbook_embedding(batch):
+    """sum_j T[j, p_j] == W_a flat(W_b delta_p), values and gradients."""
+    _, args = batch
+    emb_a = small_net().embedding
+    emb_b = small_net().embedding
+    fused = emb_a.embed_args(args)                                  # B * 60 rows > 257
+    direct = emb_b.arg_proj(emb_b.arg(args + 1).flatten(-2))
+    torch.testing.assert_close(fused, direct, atol=1e-5, rtol=1e-4)
+    weights = torch.randn_like(direct)
+    (fused * weights).sum().backward()
+    (direct * weights).sum().backward()
+    for pa, pb in zip(emb_a.parameters(), emb_b.parameters()):
+        if pa.grad is not None or pb.grad is not None:
+            torch.testing.assert_close(pa.grad, pb.grad, atol=1e-4, rtol=1e-4)
+    # few rows take the direct form: the same numbers
+    few = args[:2, :10]
+    torch.testing.assert_close(emb_a.embed_args(few), direct[:2, :10], atol=1e-5, rtol=1e-4)
+
+
+def test_unused_parameter_is_class_zero(batch):
+    _, args = batch
+    emb = small_net().embedding
+    assert (args == -1).any()
+    single = emb.embed_args(args[:1, :1])
+    by_hand = emb.arg_proj(emb.arg.weight[(args[0, 0] + 1)].flatten())
+    torch.testing.assert_close(single[0, 0], by_hand)
+
+
+def test_masked_head_matches_the_full_head(batch):
+    command, args = batch
+    net = small_net()
+    loss = CADLoss(macro.CMD_ARGS_MASK)
+    masks = loss.masks(command)
+    hidden = net.decode_hidden(net.encode(command, args))
+    full = net.args_logits(hidden)
+    sparse = net.args_logits(hidden, masks.args)
+    assert sparse.shape == (int(masks.args.sum()), 257)
+    torch.testing.assert_close(sparse, full[masks.args])
+    g_sparse = torch.autograd.grad(sparse.square().sum(), net.args_head.weight, retain_graph=True)
+    g_full = torch.autograd.grad(full[masks.args].square().sum(), net.args_head.weight)
+    torch.testing.assert_close(g_sparse[0], g_full[0], atol=1e-4, rtol=1e-4)
+
+
+def test_loss_is_equation_3_over_the_masked_terms(batch):
+    command, args = batch
+    torch.manual_seed(1)
+    cmd_logits = torch.randn(*command.shape, macro.N_COMMANDS, requires_grad=True)
+    args_logits = torch.randn(*args.shape, 257, requires_grad=True)
+    loss = CADLoss(macro.CMD_ARGS_MASK, beta=2.0)
+    out = loss(cmd_logits, args_logits, command, args)
+    # by hand: the rows through the first EOS; the parameters the gt command uses
+    rows, used = [], []
+    for b in range(len(command)):
+        n = int((command[b] != macro.EOS_IDX).long().cumprod(0).sum()) + 1
+        rows += [(b, i) for i in range(n)]
+        used += [(b, i, j) for i in range(60) for j in range(16)
+                 if macro.CMD_ARGS_MASK[int(command[b, i]), j]]
+    assert all(args[b, i, j] >= 0 for b, i, j in used)
+    ce_cmd = torch.stack([F.cross_entropy(cmd_logits[b, i], command[b, i]) for b, i in rows])
+    ce_arg = torch.stack([F.cross_entropy(args_logits[b, i, j], args[b, i, j] + 1)
+                          for b, i, j in used])
+    torch.testing.assert_close(out["loss_cmd"], ce_cmd.mean())
+    torch.testing.assert_close(out["loss_args"], ce_arg.mean())
+    torch.testing.assert_close(out["loss"], ce_cmd.mean() + 2.0 * ce_arg.mean())
+    # what is not scored has no gradient
+    out["loss"].backward()
+    assert cmd_logits.grad[~valid_rows(command)].abs().max() == 0
+    unused = ~torch.as_tensor(macro.CMD_ARGS_MASK)[command]
+    assert args_logits.grad[unused].abs().max() == 0
+    assert args_logits.grad[~unused].abs().max() > 0
+
+
+def test_loss_accepts_the_masked_head(batch):
+    command, args = batch
+    net = small_net()
+    loss = CADLoss(macro.CMD_ARGS_MASK)
+    masks = loss.masks(command)
+    hidden = net.decode_hidden(net.encode(command, args))
+    cmd_logits = net.command_logits(hidden)
+    full = loss(cmd_logits, net.args_logits(hidden), command, args)
+    sparse = loss(cmd_logits, net.args_logits(hidden, masks.args), command, args, masks)
+    torch.testing.assert_close(full["loss"], sparse["loss"])
+
+
+def test_network_for_alt_trans_has_18_parameters(real_vectors):
+    rep = get_representation("trans")
+    net = CADTransformer.from_representation("trans", **SMALL).eval()
+    command, args = encoded_batch(rep, real_vectors[:6])
+    cmd_logits, args_logits = net(command, args)
+    assert args_logits.shape == (6, 60, 18, 257)
+    out = CADLoss(rep.cmd_args_mask)(cmd_logits, args_logits, command, args)
+    assert torch.isfinite(out["loss"])
+
+
+def encoded_batch(rep, vectors) -> tuple[torch.Tensor, torch.Tensor]:
+    """Release vectors -> a padded batch of the representation (the dataset's padding)."""
+    pairs = [pad_encoded(rep.encode(v), rep.quantized) for v in vectors]
+    return (torch.from_numpy(np.stack([c for c, _ in pairs])),
+            torch.from_numpy(np.stack([a for _, a in pairs])))
+
+
+def test_regression_network_and_loss(real_vectors):
+    """Alt-Regr: values regressed (MSE), discrete parameters classified (CE)."""
+    rep = get_representation("regr")
+    net = CADTransformer.from_representation(rep, **SMALL)
+    assert not net.quantized and net.discrete_args == rep.discrete_args
+    command, args = encoded_batch(rep, real_vectors[:8])
+    assert args.dtype == torch.float32
+    cmd_logits, out = net(command, args)
+    assert out.shape == (8, 60, 16, 1 + net.n_discrete_classes)
+    loss = CADLoss(rep.cmd_args_mask, quantized=False, discrete_args=rep.discrete_args)
+    losses = loss(cmd_logits, out, command, args)
+    used = torch.as_tensor(rep.cmd_args_mask)[command]
+    discrete = torch.zeros(16, dtype=torch.bool)
+    discrete[list(rep.discrete_args)] = True
+    cont, disc = used & ~discrete, used & discrete
+    assert disc.any() and cont.any()
+    mse = F.mse_loss(out[cont][:, 0], args[cont], reduction="sum")
+    ce = F.cross_entropy(out[disc][:, 1:], args[disc].long(), reduction="sum")
+    torch.testing.assert_close(losses["loss_args"], (mse + ce) / used.sum())
+    losses["loss"].backward()
+    # prediction: discrete parameters are class indices, continuous ones values, unused -1
+    pc, pa = net.eval().predict(net.encode(command, args), torch.as_tensor(rep.cmd_args_mask))
+    p_used = torch.as_tensor(rep.cmd_args_mask)[pc]
+    assert (pa[~p_used] == -1).all()
+    p_disc = p_used & discrete
+    assert (pa[p_disc] == pa[p_disc].round()).all()
+    assert ((pa[p_disc] >= 0) & (pa[p_disc] < net.n_discrete_classes)).all()
+
+
+def test_predict_writes_levels_for_used_parameters_only(batch):
+    command, args = batch
+    net = small_net().eval()
+    mask = torch.as_tensor(macro.CMD_ARGS_MASK)
+    pc, pa = net.predict(net.encode(command, args), mask)
+    assert pc.shape == command.shape and pa.shape == args.shape
+    used = mask[pc]
+    assert (pa[~used] == -1).all()
+    assert ((pa[used] >= -1) & (pa[used] <= 255)).all()
+    # the argmax of the full head, where used
+    cmd_logits, args_logits = net.decode(net.encode(command, args))
+    assert torch.equal(pc, cmd_logits.argmax(-1))
+    assert torch.equal(pa[used], args_logits.argmax(-1)[used] - 1)
+
+
+def test_bad_sizes_are_refused():
+    with pytest.raises(ValueError, match="n_heads"):
+        CADTransformer(d_model=30, n_heads=8)
+
+
+def test_decoding_only_the_scored_rows_gives_their_full_values(batch):
+    """Training decodes the rows the loss scores only: those rows equal the full decoding,
+    and so do the losses and their gradients."""
+    command, args = batch
+    net = small_net(dropout=0.0)
+    loss = CADLoss(macro.CMD_ARGS_MASK)
+    masks = loss.masks(command)
+    z = net.encode(command, args)
+    full = net.decode_hidden(z)
+    packed = net.decode_hidden(z, masks.rows)
+    assert packed.shape == (int(masks.rows.sum()), SMALL["d_model"])
+    torch.testing.assert_close(packed, full[masks.rows], atol=1e-5, rtol=1e-4)
+    l_full = loss(net.command_logits(full), net.args_logits(full, masks.args), command, args,
+                  masks)["loss"]
+    l_packed = loss(net.command_logits(packed), net.args_logits(packed, masks.args[masks.rows]),
+                    command, args, masks)["loss"]
+    torch.testing.assert_close(l_packed, l_full)
+    g_full = torch.autograd.grad(l_full, list(net.parameters()), retain_graph=True,
+                                 allow_unused=True)
+    g_packed = torch.autograd.grad(l_packed, list(net.parameters()), allow_unused=True)
+    for a, b in zip(g_full, g_packed):
+        if a is not None or b is not None:
+            torch.testing.assert_close(a, b, atol=1e-5, rtol=1e-3)
+
+
+def test_bf16_autocast_trains(batch):
+    """trainer.precision=bf16-mixed runs the network under torch.autocast(bfloat16): the
+    fused table, packing and masked head work there too, the loss stays float32."""
+    command, args = batch
+    net = small_net()
+    loss = CADLoss(macro.CMD_ARGS_MASK)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        masks = loss.masks(command)
+        z = net.encode(command, args)
+        hidden = net.decode_hidden(z, masks.rows)
+        out = loss(net.command_logits(hidden), net.args_logits(hidden, masks.args[masks.rows]),
+                   command, args, masks)
+    assert z.dtype == torch.bfloat16 and out["loss"].dtype == torch.float32
+    out["loss"].backward()
+    assert all(torch.isfinite(p.grad).all() for p in net.parameters() if p.grad is not None)
+    with torch.no_grad():
+        full = loss(*net(command, args), command, args)["loss"]
+    assert out["loss"].item() == pytest.approx(full.item(), rel=0.05)
