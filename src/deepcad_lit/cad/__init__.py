@@ -17,3 +17,17 @@ __all__ = [
     "InvalidSolidError", "read_vec", "write_vec", "load_json", "parse_json", "ENCODINGS",
     "SketchPlane", "CADSequence", "Extrude", "load_fusion360_json", "parse_fusion360",
 ]
+
+# Solids, STEP / STL and surface points are loaded on first use, not with the package:
+# importing the kernel (build123d, OpenCascade) takes seconds, and most users of the format
+# (data loading, training) never build a solid.
+_KERNEL_EXPORTS = {"build_solid": "solid", "check_solid": "solid", "export_step": "solid",
+                   "export_stl": "solid", "sample_points": "points"}
+__all__ += list(_KERNEL_EXPORTS)
+
+
+def __getattr__(name: str):
+    if name in _KERNEL_EXPORTS:
+        import importlib
+        return getattr(importlib.import_module(f".{_KERNEL_EXPORTS[name]}", __name__), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -35,9 +35,11 @@ def _arc(c: dict) -> Arc:
         raise CADFormatError(f"arc {c.get('curve')} with radius {radius}, sweep {sweep}")
     # The angles run from reference_vector about the normal; start_point/end_point need not
     # be the angle-order ends, so the sense of start -> end comes from the arc's mid point.
+    # The angles run counter-clockwise in the sketch's own frame from reference_vector: all
+    # 8,125 arcs of cad_json/0001 put start and end there. ``normal`` is in world coordinates
+    # (it is +/- the sketch's z axis), so it says nothing about the sense in the sketch frame.
     ref = parse_point(c["reference_vector"], "xy")
-    sign = 1.0 if float(c["normal"]["z"]) >= 0 else -1.0
-    mid_angle = sign * (a0 + a1) / 2
+    mid_angle = (a0 + a1) / 2
     cm, sm = math.cos(mid_angle), math.sin(mid_angle)
     mid = center + radius * np.array([cm * ref[0] - sm * ref[1], sm * ref[0] + cm * ref[1]]) / np.hypot(*ref)
     turn = (mid[0] - start[0]) * (end[1] - mid[1]) - (mid[1] - start[1]) * (end[0] - mid[0])
