@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import os
-import tempfile
 
 import h5py
 import numpy as np
 
 from . import macro as M
+from .atomic import atomic_path
 from .errors import CADFormatError
 
 
@@ -31,15 +31,5 @@ def write_vec(path: str | os.PathLike, vec: np.ndarray) -> None:
     vec = np.asarray(vec)
     if vec.ndim != 2 or vec.shape[1] != M.N_COLS:
         raise ValueError(f"vector of shape {vec.shape}, expected (N, {M.N_COLS})")
-    folder = os.path.dirname(path) or "."
-    os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-", suffix=".h5")
-    os.close(fd)
-    try:
-        with h5py.File(tmp, "w") as f:
-            f.create_dataset("vec", data=vec.astype(np.int64))
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_path(path) as tmp, h5py.File(tmp, "w") as f:
+        f.create_dataset("vec", data=vec.astype(np.int64))

@@ -34,8 +34,6 @@ single-threaded validity check, a fresh mesh with absolute deflection.
 from __future__ import annotations
 
 import math
-import os
-import tempfile
 from pathlib import Path
 from typing import Sequence, Union
 
@@ -45,6 +43,7 @@ from build123d import export_step as _b3d_export_step
 from build123d import export_stl as _b3d_export_stl
 
 from . import macro as M
+from .atomic import atomic_path
 from .curves import Arc, Circle, Line, Loop
 from .errors import CADError, CADFormatError, InvalidSolidError
 from .plane import SketchPlane
@@ -463,17 +462,9 @@ def failure_kind(err: BaseException) -> str:
 def _atomic_write(path, write) -> Path:
     """Run ``write(tmp)`` on a temp file beside ``path``, then move it into place."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
-    os.close(fd)
-    try:
-        if write(tmp) is False:
+    with atomic_path(path) as tmp:
+        if write(tmp) is False:                 # build123d's exporters return False on failure
             raise OSError(f"cannot write {path}")
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
     return path
 
 

@@ -30,7 +30,6 @@ import multiprocessing as mp
 import os
 import re
 import signal
-import tempfile
 import time
 import warnings
 from collections import deque
@@ -44,6 +43,7 @@ import h5py
 import numpy as np
 
 from . import macro as M
+from .atomic import atomic_path
 from .errors import CADError, CADFormatError
 
 # An item: an (N, 17) int vector (padding allowed), or the path of a DeepCAD JSON file
@@ -214,22 +214,12 @@ class CloudCache:
             return None
 
     def put(self, key: str, result: CloudResult) -> None:
-        path = self.path(key)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=".h5")
-        os.close(fd)
-        try:
-            with h5py.File(tmp, "w") as f:
-                if result.points is not None:
-                    f.create_dataset("points", data=np.asarray(result.points, np.float32))
-                else:
-                    f.attrs["reason"] = result.reason or ""
-                f.attrs["seconds"] = result.seconds
-            os.replace(tmp, path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
+        with atomic_path(self.path(key)) as tmp, h5py.File(tmp, "w") as f:
+            if result.points is not None:
+                f.create_dataset("points", data=np.asarray(result.points, np.float32))
+            else:
+                f.attrs["reason"] = result.reason or ""
+            f.attrs["seconds"] = result.seconds
 
 
 def _cacheable(result: CloudResult) -> bool:

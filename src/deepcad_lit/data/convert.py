@@ -36,7 +36,6 @@ import logging
 import multiprocessing
 import os
 import re
-import tempfile
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
@@ -44,6 +43,7 @@ import h5py
 import numpy as np
 
 from deepcad_lit.cad import CADFormatError, load_json, macro as M, write_vec
+from deepcad_lit.cad.atomic import atomic_path
 from deepcad_lit.cad.plane import check_encoding
 
 from .store import PACKED_NAME, TMP_PREFIX, VEC_DIR, TreeStore   # TMP_PREFIX: write_vec's too
@@ -213,17 +213,8 @@ def _remove_temporaries(out: Path) -> None:
 
 def atomic_write(path: str | os.PathLike, write: Callable[[str], None], suffix: str = "") -> None:
     """Call ``write(tmp)`` on a temporary file beside ``path``, then rename it to ``path``."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=TMP_PREFIX, suffix=suffix)
-    os.close(fd)
-    try:
+    with atomic_path(path, prefix=TMP_PREFIX) as tmp:
         write(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
 
 
 def _write_json(path: Path, obj: dict) -> None:

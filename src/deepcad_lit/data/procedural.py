@@ -39,7 +39,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import tempfile
 import time
 from collections import Counter
 from concurrent.futures import ProcessPoolExecutor
@@ -54,6 +53,7 @@ import numpy as np
 from deepcad_lit.cad import macro as M
 from deepcad_lit.cad.curves import Arc, Circle, Line
 from deepcad_lit.cad.errors import CADError, CADFormatError, InvalidSolidError
+from deepcad_lit.cad.atomic import write_text
 from deepcad_lit.cad.h5io import read_vec, write_vec
 from deepcad_lit.cad.json_io import load_json, parse_json
 from deepcad_lit.cad.sequence import CADSequence
@@ -1306,19 +1306,6 @@ def model_id(index: int) -> str:
 
 # --- files -----------------------------------------------------------------------------------
 
-def _atomic_write_text(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=path.suffix)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
 @dataclass
 class ModelResult:
     """One model of a dataset run: its id, its vector's length and extrusions, the draws it took
@@ -1357,7 +1344,7 @@ def generate_one(out: str | os.PathLike, seed: int, index: int) -> ModelResult:
         draw = draw_model(model_rng(seed, index), name=mid)
         seq = parse_json(draw.doc, mid)
         vec = seq.to_vector("release")
-        _atomic_write_text(json_path, json.dumps(draw.doc, separators=(",", ":")))
+        write_text(json_path, json.dumps(draw.doc, separators=(",", ":")))
         write_vec(vec_path, vec)
     except CADError as e:
         return ModelResult(index, mid, error=str(e), seconds=time.perf_counter() - t0)
@@ -1427,7 +1414,7 @@ def generate_dataset(out: str | os.PathLike, n: int, seed: int = 0, workers: int
             raise ValueError(f"{out} holds a procedural dataset of {old}, not {meta}: "
                              "choose another folder, or the same seed and generator")
     else:
-        _atomic_write_text(meta_path, json.dumps(meta))
+        write_text(meta_path, json.dumps(meta))
     workers = _default_workers() if workers is None else int(workers)
     t0 = time.perf_counter()
     results: dict[int, ModelResult] = {}
@@ -1464,7 +1451,7 @@ def generate_dataset(out: str | os.PathLike, n: int, seed: int = 0, workers: int
     ordered = [results[i] for i in range(n)]
     ok = [r for r in ordered if r.error is None]
     split = split_ids([r.id for r in ok], seed)
-    _atomic_write_text(out / "train_val_test_split.json", json.dumps(split, indent=1))
+    write_text(out / "train_val_test_split.json", json.dumps(split, indent=1))
     made = [r for r in ok if r.tries is not None]
     reasons = Counter(_reason_class(x) for r in made for x in r.rejected)
     report = {
@@ -1477,7 +1464,7 @@ def generate_dataset(out: str | os.PathLike, n: int, seed: int = 0, workers: int
         "failures": {r.id: r.error for r in ordered if r.error is not None},
         "split": {k: len(v) for k, v in split.items()},
     }
-    _atomic_write_text(out / "generate_report.json", json.dumps(report, indent=1))
+    write_text(out / "generate_report.json", json.dumps(report, indent=1))
     report["results"] = ordered
     return report
 

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import os
 import re
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -24,6 +23,7 @@ import h5py
 import numpy as np
 
 from ..cad import CADFormatError, macro as M
+from ..cad.atomic import atomic_path
 
 @dataclass
 class Prediction:
@@ -66,21 +66,11 @@ def cut_at_eos(vec: np.ndarray) -> np.ndarray:
 def write_prediction(folder: str | os.PathLike, mid: str, out_vec: np.ndarray,
                      gt_vec: np.ndarray) -> Path:
     """Write ``folder/<id>.h5``: ``out_vec``, ``gt_vec`` (cut after their EOS), atomically."""
-    folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
-    path = folder / prediction_filename(mid)
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-", suffix=".h5")
-    os.close(fd)
-    try:
-        with h5py.File(tmp, "w") as f:
-            f.create_dataset("out_vec", data=cut_at_eos(out_vec).astype(np.int64))
-            f.create_dataset("gt_vec", data=cut_at_eos(gt_vec).astype(np.int64))
-            f.attrs["id"] = mid
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    path = Path(folder) / prediction_filename(mid)
+    with atomic_path(path) as tmp, h5py.File(tmp, "w") as f:
+        f.create_dataset("out_vec", data=cut_at_eos(out_vec).astype(np.int64))
+        f.create_dataset("gt_vec", data=cut_at_eos(gt_vec).astype(np.int64))
+        f.attrs["id"] = mid
     return path
 
 

@@ -27,10 +27,11 @@ import h5py
 import numpy as np
 
 from deepcad_lit.cad import CADFormatError, macro as M, read_vec
+from deepcad_lit.cad.atomic import TMP_PREFIX
 
 VEC_DIR = "cad_vec"              # the release's folder of vector files
 PACKED_NAME = "vectors.h5"       # the packed store's usual name inside a data folder
-TMP_PREFIX = ".tmp-"             # temporary files of atomic writes (never ids)
+# TMP_PREFIX: the temporary files of atomic writes (never ids)
 
 
 def validate_vector(vec: np.ndarray, source: str) -> np.ndarray:

@@ -17,7 +17,6 @@ import json
 import logging
 import math
 import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -26,6 +25,8 @@ import lightning as L
 import torch
 from lightning.pytorch.callbacks import LearningRateMonitor
 from omegaconf import DictConfig, OmegaConf
+
+from deepcad_lit.cad.atomic import write_text
 
 log = logging.getLogger(__name__)
 
@@ -50,16 +51,7 @@ def _scalar(value: Any) -> float | int | str | None:
 
 def write_json(path: str | os.PathLike, data: dict) -> None:
     """Write ``data`` to ``path`` atomically (temp file + os.replace)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".json", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            json.dump(data, f, indent=2, sort_keys=True)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    write_text(path, json.dumps(data, indent=2, sort_keys=True))
 
 
 def resume_checkpoint(cfg: DictConfig) -> str | None:

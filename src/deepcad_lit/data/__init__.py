@@ -1,0 +1,1 @@
+"""deepcad_lit.data"""
