@@ -63,6 +63,9 @@ def test_batches_have_the_contract_shapes_and_ranges(shared0001):
         first_eos = (cmd == M.EOS_IDX).int().argmax(1)
         after = torch.arange(M.MAX_TOTAL_LEN)[None] >= first_eos[:, None]
         assert (cmd[after] == M.EOS_IDX).all() and (cmd == M.EOS_IDX).any(1).all()
+        # the release vector rides along: for "ours" it is the command and args themselves
+        assert batch["vec"].shape == (b, M.MAX_TOTAL_LEN, M.N_COLS)
+        assert torch.equal(batch["vec"][..., 0], cmd) and torch.equal(batch["vec"][..., 1:], args)
         seen += b
     assert seen == len(dm.split_ids["train"])
     # An item is its stored vector, padded.
@@ -168,6 +171,15 @@ def test_other_representations(shared0001):
         assert dm.n_args == n_args and batch["args"].dtype == dtype
         assert batch["args"].shape == (64, M.MAX_TOTAL_LEN, n_args)
         assert torch.isfinite(batch["args"].float()).all()
+        # the ground truth of the scores is the stored release vector, not a decoded one
+        rep, store = dm.representation, dm.store
+        for k, mid in enumerate(batch["id"][:8]):
+            vec = store.get(mid)
+            assert np.array_equal(batch["vec"][k, : len(vec)].numpy(), vec)
+            n = len(vec)
+            arr = np.concatenate([batch["command"][k, :n, None].numpy(),
+                                  batch["args"][k, :n].numpy()], axis=1)
+            assert np.array_equal(rep.decode(arr), vec)
     with pytest.raises(ValueError, match="unknown representation"):
         CADDataModule(**shared0001, representation="nope")
 

@@ -1,8 +1,10 @@
 """The Dataset of CAD vectors: store -> representation (-> augmentation) -> padded arrays.
 
 An item is a dict ``command`` (60,) int64, ``args`` (60, n_args) int64 (-1 unused) or float32
-for a non-quantised representation, ``id`` str; :class:`CollateVectors` stacks items into the
-batch of the contract (``command`` (B, 60) int64, ``args`` (B, 60, n_args), ``id`` list).
+for a non-quantised representation, ``vec`` (60, 17) int64 (the release vector the
+representation was made from: the ground truth every variant is scored against), ``id`` str;
+:class:`CollateVectors` stacks items into the batch (``command`` (B, 60) int64, ``args``
+(B, 60, n_args), ``vec`` (B, 60, 17), ``id`` list).
 
 Bad items: a vector the store cannot give (missing, corrupt or outside the format: a
 :class:`CADFormatError` naming the file) becomes ``None`` with one warning per id, and the
@@ -84,7 +86,9 @@ class CADVectorDataset(Dataset):
         except CADFormatError as e:
             self._warn(mid, e)
             return None
-        return {"command": command, "args": args, "id": mid}
+        # the release vector too: every representation is scored against it (for a lossy
+        # one, Alt-ArcMid, decode(encode(vec)) is not the ground truth)
+        return {"command": command, "args": args, "vec": M.pad_vector(vec, self.length), "id": mid}
 
     def _other(self, index: int, rng: np.random.Generator) -> np.ndarray:
         """Another item's vector, drawn by ``rng`` (no rows if it cannot be read: the
@@ -117,9 +121,11 @@ class CollateVectors:
             return {"command": torch.empty((0, self.length), dtype=torch.int64),
                     "args": torch.empty((0, self.length, self.n_args),
                                         dtype=torch.int64 if self.quantized else torch.float32),
+                    "vec": torch.empty((0, self.length, M.N_COLS), dtype=torch.int64),
                     "id": []}
         return {"command": torch.from_numpy(np.stack([it["command"] for it in items])),
                 "args": torch.from_numpy(np.stack([it["args"] for it in items])),
+                "vec": torch.from_numpy(np.stack([it["vec"] for it in items]).astype(np.int64)),
                 "id": [it["id"] for it in items]}
 
 
