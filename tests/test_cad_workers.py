@@ -143,4 +143,5 @@ def test_real_models_through_the_pool(reference_dir, deepcad_json_dir):
     box_vec = np.ptp(results[0].points, axis=0)
     box_json = np.ptp(results[2].points, axis=0)
     np.testing.assert_allclose(box_vec, box_json, atol=0.05)
-    np.testing.assert_array_equal(build_and_sample(items[0], 500, 0), results[0].points)
+    # the same job inline: the same cloud, up to the kernel's last-bit noise on zero coordinates
+    np.testing.assert_allclose(build_and_sample(items[0], 500, 0), results[0].points, rtol=0, atol=1e-12)

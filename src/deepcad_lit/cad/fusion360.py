@@ -18,7 +18,7 @@ encoding normalises by the bounding box, so units do not matter downstream):
 - operations new body / join / cut / intersect; extent types one-sided, symmetric,
   two-sided, each a ``DistanceExtentDefinition`` without taper, starting on the profile
   plane. Fusion's symmetric distance is per side unless ``is_full_length``; it is stored as
-  the project's symmetric extent (the total depth, :data:`solid.SYMMETRIC_EXTENT_IS_TOTAL`).
+  the project's symmetric extent, the depth on each side (``solid.extent_range``).
   Two-sided: ``extent_two`` against the normal, as the project's ``extent_two``;
 - the bounding box from ``properties.bounding_box`` (Fusion's own, of the final design);
   where the file has none, from the solid the sequence builds (``build_solid``).
@@ -95,14 +95,14 @@ def _distance(extent: dict | None, which: str, label: str,
     return value
 
 
-def _symmetric_total(extent: dict, label: str) -> float:
-    """Fusion's symmetric distance as the project's symmetric extent_one."""
+def _symmetric_extent(extent: dict, label: str) -> float:
+    """Fusion's symmetric distance as the project's symmetric extent_one: the depth on each
+    side of the plane (as the DeepCAD data has it, see ``solid.extent_range``). Fusion's
+    distance is the whole depth when ``is_full_length``, else the depth on each side."""
     d = abs(_distance(extent, "extent_one", label, (DISTANCE_EXTENT, SYMMETRIC_EXTENT)))
     if "is_full_length" not in extent:
         raise CADFormatError(f"{label}: symmetric extent without is_full_length")
-    total = d if bool(extent["is_full_length"]) else 2 * d
-    from .solid import SYMMETRIC_EXTENT_IS_TOTAL   # the builder's reading of symmetric e1
-    return total if SYMMETRIC_EXTENT_IS_TOTAL else total / 2
+    return d / 2 if bool(extent["is_full_length"]) else d
 
 
 def _extrudes(entities: dict, ext: dict, uuid: str, checked: set[str]) -> list[Extrude]:
@@ -118,7 +118,7 @@ def _extrudes(entities: dict, ext: dict, uuid: str, checked: set[str]) -> list[E
     operation, extent_type = M.EXTRUDE_OPERATIONS.index(op_name), M.EXTENT_TYPES.index(type_name)
     e2 = 0.0
     if extent_type == M.SYMMETRIC:
-        e1 = _symmetric_total(ext["extent_one"], label)
+        e1 = _symmetric_extent(ext["extent_one"], label)
     else:
         e1 = _distance(ext.get("extent_one"), "extent_one", label)
         if extent_type == M.TWO_SIDED:
