@@ -191,7 +191,7 @@ def main() -> None:
 
     c, names = tally("json", 0.01, False)
     print(line("oracle, unquantised JSON (1% of Onshape's diagonal)", c)
-          + f"   [targets: match >= 1240, sticks out <= 5; release: 1219 / 23]")
+          + "   [targets: match >= 1240, sticks out <= 5; release: 1219 / 23]")
     for i in names["out"]:
         f, s = models[i]
         r = rows[i][0]

@@ -11,6 +11,18 @@ ROOT = Path(__file__).resolve().parents[1]
 SHARED = Path(os.environ.get("DEEPCAD_SHARED", ROOT.parent / "shared" / "data"))
 
 
+def convert_vectors(paths) -> dict:
+    """{stem: release vector} of the JSON files among ``paths`` that convert."""
+    from deepcad_lit.cad import CADFormatError, load_json
+    out = {}
+    for path in paths:
+        try:
+            out[path.stem] = load_json(path).to_vector("release")
+        except CADFormatError:
+            pass
+    return out
+
+
 def _require(path: Path) -> Path:
     if not path.exists():
         msg = (f"real data not found at {path} (the project's ../shared/data); "

@@ -8,24 +8,16 @@ from collections import Counter
 import numpy as np
 import pytest
 
-from deepcad_lit.cad import CADFormatError, CADSequence, InvalidSolidError, load_json, macro as M
+from deepcad_lit.cad import CADFormatError, CADSequence, InvalidSolidError, macro as M
 from deepcad_lit.data.augment import Augmenter, augment_vector, join_pairs, mix_pairs, split_pairs
 
-
-def _convert(paths) -> dict[str, np.ndarray]:
-    out = {}
-    for path in paths:
-        try:
-            out[path.stem] = load_json(path).to_vector("release")
-        except CADFormatError:
-            pass
-    return out
+from conftest import convert_vectors
 
 
 @pytest.fixture(scope="module")
 def real_vectors(deepcad_json_dir):
     """Every 3rd file of cad_json/0001 that converts."""
-    return _convert(sorted(deepcad_json_dir.glob("*.json"))[::3])
+    return convert_vectors(sorted(deepcad_json_dir.glob("*.json"))[::3])
 
 
 @pytest.fixture(scope="module")
@@ -214,7 +206,7 @@ def test_most_mixes_build_a_solid(multi):
 @pytest.mark.slow
 def test_most_of_1000_mixes_build_a_solid(deepcad_json_dir):
     from deepcad_lit.cad.solid import build_solid
-    vecs = _convert(sorted(deepcad_json_dir.glob("*.json")))
+    vecs = convert_vectors(sorted(deepcad_json_dir.glob("*.json")))
     multi = [v for v in vecs.values() if len(split_pairs(v)) >= 2]
     base = 0
     for v in multi:

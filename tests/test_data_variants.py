@@ -8,30 +8,22 @@ import pickle
 import numpy as np
 import pytest
 
-from deepcad_lit.cad import CADFormatError, CADSequence, load_json, macro as M
+from deepcad_lit.cad import CADFormatError, CADSequence, macro as M
 from deepcad_lit.cad.curves import Arc
 from deepcad_lit.cad.plane import axes_from_angles
 from deepcad_lit.cad.sequence import dequantize_angle, dequantize_sweep, dequantize_unit
 from deepcad_lit.data.variants import (REPRESENTATIONS, ArcMidRepresentation, Representation,
                                        _loops, get_representation, measure_roundtrip)
 
+from conftest import convert_vectors
+
 LOSSLESS = ("ours", "rel", "trans", "regr")
-
-
-def _convert(paths) -> dict[str, np.ndarray]:
-    out = {}
-    for path in paths:
-        try:
-            out[path.stem] = load_json(path).to_vector("release")
-        except CADFormatError:
-            pass
-    return out
 
 
 @pytest.fixture(scope="module")
 def real_vectors(deepcad_json_dir):
     """{id: release vector} of every 4th file of cad_json/0001 (those that convert)."""
-    out = _convert(sorted(deepcad_json_dir.glob("*.json"))[::4])
+    out = convert_vectors(sorted(deepcad_json_dir.glob("*.json"))[::4])
     assert len(out) >= 300
     return out
 
@@ -39,7 +31,7 @@ def real_vectors(deepcad_json_dir):
 @pytest.fixture(scope="module")
 def all_real_vectors(deepcad_json_dir):
     """{id: release vector} of every file of cad_json/0001 that converts (1,409)."""
-    out = _convert(sorted(deepcad_json_dir.glob("*.json")))
+    out = convert_vectors(sorted(deepcad_json_dir.glob("*.json")))
     assert len(out) >= 1409
     return out
 

@@ -32,7 +32,6 @@ curve the sketch lacks -- ``SingleSketchExtrude_Invalid.json`` is such a file).
 
 from __future__ import annotations
 
-import json
 import math
 import os
 from typing import Any
@@ -41,7 +40,7 @@ import numpy as np
 
 from . import macro as M
 from .errors import CADError, CADFormatError
-from .json_io import parse_plane, parse_point, parse_profile   # shared with the DeepCAD reader
+from .json_io import parse_plane, parse_point, parse_profile, read_json_document   # shared with the DeepCAD reader
 from .sequence import CADSequence, Extrude
 
 DISTANCE_EXTENT = "DistanceExtentDefinition"
@@ -207,10 +206,4 @@ def parse_fusion360(data: dict[str, Any], name: str | None = None) -> CADSequenc
 
 def load_fusion360_json(path: str | os.PathLike) -> CADSequence:
     """Read a Fusion 360 Gallery reconstruction JSON file as a CADSequence in model units."""
-    path = os.fspath(path)
-    try:
-        with open(path, encoding="utf-8") as f:
-            data = json.load(f)
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise CADFormatError(f"cannot read JSON ({e})", path) from e
-    return parse_fusion360(data, path)
+    return parse_fusion360(read_json_document(path), os.fspath(path))

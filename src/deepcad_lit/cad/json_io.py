@@ -123,8 +123,8 @@ def parse_json(data: dict[str, Any], name: str | None = None) -> CADSequence:
     return CADSequence(extrudes, bbox, False, name)
 
 
-def load_json(path: str | os.PathLike) -> CADSequence:
-    """Read a DeepCAD JSON file (format.md section 2) as a CADSequence in its own units."""
+def read_json_document(path: str | os.PathLike) -> dict[str, Any]:
+    """The JSON object in ``path``; a CADFormatError naming the file where there is none."""
     path = os.fspath(path)
     try:
         with open(path, encoding="utf-8") as f:
@@ -133,4 +133,9 @@ def load_json(path: str | os.PathLike) -> CADSequence:
         raise CADFormatError(f"cannot read JSON ({e})", path) from e
     if not isinstance(data, dict):
         raise CADFormatError("top level is not an object", path)
-    return parse_json(data, path)
+    return data
+
+
+def load_json(path: str | os.PathLike) -> CADSequence:
+    """Read a DeepCAD JSON file (format.md section 2) as a CADSequence in its own units."""
+    return parse_json(read_json_document(path), os.fspath(path))
