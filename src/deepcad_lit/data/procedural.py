@@ -887,17 +887,23 @@ class _Part:
         frame = Frame(F.origin + sv * F.y, -F.x, F.n)
         return frame, np.array([-su, mid_h]), max(box[1, 1] - sv, sv - box[0, 1]), sr
 
+    def _random_mid_plane(self, accept):
+        """A random prism (free mid plane, safe region, ``accept(prism)``) with its mid plane
+        (``_mid_plane``'s tuple after the prism), or None."""
+        cands = [p for p in self.prisms if "mid" in p.free and p.region.safe and accept(p)]
+        if not cands:
+            return None
+        p = cands[int(self.rng.integers(len(cands)))]
+        got = self._mid_plane(p)
+        return None if got is None else (p, *got)
+
     def rib_across(self, op: int) -> tuple[Feature, Prism | None] | None:
         """A bar through a prism, sticking out on both sides (a symmetric extrusion)."""
         rng, g = self.rng, self.g
-        cands = [p for p in self.prisms if "mid" in p.free and p.region.safe]
-        if not cands:
-            return None
-        p = cands[int(rng.integers(len(cands)))]
-        got = self._mid_plane(p)
+        got = self._random_mid_plane(lambda p: True)
         if got is None:
             return None
-        frame, c, half, sr = got
+        p, frame, c, half, sr = got
         if rng.random() < 0.5:
             rb = g(min(sr, p.thickness / 2) * rng.uniform(0.4, 0.9))
             region = _disk_region(np.zeros(2), rb)
@@ -1041,14 +1047,10 @@ class _Part:
     def cut_across(self, max_profiles: int) -> tuple[Feature, None] | None:
         """A cross hole through a prism, symmetric about the plane through its centre."""
         rng, g = self.rng, self.g
-        cands = [p for p in self.prisms if "mid" in p.free and p.region.safe and p.thickness >= 4 * g.step]
-        if not cands:
-            return None
-        p = cands[int(rng.integers(len(cands)))]
-        got = self._mid_plane(p)
+        got = self._random_mid_plane(lambda p: p.thickness >= 4 * g.step)
         if got is None:
             return None
-        frame, c, half, sr = got
+        p, frame, c, half, sr = got
         rh = g(min(0.4 * p.thickness, 0.8 * sr) * rng.uniform(0.4, 1.0))
         if rh >= p.thickness / 2 or rh >= sr:
             return None
