@@ -255,3 +255,21 @@ def test_procedural_data_made_on_first_use(tmp_path):
     batch = next(iter(dm.train_dataloader()))
     assert batch["command"].shape[1:] == (M.MAX_TOTAL_LEN,)
     assert batch["args"].min() >= M.PAD_VAL and batch["args"].max() < M.ARGS_DIM
+
+
+def test_hyperparameters_from_hydra_load_with_weights_only(tmp_path):
+    """Hydra passes ``generate`` / ``ids`` / ``split_override`` as omegaconf containers; the
+    checkpoint must hold plain values, or ``torch.load(weights_only=True)`` refuses it (a
+    trained run on the procedural data crashed when testing its best checkpoint)."""
+    import torch
+    from omegaconf import OmegaConf
+
+    cfg = OmegaConf.create({"generate": {"n": 8, "seed": 0, "workers": None},
+                            "ids": ["a", "b"], "split_override": {"train": ["a"]}})
+    dm = CADDataModule(root=str(tmp_path), generate=cfg.generate, ids=cfg.ids,
+                       split_override=cfg.split_override)
+    path = tmp_path / "h.pt"
+    torch.save({"datamodule_hyper_parameters": dict(dm.hparams)}, path)
+    back = torch.load(path, weights_only=True)["datamodule_hyper_parameters"]
+    assert back["generate"] == {"n": 8, "seed": 0, "workers": None}
+    assert back["ids"] == ["a", "b"] and back["split_override"] == {"train": ["a"]}

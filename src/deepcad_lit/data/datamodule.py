@@ -81,6 +81,16 @@ def _id_list(ids: Sequence[str] | str | os.PathLike) -> list[str]:
     return [str(i) for i in ids]
 
 
+def _plain(value):
+    """Mappings and sequences (omegaconf's included) as plain dicts and lists, recursively;
+    anything else as it is."""
+    if isinstance(value, Mapping):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, Sequence) and not isinstance(value, (str, bytes)):
+        return [_plain(v) for v in value]
+    return value
+
+
 class CADDataModule(L.LightningDataModule):
     """CAD vectors of a data folder, split as its ``train_val_test_split.json`` says.
 
@@ -112,6 +122,9 @@ class CADDataModule(L.LightningDataModule):
                  convert_from: str | None = None, generate: Mapping | None = None,
                  pin_memory: bool = False, drop_last: bool = False):
         super().__init__()
+        # Hydra hands these over as DictConfig / ListConfig; stored as they come, the
+        # checkpoint would hold omegaconf objects that torch.load(weights_only=True) refuses
+        ids, split_override, generate = _plain(ids), _plain(split_override), _plain(generate)
         self.save_hyperparameters(logger=False)
         self.root = Path(root)
         self.store_path = Path(store) if store else None
