@@ -56,12 +56,16 @@ def np_cov_mmd(gen: np.ndarray, ref: np.ndarray) -> tuple[float, float]:
 
 
 def np_occupancy(clouds: np.ndarray, res: int = RES) -> np.ndarray:
-    """Points per cell of res^3 equal cells on [-1, 1]^3; outside points clipped in."""
+    """Brute force: each point counted at its nearest node of the res^3 grid of
+    linspace(-1, 1, res) per axis, by its distance to every node (the release's grid)."""
     pts = np.asarray(clouds, np.float64).reshape(-1, 3)
-    cells = np.clip(np.floor((pts + 1) / 2 * res), 0, res - 1).astype(int)
-    counts = np.zeros((res, res, res))
-    np.add.at(counts, (cells[:, 0], cells[:, 1], cells[:, 2]), 1)
-    return counts.ravel()
+    axis = np.linspace(-1, 1, res)
+    nodes = np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), -1).reshape(-1, 3)
+    counts = np.zeros(len(nodes))
+    for start in range(0, len(pts), 256):
+        d = ((pts[start:start + 256, None, :] - nodes[None]) ** 2).sum(-1)
+        np.add.at(counts, d.argmin(axis=1), 1)
+    return counts
 
 
 def np_jsd(gen: np.ndarray, ref: np.ndarray, res: int = RES) -> float:
@@ -109,13 +113,27 @@ def test_normalize_clouds_scales_by_the_largest_coordinate_without_centring():
     assert F.normalize_clouds(torch.zeros(1, 5, 3)).abs().max() == 0     # no division by 0
 
 
-def test_point_occupancy_clips_outside_points_into_the_border_cells():
-    pts = torch.tensor([[[-5.0, 0.0, 2.0], [1.0, 1.0, 1.0], [-1.0, -1.0, -1.0],
-                         [0.999, -0.999, 0.0]]])
+def test_point_occupancy_counts_each_point_at_its_nearest_grid_node():
+    pts = torch.tensor([[[-5.0, 0.01, 2.0], [1.0, 1.0, 1.0], [-1.0, -1.0, -1.0],
+                         [0.999, -0.999, 0.02], [0.03, -0.03, 0.5]]])
     np.testing.assert_array_equal(F.point_occupancy(pts).numpy(), np_occupancy(pts.numpy()))
     counts = F.point_occupancy(pts).reshape(RES, RES, RES)
+    # nodes at -1 + 2k/27 (0 lies halfway between 13 and 14): 0.01, 0.02 and 0.03 are
+    # nearest node 14, -0.03 node 13, 0.5 node 20 (0.4815); outside points on the border
     assert counts[0, 14, 27] == 1 and counts[27, 27, 27] == 1 and counts[0, 0, 0] == 1
-    assert counts[27, 0, 14] == 1 and counts.sum() == 4
+    assert counts[27, 0, 14] == 1 and counts[14, 13, 20] == 1 and counts.sum() == 5
+    rng = np.random.default_rng(5)
+    cloud = torch.as_tensor(rng.uniform(-1, 1, (3, 400, 3)))
+    np.testing.assert_array_equal(F.point_occupancy(cloud).numpy(), np_occupancy(cloud.numpy()))
+
+
+def test_jsd_is_the_releases_on_uniform_clouds():
+    """The figures the issue gives for two sets of uniform random clouds: the release's
+    nearest-node grid gives 0.7129 where equal cells gave 0.7276 (not reproduced here bit for
+    bit: the issue's clouds are not kept; see the release_protocol test for an exact one)."""
+    a, b = clouds(11, 30, 500), clouds(12, 20, 500)
+    assert float(F.jensen_shannon_divergence(a, b)) == pytest.approx(
+        np_jsd(np_normalize(a.numpy()), np_normalize(b.numpy())), abs=1e-12)
 
 
 def test_a_set_against_itself():
@@ -291,3 +309,17 @@ def test_ddp_two_processes_agree_with_one_at_size(tmp_path):
     shares = {0: [((0, 40), (0, 15), (0, 10)), ((40, 64), (15, 25), (10, 10))],
               1: [((64, 100), (25, 30), (10, 20)), ((100, 128), (30, 40), (20, 30))]}
     _run_ddp(tmp_path, points=1000, n_models=128, n_gen=40, n_ref=30, shares=shares)
+
+
+def test_jsd_equals_the_releases_on_its_own_clouds(shared_data):
+    """release_protocol/: two sets of clouds and the JSD the release's own code computed."""
+    import json
+    folder = shared_data / "deepcad" / "release_protocol"
+    expected = json.loads((folder / "expected.json").read_text())["jsd"]
+    gen = torch.as_tensor(np.load(folder / expected["generated"]))
+    ref = torch.as_tensor(np.load(folder / expected["reference"]))
+    assert float(F.jensen_shannon_divergence(gen, ref)) == pytest.approx(expected["value"],
+                                                                         abs=1e-12)
+    metric = JensenShannonDivergence()
+    metric.update(gen, ref)
+    assert float(metric.compute()) == pytest.approx(expected["value"], abs=1e-12)

@@ -15,7 +15,7 @@ n_reference: 1000
 n_generated: 3000
 n_points: 2000
 repeats: 3
-jsd_resolution: 28      # JSD grid cells per axis on [-1, 1]
+jsd_resolution: 28      # JSD grid points per axis, at linspace(-1, 1, 28) (the release's)
 device: cpu             # of the pairwise Chamfer distances (cuda: much faster)
 chunk: 64              # clouds per tile of the pairwise Chamfer matrix
 workers: null

@@ -4,7 +4,7 @@ Autoencoding (format.md section 5): :class:`CommandAccuracy`, :class:`ParameterA
 (on (B, 60, 17) int vectors), :class:`ChamferDistance` (on (B, N, 3) clouds),
 :class:`InvalidRatio`. Generation: :class:`Coverage`, :class:`MinimumMatchingDistance`,
 :class:`JensenShannonDivergence`, and :class:`GenerationMetrics` (all three from one
-pairwise Chamfer matrix). Every value is unscaled: fractions in [0, 1], distances in the
+pairwise Chamfer matrix); :class:`Novelty` and :class:`Uniqueness` (exact vectors). Every value is unscaled: fractions in [0, 1], distances in the
 normalised space.
 """
 
@@ -13,8 +13,10 @@ from .accuracy import CommandAccuracy, ParameterAccuracy
 from .chamfer import ChamferDistance
 from .generation import Coverage, GenerationMetrics, JensenShannonDivergence, MinimumMatchingDistance
 from .invalid import InvalidRatio
+from .novelty import Novelty, Uniqueness
 
 __all__ = [
     "functional", "CommandAccuracy", "ParameterAccuracy", "ChamferDistance", "InvalidRatio",
     "Coverage", "MinimumMatchingDistance", "JensenShannonDivergence", "GenerationMetrics",
+    "Novelty", "Uniqueness",
 ]

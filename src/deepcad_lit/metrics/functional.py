@@ -55,7 +55,7 @@ __all__ = [
 
 #: The release's eta: a continuous parameter is right when ``|q_pred - q_gt| < 3`` levels.
 DEFAULT_TOLERANCE = 3
-#: Cells per axis of the JSD grid over [-1, 1] (format.md section 5).
+#: Points per axis of the JSD grid, at linspace(-1, 1, 28) (format.md section 5).
 JSD_RESOLUTION = 28
 
 
@@ -679,20 +679,26 @@ def minimum_matching_distance(generated: Tensor, reference: Tensor, normalize: b
 
 
 def point_occupancy(clouds: Tensor, resolution: int = JSD_RESOLUTION) -> Tensor:
-    """Points per cell of a ``resolution``^3 grid of equal cells spanning [-1, 1]^3, summed
-    over the clouds: (B, N, 3) -> (resolution^3,) int64 (cell ``(i, j, k)`` at index
-    ``(i * r + j) * r + k``). A coordinate outside [-1, 1] (and 1 itself) is clipped into the
-    border cell of its axis.
+    """Points at each node of the release's JSD grid, summed over the clouds.
 
-    >>> point_occupancy(torch.tensor([[[-1., -1, -1], [1., 1, 1], [5., -0.1, 0.6]]]), 2).tolist()
+    The grid has ``resolution`` points per axis at ``linspace(-1, 1, resolution)`` (spacing
+    2 / (resolution - 1); the outermost nodes lie on the faces of the cube), and each point
+    counts at its nearest node (format.md section 5: the release's ``evaluate_gen_torch.py``,
+    ``in_unit_sphere=False``). Nearest in 3-D is nearest on each axis: on an axis, node ``k``
+    takes the coordinates with ``round((x + 1) * (resolution - 1) / 2) = k``; a coordinate
+    outside [-1, 1] goes to the border node. (B, N, 3) -> (resolution^3,) int64, node
+    ``(i, j, k)`` at index ``(i * r + j) * r + k``.
+
+    >>> point_occupancy(torch.tensor([[[-1., -1, -1], [1., 1, 1], [5., -0.4, 0.6]]]), 2).tolist()
     [1, 0, 0, 0, 0, 1, 0, 1]
     """
     clouds = _as_clouds(clouds, "clouds")
-    if resolution < 1:
-        raise ValueError(f"resolution must be positive, got {resolution}")
-    cells = torch.floor((clouds.reshape(-1, 3).to(torch.float64) + 1) * (resolution / 2))
-    cells = cells.clamp_(0, resolution - 1).long()
-    flat = (cells[:, 0] * resolution + cells[:, 1]) * resolution + cells[:, 2]
+    if resolution < 2:
+        raise ValueError(f"resolution (grid points per axis) must be at least 2, "
+                         f"got {resolution}")
+    nodes = torch.round((clouds.reshape(-1, 3).to(torch.float64) + 1) * ((resolution - 1) / 2))
+    nodes = nodes.clamp_(0, resolution - 1).long()
+    flat = (nodes[:, 0] * resolution + nodes[:, 1]) * resolution + nodes[:, 2]
     return torch.bincount(flat, minlength=resolution ** 3)
 
 
@@ -719,8 +725,8 @@ def jensen_shannon_divergence_from_counts(counts_p: Tensor, counts_q: Tensor) ->
 def jensen_shannon_divergence(generated: Tensor, reference: Tensor, normalize: bool = True,
                               resolution: int = JSD_RESOLUTION) -> Tensor:
     """JSD (base 2) between the point distributions of two sets of clouds over the
-    :func:`point_occupancy` grid (28^3 cells on [-1, 1]^3; outside points clipped into the
-    border cells). Scalar float64 in [0, 1], unscaled (tables: x 10^2).
+    :func:`point_occupancy` grid (28^3 nodes on [-1, 1]^3, each point counted at its nearest
+    node: the release's definition). Scalar float64 in [0, 1], unscaled (tables: x 10^2).
 
     >>> a = torch.tensor([[[-0.5, -0.5, -0.5]]]); b = torch.tensor([[[0.5, 0.5, 0.5]]])
     >>> jensen_shannon_divergence(a, b), jensen_shannon_divergence(a, a)

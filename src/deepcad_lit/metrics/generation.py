@@ -146,8 +146,9 @@ class GenerationMetrics(_CloudSets):
 
 class JensenShannonDivergence(Metric):
     """JSD (base 2) between the point distributions of the generated and the reference set
-    over a ``resolution``^3 grid of cells spanning [-1, 1]^3 (28^3 by default; a point
-    outside the cube is clipped into the border cell of each axis where it lies outside).
+    over the release's grid: ``resolution`` nodes per axis at linspace(-1, 1, resolution)
+    (28^3 by default), each point counted at its nearest node
+    (:func:`~deepcad_lit.metrics.functional.point_occupancy`).
     Scalar float64 in [0, 1], unscaled (tables: x 10^2); nan if either set is empty.
 
     Only the two histograms are kept (``sum``-reduced), so memory does not grow with the sets.
@@ -165,8 +166,8 @@ class JensenShannonDivergence(Metric):
     def __init__(self, normalize: bool = True, resolution: int = F.JSD_RESOLUTION,
                  **kwargs: Any) -> None:
         super().__init__(**kwargs)
-        if resolution < 1:
-            raise ValueError(f"resolution must be positive, got {resolution}")
+        if resolution < 2:
+            raise ValueError(f"resolution must be at least 2, got {resolution}")
         self.normalize = bool(normalize)
         self.resolution = int(resolution)
         for name in ("generated_counts", "reference_counts"):
