@@ -3,7 +3,6 @@
 # (appended last, so it overrides everything; there is no experiment by default).
 defaults:
   - _self_
-  - task: train
   - paths: default
   - hydra: default
   - data: procedural
@@ -11,6 +10,11 @@ defaults:
   - trainer: cpu
   - callbacks: default
   - logger: default
+  # after the groups it may override (a task's own trainer or callback settings)
+  - task: train
   - optional local: default
 
 seed: 0
+# Wall-clock minutes for the run (null: the schedule's own length). Bounds any training
+# task; the main job splits it between its stages.
+budget: null

@@ -4,7 +4,12 @@
 #   python -m deepcad_lit task=evaluate_gen generated=DIR [reference=DATA_ROOT] [method=DeepCAD]
 task_name: evaluate_gen
 entry: deepcad_lit.tasks.evaluate_gen.run
-generated: ???          # folder of h5 files, dataset out_vec or vec, one generated shape each
+generated: null         # folder of h5 files, dataset out_vec or vec, one generated shape each
+ckpt: null              # or a latent GAN checkpoint: draw n_pool shapes from it
+ae_ckpt: null           # the autoencoder (null: the one the GAN names), for baseline (a)
+n_pool: null            # shapes drawn for each set (null: n_generated x repeats)
+baselines: false        # also (a) uniform z decoded, (b) a random sample of training models
+novelty: true           # novelty against the reference data's train split
 reference: null         # data folder (split file + cad_vec/ or vectors.h5); null: data.root
 reference_split: test
 reference_split_file: null   # null: <reference>/train_val_test_split.json

@@ -35,6 +35,7 @@ import numpy as np
 from omegaconf import DictConfig
 
 from deepcad_lit.cad import CADFormatError
+from deepcad_lit.cad.atomic import write_text
 from deepcad_lit.cad.workers import CloudResult, sample_clouds, summarize, warm_up
 
 from deepcad_lit.data.results import find_gt_json, prediction_files, read_prediction
@@ -210,21 +211,108 @@ def evaluate_generation(generated: Mapping[str, Any], reference: Mapping[str, An
     return {"repeats": per_repeat, "summary": summary}
 
 
+# the paper's Table 3 rows (COV %, MMD x 10^2, JSD x 10^2; format.md section 6)
+PAPER_ROWS = {"DeepCAD (paper)": (78.13, 1.45, 3.76), "l-GAN (paper)": (77.73, 1.27, 5.02)}
+FULL_HEADER = "| method | COV % | MMD x10^2 | JSD x10^2 | novelty % | unique % | valid % |"
+FULL_RULE = "|---|---|---|---|---|---|---|"
+
+
 def table_line(method: str, summary: Mapping[str, Any]) -> str:
     """The row of Table 3: method, COV %, MMD x 10^2, JSD x 10^2."""
     return (f"| {method} | {summary['cov_pct']:.2f} | {summary['mmd_x1e2']:.2f} | "
             f"{summary['jsd_x1e2']:.2f} |")
 
 
+def _pct(x: float | None) -> str:
+    return "-" if x is None else f"{100 * x:.1f}"
+
+
+def full_line(method: str, s: Mapping[str, Any]) -> str:
+    """A row with novelty, uniqueness and the valid share beside Table 3's figures."""
+    return (f"| {method} | {s['cov_pct']:.2f} | {s['mmd_x1e2']:.2f} | {s['jsd_x1e2']:.2f} | "
+            f"{_pct(s.get('novelty'))} | {_pct(s.get('uniqueness'))} | "
+            f"{_pct(s.get('valid_share'))} |")
+
+
+def novelty_uniqueness(generated: Mapping[str, np.ndarray],
+                       train: Sequence[np.ndarray] | None) -> dict[str, float | None]:
+    """Novelty (against ``train``) and uniqueness of every generated vector."""
+    from deepcad_lit.metrics import Novelty, Uniqueness
+    vecs = [np.asarray(v) for v in generated.values()]
+    out: dict[str, float | None] = {"novelty": None, "uniqueness": None}
+    if not vecs:
+        return out
+    unique = Uniqueness()
+    unique.update(vecs)
+    out["uniqueness"] = float(unique.compute())
+    if train:
+        novel = Novelty(list(train))
+        novel.update(vecs)
+        out["novelty"] = float(novel.compute())
+    return out
+
+
+def train_vectors(ref_root: str | os.PathLike, split_file: str | os.PathLike | None = None
+                  ) -> dict[str, np.ndarray]:
+    """id -> vector of the train split of the data folder ``ref_root`` (what novelty compares
+    against, and baseline (b) samples)."""
+    items = reference_items(ref_root, "train", None, "vec", split_file)
+    return {mid: np.asarray(v) for mid, v in items.items() if not isinstance(v, Path)}
+
+
+def decode_uniform(ae, n: int, seed: int, batch: int = 256) -> dict[str, np.ndarray]:
+    """Baseline (a): ``n`` latents drawn uniformly from the box [-1, 1]^d_z (the range of the
+    autoencoder's tanh), decoded: what the decoder makes without a GAN."""
+    import torch
+    g = torch.Generator().manual_seed(int(np.random.SeedSequence([seed, 77]).generate_state(1)[0]))
+    d_z = ae.net.config["d_z"]
+    out = {}
+    for start in range(0, n, batch):
+        m = min(batch, n - start)
+        z = torch.rand(m, d_z, generator=g) * 2 - 1
+        for k, vec in enumerate(ae.decode_vectors(z).numpy()):
+            out[f"uniform_{start + k:06d}"] = vec
+    return out
+
+
+def decode_gan(gan, ae, n: int, seed: int, batch: int = 256) -> dict[str, np.ndarray]:
+    """``n`` vectors from the GAN: the same draws ``task=generate`` makes with this seed."""
+    from .generate import decode_batch, model_id
+    out = {}
+    for b in range((n + batch - 1) // batch):
+        for k, vec in enumerate(decode_batch(gan, ae, b, batch, seed)):
+            i = b * batch + k
+            if i < n:
+                out[model_id(i)] = vec
+    return out
+
+
 def run(cfg: DictConfig) -> dict[str, Any]:
-    if not cfg.get("generated"):
-        raise ValueError("task=evaluate_gen needs generated=DIR (h5 files with out_vec or vec)")
+    if not cfg.get("generated") and not cfg.get("ckpt"):
+        raise ValueError("task=evaluate_gen needs generated=DIR (h5 files with out_vec or vec) "
+                         "or ckpt=LGAN.ckpt (a latent GAN checkpoint: it generates them)")
     if cfg.get("workers") != 0:
         warm_up()                  # the workers' kernel imports while torch imports here
     out_dir = Path(cfg.paths.output_dir)
-    generated, unreadable = load_generated(cfg.generated)
-    for path, reason in unreadable:
-        log.warning("%s: %s (left out)", path, reason)
+    seed = int(cfg.seed)
+    n_pool = int(cfg.get("n_pool") or int(cfg.n_generated) * int(cfg.repeats))
+    sets: dict[str, dict[str, Any]] = {}
+    ae = None
+    unreadable: list[tuple[str, str]] = []
+    if cfg.get("ckpt"):
+        from .generate import load_generator, write_generated
+        gan, ae = load_generator(cfg.ckpt, cfg.get("ae_ckpt"), cfg.get("device", "cpu"))
+        generated = decode_gan(gan, ae, n_pool, seed)
+        folder = out_dir / "generated"
+        for mid, vec in generated.items():
+            write_generated(folder / f"{mid}.h5", mid, vec)
+        log.info("%d vectors drawn from %s -> %s", len(generated), cfg.ckpt, folder)
+    else:
+        generated, unreadable = load_generated(cfg.generated)
+        for path, reason in unreadable:
+            log.warning("%s: %s (left out)", path, reason)
+    sets[cfg.method] = generated
+
     data = cfg.get("data") or {}
     ref_root = cfg.get("reference") or data.get("root")
     if not ref_root:
@@ -237,32 +325,60 @@ def run(cfg: DictConfig) -> dict[str, Any]:
                                 cfg.get("reference_points", "json"),
                                 cfg.get("reference_split_file"))
     n_json = sum(isinstance(v, Path) for v in reference.values())
-    log.info("%d generated shapes from %s (%d unreadable); reference: %d %s shapes of %s "
-             "(%d from JSON, %d from vectors)", len(generated), cfg.generated, len(unreadable),
+    log.info("%d generated shapes (%d unreadable); reference: %d %s shapes of %s "
+             "(%d from JSON, %d from vectors)", len(generated), len(unreadable),
              len(reference), cfg.get("reference_split", "test"), ref_root, n_json,
              len(reference) - n_json)
-    report = evaluate_generation(
-        generated, reference, n_reference=int(cfg.n_reference),
-        n_generated=int(cfg.n_generated), n_points=int(cfg.n_points),
-        repeats=int(cfg.repeats), seed=int(cfg.seed), workers=cfg.get("workers"),
-        timeout=cfg.get("timeout"), cache_dir=cfg.get("cache_dir"),
-        progress=bool(cfg.get("progress", True)), device=cfg.get("device", "cpu"),
-        jsd_resolution=int(cfg.get("jsd_resolution", 28)), chunk=int(cfg.get("chunk", 64)))
-    s = report["summary"]
-    s.update({"method": cfg.method, "generated_unreadable": len(unreadable),
-              "reference_from_json": n_json})
-    out_dir.mkdir(parents=True, exist_ok=True)
-    for name, text in (("metrics.json", json.dumps({**s, "per_repeat": report["repeats"]},
-                                                   indent=2)),
-                       ("table.md", "\n".join([TABLE_HEADER, TABLE_RULE,
-                                               table_line(cfg.method, s)]) + "\n")):
-        tmp = out_dir / f".tmp-{name}"
-        tmp.write_text(text, encoding="utf-8")
-        os.replace(tmp, out_dir / name)
-    log.info("generated invalid: %d of %d sampled %s", s["generated_invalid"],
-             s["generated_sampled"], s["generated_invalid_by_reason"] or "")
-    log.info("clouds %.1fs, metrics %.1fs", s["seconds_clouds"], s["seconds_metrics"])
-    print(TABLE_HEADER)
-    print(TABLE_RULE)
-    print(table_line(cfg.method, s))
-    return s
+
+    train = (train_vectors(ref_root, cfg.get("reference_split_file"))
+             if cfg.get("novelty", True) else {})
+    if cfg.get("baselines"):
+        if ae is None and cfg.get("ae_ckpt"):
+            from deepcad_lit.lit.frozen import load_frozen_autoencoder
+            ae = load_frozen_autoencoder(cfg.ae_ckpt)
+        if ae is not None:
+            sets["(a) uniform z, decoded"] = decode_uniform(ae, n_pool, seed)
+        else:
+            log.warning("baseline (a) needs the autoencoder: ckpt=LGAN.ckpt or ae_ckpt=AE.ckpt")
+        if train:
+            rng = np.random.default_rng([seed, 78])
+            ids = list(train)
+            pick = rng.choice(len(ids), size=min(n_pool, len(ids)), replace=False)
+            sets["(b) training models"] = {ids[i]: train[ids[i]] for i in sorted(pick)}
+
+    n_reference = min(int(cfg.n_reference), len(reference))
+    rows: dict[str, dict[str, Any]] = {}
+    for method, vectors in sets.items():
+        report = evaluate_generation(
+            vectors, reference, n_reference=n_reference,
+            n_generated=min(int(cfg.n_generated), len(vectors)), n_points=int(cfg.n_points),
+            repeats=int(cfg.repeats), seed=seed, workers=cfg.get("workers"),
+            timeout=cfg.get("timeout"), cache_dir=cfg.get("cache_dir"),
+            progress=bool(cfg.get("progress", True)), device=cfg.get("device", "cpu"),
+            jsd_resolution=int(cfg.get("jsd_resolution", 28)), chunk=int(cfg.get("chunk", 64)))
+        s = report["summary"]
+        s.update(novelty_uniqueness(vectors, list(train.values()) if train else None))
+        s["valid_share"] = (1 - s["generated_invalid_ratio"]
+                            if s["generated_invalid_ratio"] is not None else None)
+        s.update({"method": method, "generated_unreadable": len(unreadable),
+                  "reference_from_json": n_json, "per_repeat": report["repeats"]})
+        rows[method] = s
+        log.info("%s: generated invalid %d of %d built %s", method, s["generated_invalid"],
+                 s["generated_sampled"], s["generated_invalid_by_reason"] or "")
+
+    lines = [FULL_HEADER, FULL_RULE] + [full_line(m, s) for m, s in rows.items()]
+    lines += [f"| {m} | {c:.2f} | {mm:.2f} | {j:.2f} | - | - | - |"
+              for m, (c, mm, j) in PAPER_ROWS.items()]
+    note = (f"\nreference: {n_reference} {cfg.get('reference_split', 'test')} shapes of "
+            f"{ref_root}; {min(int(cfg.n_generated), n_pool)} generated per repeat from a pool "
+            f"of {n_pool}, {cfg.repeats} repeats, {cfg.n_points} points, the release's "
+            "protocol (format.md section 5). Novelty against the train split, uniqueness "
+            "within the pool, valid = share of the shapes built that gave a solid. The paper's "
+            "rows: 1000 reference / 3000 generated on the full DeepCAD test set.\n")
+    table = "\n".join(lines) + "\n" + note
+    main = rows[cfg.method]
+    result = {**main, "methods": rows}
+    write_text(out_dir / "metrics.json", json.dumps(result, indent=2, default=str))
+    write_text(out_dir / "table.md", table)
+    print(table)
+    return result

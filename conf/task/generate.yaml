@@ -1,0 +1,22 @@
+# @package _global_
+# Random models from the latent GAN: vectors (out_vec), STEP, STL and PNG per valid model,
+# status.json, report.json and gallery.png in `out` (null: <run dir>/generated).
+#   python -m deepcad_lit task=generate ckpt=LGAN.ckpt n=1000 out=DIR [valid_only=true]
+task_name: generate
+entry: deepcad_lit.tasks.generate.run
+ckpt: ???              # a latent GAN checkpoint (task=train_lgan: checkpoints/lgan.ckpt)
+ae_ckpt: null          # null: the autoencoder the GAN checkpoint names (its hash must match)
+n: 1000
+out: null
+valid_only: false      # true: draw until n models are valid (at most n x max_draw_factor)
+max_draw_factor: 4.0
+batch: 256             # latents decoded at once
+device: cpu
+workers: null          # solid-building processes; null: all cores
+timeout: 30            # seconds per model
+step: true
+stl: true
+png: true
+size: 256              # picture size, pixels
+gallery_n: 64          # models in gallery.png
+progress: true

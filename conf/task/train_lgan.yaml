@@ -1,0 +1,30 @@
+# @package _global_
+# Train the latent GAN on the frozen autoencoder's train latents (task=encode's cache,
+# computed first if missing). The checkpoint records the autoencoder (path + sha256).
+#   python -m deepcad_lit task=train_lgan ae_ckpt=AE.ckpt [data=...] [budget=MINUTES]
+defaults:
+  - override /model: latent_gan
+task_name: train_lgan
+entry: deepcad_lit.tasks.train_lgan.run
+ae_ckpt: ???
+ckpt_path: null            # resume from this GAN checkpoint
+split: train
+lgan_batch_size: 256
+device: cpu                # of the encoding
+model:
+  generator:
+    d_z: null              # null: the autoencoder's d_z
+trainer:
+  max_epochs: 100000000    # the schedule is model.iterations (or the budget)
+  gradient_clip_val: null  # manual optimisation clips nothing
+  log_every_n_steps: 50
+callbacks:
+  model_checkpoint:
+    monitor: null
+    filename: "lgan_{step:07d}"
+    save_top_k: 1
+    every_n_epochs: null
+    every_n_train_steps: 6000   # global steps: 5 critic + 1 generator per iteration
+  learning_rate_monitor: null
+  time_budget:
+    shape_lr: false        # WGAN-gp trains at a constant rate; the budget only bounds it

@@ -1,0 +1,63 @@
+"""The files of one decoded model, made in a fault-isolated worker: its solid as STEP and STL,
+its picture as PNG, and a point cloud on its surface.
+
+:func:`export_model` has the :data:`~deepcad_lit.cad.workers.CloudJob` signature (bind the
+options with ``functools.partial``), so ``sample_clouds(paths, job=partial(export_model,
+...))`` builds many models in worker processes: a model the kernel rejects, hangs on or
+crashes on costs only that model (its reason comes back), and every file is written
+atomically beside the vector file, named by its stem. No torch here.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from . import macro as M
+from .errors import CADFormatError
+
+#: Datasets a vector file may hold its vector in, in order of preference.
+VECTOR_DATASETS = ("out_vec", "vec")
+
+
+def read_vector_file(path: str | os.PathLike) -> np.ndarray:
+    """The (N, 17) int64 vector of an h5 file (dataset ``out_vec`` or ``vec``)."""
+    path = os.fspath(path)
+    try:
+        with h5py.File(path, "r") as f:
+            name = next((d for d in VECTOR_DATASETS if d in f), None)
+            if name is None:
+                raise CADFormatError(f"no dataset {' or '.join(VECTOR_DATASETS)}", path)
+            vec = np.asarray(f[name][()])
+    except OSError as e:
+        raise CADFormatError(f"cannot read vector file ({e})", path) from e
+    if vec.ndim != 2 or vec.shape[1] != M.N_COLS:
+        raise CADFormatError(f"vector of shape {vec.shape}, expected (N, {M.N_COLS})", path)
+    return vec.astype(np.int64)
+
+
+def export_model(payload: str, n_points: int, seed: int, step: bool = True, stl: bool = True,
+                 png: bool = True, size: int = 256) -> np.ndarray:
+    """Build the solid of the vector file ``payload`` and write ``<stem>.step``,
+    ``<stem>.stl`` and ``<stem>.png`` beside it (as asked); return ``n_points`` points on its
+    surface (normalised units). Raises CADFormatError / InvalidSolidError naming the file."""
+    from .points import sample_points
+    from .solid import build_solid, export_step, export_stl
+
+    path = Path(payload)
+    vec = read_vector_file(path)
+    solid = build_solid(vec, str(path))
+    if step:
+        export_step(solid, path.with_suffix(".step"))
+    if stl:
+        export_stl(solid, path.with_suffix(".stl"))
+    if png:
+        from .render import render_solid, save_png
+        save_png(render_solid(solid, size=size), path.with_suffix(".png"))
+    return np.asarray(sample_points(solid, n_points, seed), dtype=np.float32)
+
+
+__all__ = ["export_model", "read_vector_file", "VECTOR_DATASETS"]

@@ -1,0 +1,254 @@
+"""``task=generate``: random CAD models from the latent GAN, as vectors, solids and pictures.
+
+    python -m deepcad_lit task=generate ckpt=LGAN.ckpt n=1000 out=DIR [seed=0] [valid_only=true]
+
+noise -> generator -> z -> the autoencoder's decoder (argmax) -> vectors -> solids, built in
+the fault-isolated workers. Writes into ``out`` (default ``<run dir>/generated``):
+
+- ``models/NNNNNN.h5``: dataset ``out_vec`` (the release's layout: the decoded rows up to and
+  including the first EOS), attribute ``id``; beside each valid one ``NNNNNN.step``,
+  ``NNNNNN.stl`` and ``NNNNNN.png``;
+- ``status.json``: id -> ``"valid"`` or the kernel's reason, updated after every chunk;
+- ``report.json``: counts, the valid share, the failures by class and each failure's reason;
+- ``gallery.png``: the first ``gallery_n`` models with captions (id, valid or the reason).
+
+Seeded and resumable: model ``i`` is row ``i % batch`` of the noise of batch ``i // batch``,
+drawn from a generator seeded ``[seed, i // batch]``, so a rerun makes the same models and
+skips those already built (``status.json``); every file is written atomically.
+``valid_only=true`` keeps drawing until ``n`` models are valid (at most ``max_draws`` = ``n`` x
+``max_draw_factor`` draws; the report says if the cap was reached); the invalid draws' vectors
+move to ``rejected/``, so ``models/`` holds exactly the valid ones.
+
+The GAN checkpoint names its autoencoder (path + sha256); ``ae_ckpt=PATH`` points elsewhere
+when the file moved (its hash must still match).
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import logging
+import os
+import time
+from collections import Counter
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from omegaconf import DictConfig
+
+from deepcad_lit.cad.artifacts import export_model
+from deepcad_lit.cad.atomic import atomic_path, write_text
+from deepcad_lit.cad.workers import failure_class, sample_clouds, warm_up
+
+log = logging.getLogger(__name__)
+
+STATUS_NAME, REPORT_NAME, GALLERY_NAME = "status.json", "report.json", "gallery.png"
+VALID = "valid"
+
+
+def model_id(i: int) -> str:
+    return f"{i:06d}"
+
+
+def write_generated(path: str | os.PathLike, mid: str, vec: np.ndarray) -> Path:
+    """One generated vector file: ``out_vec`` cut after its first EOS row, attribute id."""
+    import h5py
+
+    from deepcad_lit.cad.workers import canonical_vector
+    vec = canonical_vector(vec)
+    with atomic_path(path) as tmp, h5py.File(tmp, "w") as f:
+        f.create_dataset("out_vec", data=vec)
+        f.attrs["id"] = mid
+    return Path(path)
+
+
+def load_generator(ckpt: str | os.PathLike, ae_ckpt: str | os.PathLike | None = None,
+                   device: str = "cpu"):
+    """(the LatentGANModule, its frozen CADAutoencoder) of a GAN checkpoint."""
+    from deepcad_lit.lit.frozen import load_frozen_autoencoder
+    from deepcad_lit.lit.latent_gan import LatentGANModule
+
+    ckpt = Path(ckpt)
+    if not ckpt.is_file():
+        raise FileNotFoundError(f"GAN checkpoint {ckpt} does not exist (task=train_lgan "
+                                "writes <run dir>/checkpoints/lgan.ckpt)")
+    try:
+        gan = LatentGANModule.load_from_checkpoint(str(ckpt), map_location=device)
+    except (KeyError, TypeError, RuntimeError) as e:
+        raise ValueError(f"{ckpt}: not a latent GAN checkpoint ({type(e).__name__}: {e})"
+                         ) from e
+    gan.eval().requires_grad_(False)
+    ae = load_frozen_autoencoder(ae_ckpt or gan.hparams.ae_ckpt, gan.hparams.ae_sha256 or None,
+                                 device)
+    if ae.net.config["d_z"] != gan.d_z:
+        raise ValueError(f"{ckpt}: the GAN makes {gan.d_z}-d latents, the autoencoder "
+                         f"decodes {ae.net.config['d_z']}-d ones")
+    return gan, ae
+
+
+def decode_batch(gan, ae, batch_index: int, batch: int, seed: int) -> np.ndarray:
+    """The vectors (batch, 60, 17) of noise batch ``batch_index`` (seeded ``[seed, b]``)."""
+    import torch
+    g = torch.Generator().manual_seed(int(np.random.SeedSequence([seed, batch_index])
+                                          .generate_state(1)[0]))
+    z = gan.sample(batch, generator=g)
+    return ae.decode_vectors(z).cpu().numpy()
+
+
+def _read_status(out: Path) -> dict[str, str]:
+    try:
+        return dict(json.loads((out / STATUS_NAME).read_text()))
+    except (OSError, ValueError):
+        return {}
+
+
+def generate(gan, ae, out: str | os.PathLike, n: int, seed: int = 0, batch: int = 256,
+             valid_only: bool = False, max_draw_factor: float = 4.0, workers: int | None = None,
+             timeout: float | None = 30.0, step: bool = True, stl: bool = True,
+             png: bool = True, size: int = 256, n_points: int = 2000, gallery_n: int = 64,
+             chunk: int = 64, progress: bool = True) -> dict[str, Any]:
+    """Draw, decode, build and write; returns the report (also ``out/report.json``)."""
+    out = Path(out)
+    models, rejected = out / "models", out / "rejected"
+    models.mkdir(parents=True, exist_ok=True)
+    status = _read_status(out)
+    job = functools.partial(export_model, step=step, stl=stl, png=png, size=size)
+    max_draws = int(np.ceil(n * max_draw_factor)) if valid_only else n
+    t0 = time.perf_counter()
+    decode_s = build_s = 0.0
+    drawn = 0
+    cache: dict[int, np.ndarray] = {}
+
+    def vector(i: int) -> np.ndarray:
+        b = i // batch
+        if b not in cache:
+            cache.clear()
+            cache[b] = decode_batch(gan, ae, b, batch, seed)
+        return cache[b][i % batch]
+
+    bar = task = None
+    if progress:
+        from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,
+                                   TimeElapsedColumn)
+        bar = Progress(TextColumn("[bold]generate"), BarColumn(), MofNCompleteColumn(),
+                       TextColumn("valid {task.fields[valid]}"), TimeElapsedColumn())
+        bar.start()
+        task = bar.add_task("generate", total=n, valid=0)
+    try:
+        while True:
+            n_valid = sum(v == VALID for v in status.values())
+            goal_left = (n - n_valid) if valid_only else (n - len(status))
+            if goal_left <= 0 or drawn >= max_draws:
+                break
+            # the next chunk of draws that have no status yet
+            todo = []
+            while len(todo) < min(chunk, max(goal_left, 1)) and drawn < max_draws:
+                if model_id(drawn) not in status:
+                    todo.append(drawn)
+                drawn += 1
+            if not todo:
+                continue
+            t1 = time.perf_counter()
+            paths = {}
+            for i in todo:
+                mid = model_id(i)
+                path = models / f"{mid}.h5"
+                if not path.is_file():
+                    write_generated(path, mid, vector(i))
+                paths[mid] = str(path)
+            decode_s += time.perf_counter() - t1
+            t1 = time.perf_counter()
+            results = sample_clouds(paths, n_points=n_points, seed=seed, workers=workers,
+                                    timeout=timeout, job=job)
+            build_s += time.perf_counter() - t1
+            for mid, result in results.items():
+                status[mid] = VALID if result.valid else (result.reason or "invalid")
+                if valid_only and not result.valid:
+                    rejected.mkdir(exist_ok=True)
+                    for p in models.glob(f"{mid}.*"):
+                        os.replace(p, rejected / p.name)
+            write_text(out / STATUS_NAME, json.dumps(status, indent=0, sort_keys=True))
+            if bar is not None:
+                n_valid = sum(v == VALID for v in status.values())
+                bar.update(task, completed=n_valid if valid_only else len(status),
+                           valid=n_valid)
+    finally:
+        if bar is not None:
+            bar.stop()
+    report = _report(out, status, n, seed, valid_only, max_draws, time.perf_counter() - t0,
+                     decode_s, build_s)
+    if gallery_n and png:
+        shown = [mid for mid in sorted(status) if not valid_only or status[mid] == VALID]
+        report["gallery"] = str(write_gallery(out, shown[:gallery_n], status))
+    write_text(out / REPORT_NAME, json.dumps(report, indent=2))
+    return report
+
+
+def _report(out: Path, status: dict[str, str], n: int, seed: int, valid_only: bool,
+            max_draws: int, seconds: float, decode_s: float, build_s: float) -> dict[str, Any]:
+    failures = {mid: r for mid, r in sorted(status.items()) if r != VALID}
+    n_valid = len(status) - len(failures)
+    return {
+        "out": str(out), "asked": n, "drawn": len(status), "valid": n_valid,
+        "invalid": len(failures), "valid_share": n_valid / len(status) if status else None,
+        "valid_only": valid_only, "max_draws": max_draws if valid_only else None,
+        "cap_reached": bool(valid_only and n_valid < n),
+        "failures_by_class": dict(Counter(failure_class(r) for r in failures.values())
+                                  .most_common()),
+        "failures": failures, "seed": seed, "seconds": seconds,
+        "seconds_decode": decode_s, "seconds_build": build_s,
+        "models_per_s": len(status) / seconds if seconds > 0 else None,
+    }
+
+
+def write_gallery(out: Path, ids: list[str], status: dict[str, str], cols: int = 8) -> Path:
+    """``out/gallery.png``: each model's picture (or its failure reason) with its id."""
+    from PIL import Image
+
+    from deepcad_lit.cad.render import gallery, placeholder, save_png
+
+    tiles, captions = [], []
+    for mid in ids:
+        folder = out / "models" if (out / "models" / f"{mid}.h5").exists() else out / "rejected"
+        png = folder / f"{mid}.png"
+        reason = status.get(mid, "")
+        if reason == VALID and png.is_file():
+            tiles.append(np.asarray(Image.open(png).convert("RGB")))
+            captions.append(f"{mid} valid")
+        else:
+            tiles.append(placeholder(reason or "no picture"))
+            captions.append(f"{mid} invalid")
+    title = f"{len(ids)} generated models ({sum(status.get(i) == VALID for i in ids)} valid)"
+    return save_png(gallery(tiles, captions, cols=min(cols, max(len(tiles), 1)), title=title),
+                    out / GALLERY_NAME)
+
+
+def run(cfg: DictConfig) -> dict[str, Any]:
+    if not cfg.get("ckpt"):
+        raise ValueError("task=generate needs ckpt=PATH (a latent GAN checkpoint of "
+                         "task=train_lgan)")
+    if cfg.get("workers") != 0:
+        warm_up()
+    out = Path(cfg.get("out") or Path(cfg.paths.output_dir) / "generated")
+    device = cfg.get("device") or "cpu"
+    gan, ae = load_generator(cfg.ckpt, cfg.get("ae_ckpt"), device)
+    report = generate(gan, ae, out, int(cfg.n), seed=int(cfg.seed or 0),
+                      batch=int(cfg.get("batch", 256)), valid_only=bool(cfg.valid_only),
+                      max_draw_factor=float(cfg.get("max_draw_factor", 4.0)),
+                      workers=cfg.get("workers"), timeout=cfg.get("timeout"),
+                      step=bool(cfg.get("step", True)), stl=bool(cfg.get("stl", True)),
+                      png=bool(cfg.get("png", True)), size=int(cfg.get("size", 256)),
+                      gallery_n=int(cfg.get("gallery_n", 64)),
+                      progress=bool(cfg.get("progress", True)))
+    share = report["valid_share"]
+    print(f"generated {report['drawn']} models into {out / 'models'}: {report['valid']} valid "
+          f"({100 * share:.1f}%)" if share is not None else "generated nothing")
+    if report["cap_reached"]:
+        print(f"valid_only: the cap of {report['max_draws']} draws was reached with "
+              f"{report['valid']} of {report['asked']} valid")
+    if report["failures_by_class"]:
+        print("failures: " + ", ".join(f"{k} {v}" for k, v in report["failures_by_class"].items()))
+    print(f"{report['models_per_s']:.2f} models/s; report: {out / REPORT_NAME}"
+          + (f"; gallery: {report['gallery']}" if report.get("gallery") else ""))
+    return report
