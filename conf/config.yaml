@@ -1,6 +1,7 @@
-# The root config. `python -m deepcad_lit` trains the autoencoder on the built-in
-# procedural data; `task=NAME` picks another job, `+experiment=NAME` an experiment
-# (appended last, so it overrides everything; there is no experiment by default).
+# The root config. `python -m deepcad_lit` is the main job (task=main: train, evaluate,
+# generate, report) on the built-in procedural data; `task=NAME` picks another job,
+# `+experiment=NAME` an experiment (appended last, so it overrides everything; there is no
+# experiment by default).
 defaults:
   - _self_
   - paths: default
@@ -11,7 +12,7 @@ defaults:
   - callbacks: default
   - logger: default
   # after the groups it may override (a task's own trainer or callback settings)
-  - task: train
+  - task: main
   - optional local: default
 
 seed: 0

@@ -9,3 +9,4 @@ tags: [autoencoder, ablation, arcmid]
 data:
   representation: arcmid
   augment: false
+budget: null       # the paper's schedule (1000 epochs); budget=MINUTES bounds it

@@ -11,3 +11,4 @@ tags: [autoencoder, ablation, regr]
 data:
   representation: regr
   augment: false
+budget: null       # the paper's schedule (1000 epochs); budget=MINUTES bounds it

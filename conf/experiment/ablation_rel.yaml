@@ -9,3 +9,4 @@ tags: [autoencoder, ablation, rel]
 data:
   representation: rel
   augment: false
+budget: null       # the paper's schedule (1000 epochs); budget=MINUTES bounds it

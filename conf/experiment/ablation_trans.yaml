@@ -10,3 +10,4 @@ tags: [autoencoder, ablation, trans]
 data:
   representation: trans
   augment: false
+budget: null       # the paper's schedule (1000 epochs); budget=MINUTES bounds it

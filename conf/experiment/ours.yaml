@@ -10,3 +10,4 @@ tags: [autoencoder, ours]
 data:
   representation: ours
   augment: false
+budget: null       # the paper's schedule (1000 epochs); budget=MINUTES bounds it

@@ -10,3 +10,4 @@ tags: [autoencoder, ours, augment]
 data:
   representation: ours
   augment: true
+budget: null       # the paper's schedule (1000 epochs); budget=MINUTES bounds it

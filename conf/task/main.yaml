@@ -1,0 +1,22 @@
+# @package _global_
+# The main job (python -m deepcad_lit): the autoencoder trained within the budget, scored
+# on the test split, reconstructions as STEP with a gallery, a short latent GAN run and
+# generated models, training curves, metrics.json and report.md in the run folder.
+#   python -m deepcad_lit [budget=MINUTES] [data=deepcad data.root=DIR] [+experiment=NAME]
+task_name: main
+entry: deepcad_lit.tasks.main.run
+budget: 8              # minutes for the whole job, split by `shares`; null: each stage's
+                       # own schedule (the paper's 1000 epochs; 200,000 GAN iterations)
+shares:
+  autoencoder: 0.55    # the rest: evaluation, pictures, the GAN, generation
+  gan: 0.08
+ckpt_path: null        # resume the autoencoder from this checkpoint (or `last`)
+test: true
+n_reconstruct: 16      # test models written as STEP and shown beside their ground truth
+gan: true              # the latent GAN stage
+n_generate: 16
+workers: null          # solid-building processes; null: all cores
+cache_dir: ${paths.cache_dir}/clouds
+progress: true
+data:
+  batch_size: 64       # more steps in a short budget than the paper's 512

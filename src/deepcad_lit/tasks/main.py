@@ -1,0 +1,335 @@
+"""``python -m deepcad_lit`` (``task=main``): the whole path in one bounded run, ending in a
+report with pictures.
+
+    python -m deepcad_lit                           # built-in procedural data, ~10 minutes
+    python -m deepcad_lit budget=30                 # the same with 30 minutes
+    python -m deepcad_lit data=deepcad data.root=DIR
+    python -m deepcad_lit +experiment=ours          # the paper's schedule (no budget)
+
+Stages, each in the run folder:
+
+1. the autoencoder: ``task=train`` within ``budget x shares.autoencoder`` minutes (the
+   learning-rate warm-up and decay sized to that time, :class:`~deepcad_lit.lit.callbacks.
+   TimeBudget`), its best checkpoint tested on the test split (ACC_cmd, ACC_param);
+2. the test split reconstructed and scored by ``task=evaluate_ae``'s code (ACC, median CD,
+   invalid ratio); ``n_reconstruct`` test models written as STEP with a gallery of each ground
+   truth beside its reconstruction;
+3. the latent GAN (``gan=true``): ``task=train_lgan`` within ``budget x shares.gan``, then
+   ``n_generate`` generated models (STEP, STL, PNG) and their gallery;
+4. training curves (PNG), ``metrics.json`` and ``report.md`` (figures, configuration, machine,
+   time, pictures inline), and a summary on the console saying where everything is.
+
+``budget=null`` (what the experiments set) runs each stage on its own schedule (the paper's
+1000 epochs, the GAN's 200,000 iterations).
+"""
+
+from __future__ import annotations
+
+import copy
+import functools
+import json
+import logging
+import os
+import platform
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from omegaconf import DictConfig, OmegaConf, open_dict
+
+from deepcad_lit.cad.atomic import write_text
+
+log = logging.getLogger(__name__)
+
+PAPER_AE = {"acc_cmd": 99.36, "acc_param": 97.47, "cd_median_x1e3": 0.787, "invalid_pct": 3.30}
+
+
+def machine() -> dict[str, Any]:
+    """What ran it: the CPU's name, cores, native bf16/AMX, Python and torch versions."""
+    import torch
+    cpu, flags = platform.processor() or "unknown", ""
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+        cpu = next(line.split(":", 1)[1].strip() for line in text.splitlines()
+                   if line.startswith("model name"))
+        flags = next(line for line in text.splitlines() if line.startswith("flags"))
+    except (OSError, StopIteration):
+        pass
+    return {"cpu": cpu, "cores": os.cpu_count(), "amx": "amx_bf16" in flags,
+            "avx512_bf16": "avx512_bf16" in flags, "python": platform.python_version(),
+            "torch": torch.__version__, "threads": torch.get_num_threads(),
+            "cuda": torch.cuda.is_available()}
+
+
+def _stage_cfg(cfg: DictConfig, output_dir: Path, **values: Any) -> DictConfig:
+    """A copy of ``cfg`` writing into ``output_dir``, with dotted keys set."""
+    sub = copy.deepcopy(cfg)
+    with open_dict(sub):
+        sub.paths.output_dir = str(output_dir)
+        for key, value in values.items():
+            OmegaConf.update(sub, key, value, force_add=True)
+    return sub
+
+
+def _minutes(cfg: DictConfig, stage: str) -> float | None:
+    if cfg.get("budget") is None:
+        return None
+    return float(cfg.budget) * float(cfg.shares[stage])
+
+
+# --- stages --------------------------------------------------------------------------------
+
+def train_autoencoder(cfg: DictConfig, run_dir: Path) -> dict[str, Any]:
+    from . import train
+    minutes = _minutes(cfg, "autoencoder")
+    values: dict[str, Any] = {"budget": minutes}
+    if minutes is not None:
+        values["model.scheduler"] = None         # the schedule is sized to the budget
+    log.info("stage 1: the autoencoder%s", f" ({minutes:.1f} min)" if minutes else "")
+    return train.run(_stage_cfg(cfg, run_dir, **values))
+
+
+def reconstruct_and_score(cfg: DictConfig, run_dir: Path, ckpt: str) -> dict[str, Any]:
+    """Reconstruct the test split, score it, and picture ``n_reconstruct`` of them."""
+    from hydra.utils import instantiate
+
+    from deepcad_lit.cad.artifacts import export_model
+    from deepcad_lit.cad.workers import sample_clouds
+    from deepcad_lit.data.results import load_predictions
+
+    from .evaluate_ae import default_gt_json, evaluate_predictions, write_report
+    from .generate import write_generated
+    from .reconstruct import load_model, reconstruct
+
+    log.info("stage 2: reconstruct and score the test split")
+    model = load_model(ckpt)
+    datamodule = instantiate(cfg.data)
+    datamodule.prepare_data()
+    predictions = run_dir / "predictions"
+    reconstruct(model, datamodule, predictions, progress=bool(cfg.get("progress", True)))
+    preds, unreadable = load_predictions(predictions)
+    report = evaluate_predictions(preds, gt_json=default_gt_json(cfg), n_points=2000,
+                                  seed=int(cfg.seed or 0), workers=cfg.get("workers"),
+                                  timeout=30.0, cache_dir=cfg.get("cache_dir"),
+                                  progress=bool(cfg.get("progress", True)),
+                                  unreadable=unreadable)
+    eval_dir = run_dir / "evaluate_ae"
+    write_report(eval_dir, cfg.get("method") or "Ours", report)
+
+    # pictures and STEP files of the first n_reconstruct test models
+    chosen = preds[: int(cfg.n_reconstruct)]
+    folder = run_dir / "reconstructions"
+    paths = {}
+    for p in chosen:
+        stem = p.id.replace("/", "_")
+        paths[("gt", p.id)] = str(write_generated(folder / f"{stem}_gt.h5", p.id, p.gt_vec))
+        paths[("rec", p.id)] = str(write_generated(folder / f"{stem}_rec.h5", p.id, p.out_vec))
+    results = sample_clouds(paths, n_points=64, workers=cfg.get("workers"), timeout=30.0,
+                            job=functools.partial(export_model, stl=False),
+                            progress=bool(cfg.get("progress", True)),
+                            description="reconstructions -> STEP + PNG")
+    gallery = _pair_gallery(run_dir / "reconstruction_gallery.png", chosen, paths, results)
+    s = report["summary"]
+    return {"summary": s, "eval_dir": str(eval_dir), "predictions": str(predictions),
+            "reconstructions": str(folder), "gallery": str(gallery),
+            "step_files": sum(Path(v).with_suffix(".step").is_file() for v in paths.values()
+                              if "_rec" in v)}
+
+
+def _tile(path: str, result) -> np.ndarray:
+    from PIL import Image
+
+    from deepcad_lit.cad.render import placeholder
+    png = Path(path).with_suffix(".png")
+    if result.valid and png.is_file():
+        return np.asarray(Image.open(png).convert("RGB"))
+    return placeholder(result.reason or "invalid")
+
+
+def _pair_gallery(out: Path, chosen, paths, results) -> Path:
+    from deepcad_lit.cad.render import pair_gallery, save_png
+    left = [_tile(paths[("gt", p.id)], results[("gt", p.id)]) for p in chosen]
+    right = [_tile(paths[("rec", p.id)], results[("rec", p.id)]) for p in chosen]
+    captions = [f"{p.id}: " + ("valid" if results[("rec", p.id)].valid
+                               else (results[("rec", p.id)].reason or "invalid")[:60])
+                for p in chosen]
+    return save_png(pair_gallery(left, right, captions), out)
+
+
+def train_and_generate(cfg: DictConfig, run_dir: Path, ae_ckpt: str) -> dict[str, Any]:
+    from . import train_lgan
+    from .generate import generate, load_generator
+
+    minutes = _minutes(cfg, "gan")
+    log.info("stage 3: the latent GAN%s", f" ({minutes:.1f} min)" if minutes else "")
+    gan_cfg = copy.deepcopy(cfg)
+    with open_dict(gan_cfg):
+        gan_model = OmegaConf.load(Path(cfg.paths.root_dir) / "conf" / "model" / "latent_gan.yaml")
+        gan_model.generator.d_z = None
+        gan_cfg.model = gan_model
+        gan_cfg.trainer.gradient_clip_val = None
+        gan_cfg.trainer.max_epochs = 100_000_000
+        gan_cfg.callbacks.model_checkpoint.monitor = None
+        gan_cfg.callbacks.model_checkpoint.filename = "lgan_{step:07d}"
+        gan_cfg.callbacks.model_checkpoint.every_n_epochs = None
+        gan_cfg.callbacks.model_checkpoint.every_n_train_steps = 6000
+        gan_cfg.callbacks.learning_rate_monitor = None
+        gan_cfg.callbacks.time_budget.shape_lr = False
+        gan_cfg.ae_ckpt = ae_ckpt
+        gan_cfg.ckpt_path = None
+        gan_cfg.split = "train"
+        gan_cfg.lgan_batch_size = 256
+    trained = train_lgan.run(_stage_cfg(gan_cfg, run_dir / "gan", budget=minutes))
+    gan, ae = load_generator(trained["checkpoint"])
+    report = generate(gan, ae, run_dir / "generated", int(cfg.n_generate),
+                      seed=int(cfg.seed or 0), workers=cfg.get("workers"), stl=True,
+                      gallery_n=int(cfg.n_generate), progress=bool(cfg.get("progress", True)))
+    return {"train": trained, "generate": report}
+
+
+def plot_curves(run_dir: Path) -> dict[str, str]:
+    from .plots import plot_training_curves
+    out = {}
+    for name, folder in (("autoencoder", run_dir), ("gan", run_dir / "gan")):
+        csvs = sorted(Path(folder, "csv").rglob("metrics.csv")) if Path(folder, "csv").is_dir() \
+            else []
+        if name == "autoencoder" and csvs:
+            png = plot_training_curves(csvs[-1], run_dir / "training_curves.png")
+            if png:
+                out[name] = str(png)
+    if (run_dir / "gan" / "lgan_curves.png").is_file():
+        out["gan"] = str(run_dir / "gan" / "lgan_curves.png")
+    return out
+
+
+# --- the report ----------------------------------------------------------------------------
+
+def _pct(x) -> str:
+    return "-" if x is None else f"{100 * x:.2f}"
+
+
+def _rel(path: str | Path, run_dir: Path) -> str:
+    try:
+        return str(Path(path).resolve().relative_to(run_dir.resolve()))
+    except ValueError:
+        return str(path)
+
+
+def write_markdown(run_dir: Path, cfg: DictConfig, result: dict[str, Any]) -> Path:
+    ae, rec, gen = result["autoencoder"], result.get("reconstruction"), result.get("gan")
+    m = result["machine"]
+    lines = ["# deepcad-lit run report", "",
+             f"{result['finished']} · {result['seconds'] / 60:.1f} minutes · data "
+             f"`{result['data']}` · budget "
+             f"{'none (the schedule' + chr(39) + 's own length)' if cfg.get('budget') is None else str(cfg.budget) + ' min'}",
+             "", "## Autoencoder (test split)", "",
+             "| | ACC_cmd % | ACC_param % | median CD x10^3 | invalid % |",
+             "|---|---|---|---|---|"]
+    if rec:
+        s = rec["summary"]
+        cd = s.get("cd_median_x1e3")
+        lines.append(f"| this run ({ae.get('global_step')} steps, {s['models']} test models) | "
+                     f"{_pct(s['acc_cmd'])} | {_pct(s['acc_param'])} | "
+                     f"{'-' if cd is None else f'{cd:.3f}'} | {_pct(s['invalid_ratio'])} |")
+    lines.append(f"| the paper (full DeepCAD data, 1000 epochs) | {PAPER_AE['acc_cmd']} | "
+                 f"{PAPER_AE['acc_param']} | {PAPER_AE['cd_median_x1e3']} | "
+                 f"{PAPER_AE['invalid_pct']} |")
+    lines += ["", f"Best checkpoint: `{ae.get('best_checkpoint')}`; Lightning's test: ACC_cmd "
+              f"{_pct(ae['metrics'].get('test/acc_cmd'))}, ACC_param "
+              f"{_pct(ae['metrics'].get('test/acc_param'))}.", ""]
+    if rec:
+        lines += ["### Ground truth beside reconstruction", "",
+                  f"![reconstructions]({_rel(rec['gallery'], run_dir)})", "",
+                  f"STEP files: `{_rel(rec['reconstructions'], run_dir)}/` "
+                  f"({rec['step_files']} reconstructions built). Invalid by reason: "
+                  f"{rec['summary']['invalid_by_reason'] or 'none'}.", ""]
+    if gen:
+        g = gen["generate"]
+        lines += ["## Random generation (latent GAN)", "",
+                  f"{gen['train']['iterations']} generator iterations; {g['drawn']} models "
+                  f"drawn, {g['valid']} valid ({_pct(g['valid_share'])} %); failures: "
+                  f"{g['failures_by_class'] or 'none'}.", "",
+                  f"![generated]({_rel(g['gallery'], run_dir)})" if g.get("gallery") else "",
+                  ""]
+    for name, png in result.get("curves", {}).items():
+        lines += [f"## Training curves ({name})", "", f"![{name}]({_rel(png, run_dir)})", ""]
+    lines += ["## Time", "", "| stage | minutes |", "|---|---|"]
+    lines += [f"| {k} | {v / 60:.2f} |" for k, v in result["stage_seconds"].items()]
+    lines += ["", "## Machine", "", f"{m['cpu']}, {m['cores']} cores "
+              f"(AMX {'yes' if m['amx'] else 'no'}, AVX512-BF16 "
+              f"{'yes' if m['avx512_bf16'] else 'no'}), Python {m['python']}, torch "
+              f"{m['torch']}, {m['threads']} threads, CUDA {'yes' if m['cuda'] else 'no'}.",
+              "", "## Configuration", "", "```yaml",
+              OmegaConf.to_yaml(cfg, resolve=True).strip(), "```", ""]
+    path = run_dir / "report.md"
+    write_text(path, "\n".join(lines))
+    return path
+
+
+def summary_lines(run_dir: Path, result: dict[str, Any]) -> list[str]:
+    ae, rec, gen = result["autoencoder"], result.get("reconstruction"), result.get("gan")
+    lines = [f"deepcad-lit main job finished in {result['seconds'] / 60:.1f} min "
+             f"({result['machine']['cpu']}, {result['machine']['cores']} cores)"]
+    if rec:
+        s = rec["summary"]
+        cd = s.get("cd_median_x1e3")
+        lines.append(f"  autoencoder, {s['models']} test models: ACC_cmd {_pct(s['acc_cmd'])}%, "
+                     f"ACC_param {_pct(s['acc_param'])}%, median CD x10^3 "
+                     f"{'-' if cd is None else f'{cd:.3f}'}, invalid {_pct(s['invalid_ratio'])}% "
+                     f"({ae.get('global_step')} steps)")
+    if gen:
+        g = gen["generate"]
+        lines.append(f"  latent GAN: {gen['train']['iterations']} iterations; {g['valid']} of "
+                     f"{g['drawn']} generated models valid")
+    files = [("report", run_dir / "report.md"), ("metrics", run_dir / "metrics.json"),
+             ("checkpoint", ae.get("best_checkpoint"))]
+    if rec:
+        files += [("reconstruction gallery", rec["gallery"]),
+                  ("reconstructed STEP", rec["reconstructions"]),
+                  ("per-model scores", Path(rec["eval_dir"]) / "per_model.csv")]
+    if gen:
+        files += [("generated models", Path(gen["generate"]["out"]) / "models"),
+                  ("generated gallery", gen["generate"].get("gallery")),
+                  ("GAN checkpoint", gen["train"]["checkpoint"])]
+    files += list(result.get("curves", {}).items())
+    lines += [f"  {name}: {path}" for name, path in files if path]
+    return lines
+
+
+def run(cfg: DictConfig) -> dict[str, Any]:
+    from deepcad_lit.cad.workers import warm_up
+
+    t0 = time.perf_counter()
+    run_dir = Path(cfg.paths.output_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    if cfg.get("workers") != 0:
+        warm_up()
+    stage_seconds: dict[str, float] = {}
+
+    def timed(name: str, fn, *args):
+        t = time.perf_counter()
+        out = fn(*args)
+        stage_seconds[name] = time.perf_counter() - t
+        return out
+
+    result: dict[str, Any] = {"machine": machine(), "data": str(cfg.data.root)}
+    ae = timed("autoencoder", train_autoencoder, cfg, run_dir)
+    result["autoencoder"] = ae
+    ckpt = ae.get("best_checkpoint")
+    if not ckpt or not Path(ckpt).is_file():
+        last = run_dir / "checkpoints" / "last.ckpt"
+        ckpt = str(last) if last.is_file() else None
+    if ckpt and int(cfg.n_reconstruct) >= 0:
+        result["reconstruction"] = timed("reconstruct + evaluate", reconstruct_and_score,
+                                         cfg, run_dir, ckpt)
+    if ckpt and cfg.get("gan", True):
+        result["gan"] = timed("latent GAN + generate", train_and_generate, cfg, run_dir, ckpt)
+    result["curves"] = timed("curves", plot_curves, run_dir)
+    result["stage_seconds"] = stage_seconds
+    result["seconds"] = time.perf_counter() - t0
+    result["finished"] = time.strftime("%Y-%m-%d %H:%M:%S")
+    write_text(run_dir / "metrics.json", json.dumps(result, indent=2, default=str))
+    write_markdown(run_dir, cfg, result)
+    print("\n".join(summary_lines(run_dir, result)))
+    return result
