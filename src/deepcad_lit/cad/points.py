@@ -74,3 +74,56 @@ def sample_points(solid, n: int = 2000, seed: int = 0, tolerance: float | None =
 
 def _name(solid) -> str | None:
     return getattr(solid, "label", None) or None
+
+
+def sample_points_normals(solid, n: int = 2048, seed: int = 0, tolerance: float | None = None,
+                          angular_tolerance: float = ANGULAR_TOLERANCE) -> np.ndarray:
+    """(n, 6) float64: points uniform (by area) on the surface of ``solid`` and the unit
+    outward normals of the mesh triangles they lie on.
+
+    The points are :func:`sample_points`'s for the same arguments (the same mesh, the same
+    draw). Normals are the triangles' (the facet's, not the exact surface's: within the
+    angular tolerance on curved faces), oriented outward by the faces' orientation in the
+    solid. Raises InvalidSolidError where the solid has no surface to sample.
+    """
+    mesh = to_trimesh(solid, tolerance, angular_tolerance)
+    if not mesh.area > 0:
+        raise InvalidSolidError("tessellation failed: zero surface area", _name(solid))
+    points, faces = trimesh.sample.sample_surface(mesh, int(n), seed=seed)
+    tri = mesh.vertices[mesh.faces[faces]]                               # (n, 3, 3)
+    normals = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)   # sampled faces have area > 0
+    return np.concatenate([np.asarray(points, np.float64), normals], axis=1)
+
+
+def build_and_sample_normals(item, n_points: int = 2048, seed: int = 0) -> np.ndarray:
+    """A job for :func:`deepcad_lit.cad.workers.sample_clouds`: the solid of ``item`` (an
+    (N, 17) vector, or a DeepCAD JSON path, normalised as
+    :func:`deepcad_lit.cad.workers.build_and_sample` does) sampled with normals, returned as
+    (2 * n_points, 3) float32: the points, then their normals (the pool passes (k, 3)
+    arrays; :func:`split_points_normals` turns it back into (n_points, 6))."""
+    import os
+
+    from .errors import CADFormatError
+    from .solid import build_solid
+
+    if isinstance(item, (str, os.PathLike)):
+        path = os.fspath(item)
+        if not path.endswith(".json"):
+            raise CADFormatError("not a .json file", path)
+        from .json_io import load_json
+        model, name = load_json(path).normalize(), path
+    else:
+        model, name = np.asarray(item), None
+    cloud = sample_points_normals(build_solid(model, name), n_points, seed)
+    return np.concatenate([cloud[:, :3], cloud[:, 3:]]).astype(np.float32)
+
+
+def split_points_normals(stacked: np.ndarray) -> np.ndarray:
+    """(2n, 3) points-then-normals (what :func:`build_and_sample_normals` returns) -> (n, 6)."""
+    stacked = np.asarray(stacked)
+    if stacked.ndim != 2 or stacked.shape[1] != 3 or len(stacked) % 2:
+        raise ValueError(f"stacked points and normals of shape {stacked.shape}, "
+                         "expected (2n, 3)")
+    n = len(stacked) // 2
+    return np.concatenate([stacked[:n], stacked[n:]], axis=1)

@@ -19,6 +19,23 @@ Data made on first use (:meth:`CADDataModule.prepare_data`, rank 0 only):
 - ``generate={n, seed, workers}``: the project's procedural data written into ``root`` by
   :func:`deepcad_lit.data.procedural.generate_dataset` (resumable) unless its split file
   exists and its ``generate_report.json`` shows the same ``n``, then packed.
+- ``points={...}`` (off by default): point clouds of every selected id of the three splits,
+  sampled into one cache beside the vectors (:mod:`deepcad_lit.data.pointclouds`; computed
+  once, resumable, atomic), and batches gain ``points`` (B, n, 6) float32 (points then
+  normals, DeepCAD normalised frame). Ids without a cloud (the kernel cannot build or sample
+  their solid) are left out of their split, counted in :attr:`CADDataModule.dropped_points`.
+
+Point-cloud options (``points``, a mapping; every key optional):
+
+- ``source``: ``json`` (default; the unquantised JSON shape, from ``json_root``) or ``vec``
+  (the shape of the quantised vector);
+- ``n`` (2048), ``seed`` (0): points per model and the sampling seed;
+- ``noise`` (0.0): uniform noise in [-noise, noise] along the normal, every split (0.02 is
+  the supplement's noisy setting); train draws anew each epoch, the other splits once;
+- ``rotate`` (0.0 degrees), ``scale`` (0.0): random rotation / scaling, train split only;
+- ``cache``: the cache file (default ``root/points_<source>_<n>.h5``);
+- ``json_root``: the JSON tree (default ``convert_from``, else ``root/cad_json``);
+- ``workers`` (all cores), ``timeout`` (60 s a model), ``progress`` (true): the sampling.
 """
 
 from __future__ import annotations
@@ -91,6 +108,26 @@ def _plain(value):
     return value
 
 
+POINT_DEFAULTS = {"source": "json", "n": 2048, "seed": 0, "noise": 0.0, "rotate": 0.0,
+                  "scale": 0.0, "cache": None, "json_root": None, "workers": None,
+                  "timeout": 60.0, "progress": True}
+
+
+def point_options(points: Mapping | None) -> dict | None:
+    """The point-cloud options with their defaults filled in (None: no point clouds)."""
+    if points is None or points is False:
+        return None
+    opts = dict(POINT_DEFAULTS)
+    unknown = set(points) - set(opts)
+    if unknown:
+        raise ValueError(f"unknown point-cloud options {sorted(unknown)}; "
+                         f"expected some of {sorted(opts)}")
+    opts.update(points)
+    if opts["source"] not in ("json", "vec"):
+        raise ValueError(f"points.source={opts['source']!r}: expected json or vec")
+    return opts
+
+
 class CADDataModule(L.LightningDataModule):
     """CAD vectors of a data folder, split as its ``train_val_test_split.json`` says.
 
@@ -111,6 +148,7 @@ class CADDataModule(L.LightningDataModule):
             the same 64 ids for train and validation.
         convert_from, generate: make the data on first use (module doc).
         pin_memory, drop_last: DataLoader options (``drop_last`` for train only).
+        points: point clouds in the batches (module doc); None: none.
     """
 
     def __init__(self, root: str, store: str | None = None, split_file: str | None = None,
@@ -120,12 +158,17 @@ class CADDataModule(L.LightningDataModule):
                  max_test: int | None = None, ids: Sequence[str] | str | None = None,
                  split_override: Mapping[str, Sequence[str]] | str | None = None,
                  convert_from: str | None = None, generate: Mapping | None = None,
-                 pin_memory: bool = False, drop_last: bool = False):
+                 pin_memory: bool = False, drop_last: bool = False,
+                 points: Mapping | None = None):
         super().__init__()
         # Hydra hands these over as DictConfig / ListConfig; stored as they come, the
         # checkpoint would hold omegaconf objects that torch.load(weights_only=True) refuses
         ids, split_override, generate = _plain(ids), _plain(split_override), _plain(generate)
+        points = _plain(points)
         self.save_hyperparameters(logger=False)
+        self.points = point_options(points)
+        self.point_store = None
+        self.dropped_points: dict[str, int] = {}
         self.root = Path(root)
         self.store_path = Path(store) if store else None
         self.split_file = Path(split_file) if split_file else self.root / SPLIT_NAME
@@ -168,6 +211,49 @@ class CADDataModule(L.LightningDataModule):
                 pack_tree(self.root)
             elif not (self.root / PACKED_NAME).exists():
                 pack_tree(self.root)
+        if self.points is not None:
+            self.prepare_points()
+
+    # --- point clouds ----------------------------------------------------------------
+    @property
+    def points_path(self) -> Path:
+        """The point-cloud cache file."""
+        from .pointclouds import cache_path
+        opts = self.points or POINT_DEFAULTS
+        if opts.get("cache"):
+            return Path(opts["cache"])
+        return cache_path(self.root, opts["source"], opts["n"])
+
+    def _json_root(self) -> Path:
+        opts = self.points or {}
+        for candidate in (opts.get("json_root"), self.convert_from,
+                          self.root / "cad_json"):
+            if candidate and Path(candidate).is_dir():
+                return Path(candidate)
+        raise FileNotFoundError(
+            f"points.source=json needs the JSON models of {self.root}: no folder at "
+            "points.json_root, data.convert_from or root/cad_json (or use points.source=vec)")
+
+    def point_items(self, ids: Sequence[str]) -> dict[str, object]:
+        """{id: what a worker builds}: the JSON file (source json) or the stored vector."""
+        from .results import find_gt_json
+        store = self.store or self._open_store()
+        if self.points["source"] == "vec":
+            return {mid: store.get(mid) for mid in ids}
+        root = self._json_root()
+        return {mid: str(find_gt_json(root, mid) or root / f"{mid}.json") for mid in ids}
+
+    def prepare_points(self):
+        """Sample (what is missing of) the clouds of every selected id into the cache."""
+        from .pointclouds import build_point_cache
+        opts = self.points
+        store = self.store or self._open_store()
+        selected = self._select(store)
+        ids = list(dict.fromkeys(i for name in SPLITS for i in selected[name]))
+        return build_point_cache(
+            self.points_path, self.point_items(ids), n_points=int(opts["n"]),
+            source=opts["source"], seed=int(opts["seed"]), workers=opts["workers"],
+            timeout=opts["timeout"], progress=bool(opts["progress"]))
 
     # --- splits ----------------------------------------------------------------------
     def _open_store(self) -> VectorStore:
@@ -193,33 +279,56 @@ class CADDataModule(L.LightningDataModule):
         return {name: _id_list(override[name]) if name in override else base[name]
                 for name in SPLITS}
 
+    def _select(self, store: VectorStore) -> dict[str, list[str]]:
+        """The ids of each split: in the split (or override), kept by ``ids``, present in
+        ``store``, subsampled to ``max_*``. Fills :attr:`dropped`."""
+        splits = self._splits()
+        keep = None if self.ids_filter is None else set(self.ids_filter)
+        selected = {}
+        for name in SPLITS:
+            ids = splits[name] if keep is None else [i for i in splits[name] if i in keep]
+            present = [i for i in ids if i in store]
+            self.dropped[name] = len(ids) - len(present)
+            if self.dropped[name]:
+                log.info("%s: %d of %d ids are not in %s; dropped", name,
+                         self.dropped[name], len(ids), store.path)
+            limit = self.max_items[name]
+            if limit is not None and len(present) > limit:
+                rng = np.random.default_rng([self.seed, SPLITS.index(name)])
+                chosen = np.sort(rng.choice(len(present), size=limit, replace=False))
+                present = [present[i] for i in chosen]
+            selected[name] = present
+        return selected
+
     def setup(self, stage: str | None = None) -> None:
         if self.store is None:
             self.store = self._open_store()
-            splits = self._splits()
-            keep = None if self.ids_filter is None else set(self.ids_filter)
-            for name in SPLITS:
-                ids = splits[name] if keep is None else [i for i in splits[name] if i in keep]
-                present = [i for i in ids if i in self.store]
-                self.dropped[name] = len(ids) - len(present)
-                if self.dropped[name]:
-                    log.info("%s: %d of %d ids are not in %s; dropped", name,
-                             self.dropped[name], len(ids), self.store.path)
-                limit = self.max_items[name]
-                if limit is not None and len(present) > limit:
-                    rng = np.random.default_rng([self.seed, SPLITS.index(name)])
-                    chosen = np.sort(rng.choice(len(present), size=limit, replace=False))
-                    present = [present[i] for i in chosen]
-                self.split_ids[name] = present
+            self.split_ids = self._select(self.store)
+            if self.points is not None:
+                from .pointclouds import PointCloudStore
+                self.point_store = PointCloudStore(self.points_path)
+                for name in SPLITS:
+                    ids = self.split_ids[name]
+                    kept = [i for i in ids if i in self.point_store]
+                    self.dropped_points[name] = len(ids) - len(kept)
+                    if len(kept) < len(ids):
+                        log.info("%s: %d of %d ids have no point cloud in %s; dropped", name,
+                                 len(ids) - len(kept), len(ids), self.point_store.path)
+                    self.split_ids[name] = kept
             log.info("%s: train %d, validation %d, test %d", self.store,
                      *(len(self.split_ids[n]) for n in SPLITS))
         for name in _STAGE_SPLITS.get(stage, SPLITS):
             if name not in self.datasets:
                 augmenter = Augmenter(p=self.augment_p) if (
                     self.augment and name == "train") else None
+                opts = self.points or {}
+                train = name == "train"
                 self.datasets[name] = CADVectorDataset(
                     self.store, self.split_ids[name], self._representation, augmenter,
-                    seed=self.seed)
+                    seed=self.seed, points=self.point_store,
+                    point_noise=opts.get("noise", 0.0),
+                    point_rotate=opts.get("rotate", 0.0) if train else 0.0,
+                    point_scale=opts.get("scale", 0.0) if train else 0.0)
 
     # --- loaders ---------------------------------------------------------------------
     def dataloader(self, split: str, shuffle: bool | None = None) -> DataLoader:
@@ -229,8 +338,11 @@ class CADDataModule(L.LightningDataModule):
         dataset = self.datasets[split]
         train = split == "train"
         shuffle = train if shuffle is None else shuffle
+        # item seeds (new draws each epoch) for augmentation, and for perturbed training clouds;
+        # the other splits' clouds keep one draw per id
         sampler = SeededSampler(len(dataset), shuffle=shuffle, seed=self.seed,
-                                item_seeds=dataset.augmenter is not None)
+                                item_seeds=dataset.augmenter is not None or (
+                                    train and dataset.random_points))
         return DataLoader(
             dataset, batch_size=self.batch_size, sampler=sampler,
             collate_fn=CollateVectors(self.n_args, bool(self._representation.quantized)),

@@ -11,6 +11,12 @@ Bad items: a vector the store cannot give (missing, corrupt or outside the forma
 collate function leaves it out, so the batch is one shorter instead of failing. Only a batch
 whose every item is bad comes out empty (B = 0).
 
+Point clouds (optional, :mod:`deepcad_lit.data.pointclouds`): with a ``points`` store the
+item also has ``points`` (n, 6) float32, points then normals, perturbed by
+:func:`~deepcad_lit.data.pointclouds.perturb_cloud` (noise along the normals, rotation,
+scale) when asked; the batch stacks them to (B, n, 6). An id without a cloud becomes None
+like an unreadable vector (the DataModule leaves such ids out of its splits beforehand).
+
 Determinism: :class:`SeededSampler` draws the order and one seed per item from
 ``(seed, epoch)`` in the main process; the item's augmentation uses only its own seed, so a
 batch does not depend on which worker made it, nor on ``num_workers``.
@@ -20,6 +26,7 @@ from __future__ import annotations
 
 import logging
 import random
+import zlib
 from collections.abc import Iterator, Sequence
 
 import numpy as np
@@ -57,17 +64,36 @@ class CADVectorDataset(Dataset):
     (``augmenter(vec, sample_other, rng) -> vec``, :class:`deepcad_lit.data.augment.Augmenter`),
     each item may be mixed with other items of this dataset, all drawn by
     ``rng = default_rng(item_seed)`` (``item_seed`` None: ``(seed, i)``, the same every epoch).
+
+    Point clouds: ``points`` (a store with ``get(id) -> (n, 6)``, e.g.
+    :class:`deepcad_lit.data.pointclouds.PointCloudStore`) adds ``points`` to each item,
+    perturbed by ``point_noise`` / ``point_rotate`` / ``point_scale``
+    (:func:`deepcad_lit.data.pointclouds.perturb_cloud`), drawn from
+    ``default_rng([item_seed, 1])`` when the sampler gives item seeds (a new draw each epoch),
+    else from ``(seed, crc32(id))`` (the same draw every time: a fixed noisy test set).
     """
 
     def __init__(self, store: VectorStore, ids: Sequence[str], representation,
-                 augmenter=None, seed: int = 0, length: int = M.MAX_TOTAL_LEN):
+                 augmenter=None, seed: int = 0, length: int = M.MAX_TOTAL_LEN,
+                 points=None, point_noise: float = 0.0, point_rotate: float = 0.0,
+                 point_scale: float = 0.0):
         self.store = store
         self.ids = list(ids)
         self.representation = representation
         self.augmenter = augmenter
         self.seed = seed
         self.length = length
+        self.points = points
+        self.point_noise, self.point_rotate = float(point_noise), float(point_rotate)
+        self.point_scale = float(point_scale)
         self._warned: set[str] = set()
+
+    @property
+    def random_points(self) -> bool:
+        """Whether the clouds are perturbed at all (then the sampler should give item seeds
+        to draw anew each epoch)."""
+        return self.points is not None and bool(
+            self.point_noise or self.point_rotate or self.point_scale)
 
     def __len__(self) -> int:
         return len(self.ids)
@@ -88,7 +114,23 @@ class CADVectorDataset(Dataset):
             return None
         # the release vector too: every representation is scored against it (for a lossy
         # one, Alt-ArcMid, decode(encode(vec)) is not the ground truth)
-        return {"command": command, "args": args, "vec": M.pad_vector(vec, self.length), "id": mid}
+        item = {"command": command, "args": args, "vec": M.pad_vector(vec, self.length),
+                "id": mid}
+        if self.points is not None:
+            try:
+                cloud = self.points.get(mid)
+            except KeyError:
+                self._warn(mid, CADFormatError("no point cloud", mid))
+                return None
+            if self.random_points:
+                from .pointclouds import perturb_cloud
+                rng = np.random.default_rng(
+                    [self.seed, zlib.crc32(mid.encode()), 1] if item_seed is None
+                    else [item_seed, 1])
+                cloud = perturb_cloud(cloud, rng, self.point_noise, self.point_rotate,
+                                      self.point_scale)
+            item["points"] = np.asarray(cloud, dtype=np.float32)
+        return item
 
     def _other(self, index: int, rng: np.random.Generator) -> np.ndarray:
         """Another item's vector, drawn by ``rng`` (no rows if it cannot be read: the
@@ -123,10 +165,13 @@ class CollateVectors:
                                         dtype=torch.int64 if self.quantized else torch.float32),
                     "vec": torch.empty((0, self.length, M.N_COLS), dtype=torch.int64),
                     "id": []}
-        return {"command": torch.from_numpy(np.stack([it["command"] for it in items])),
-                "args": torch.from_numpy(np.stack([it["args"] for it in items])),
-                "vec": torch.from_numpy(np.stack([it["vec"] for it in items]).astype(np.int64)),
-                "id": [it["id"] for it in items]}
+        batch = {"command": torch.from_numpy(np.stack([it["command"] for it in items])),
+                 "args": torch.from_numpy(np.stack([it["args"] for it in items])),
+                 "vec": torch.from_numpy(np.stack([it["vec"] for it in items]).astype(np.int64)),
+                 "id": [it["id"] for it in items]}
+        if "points" in items[0]:                 # point clouds (B, n, 6)
+            batch["points"] = torch.from_numpy(np.stack([it["points"] for it in items]))
+        return batch
 
 
 class SeededSampler(Sampler):

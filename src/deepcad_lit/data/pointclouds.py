@@ -1,0 +1,521 @@
+"""Point clouds of CAD models: the cached training clouds, their noise and augmentation, and
+the readers of scans and meshes that ``task=pc2cad`` takes.
+
+The cache
+---------
+One h5 file beside the vectors, ``<root>/points_<source>_<n>.h5`` (:func:`cache_path`):
+
+- ``ids`` (M,) str, ``points`` (M, n, 6) float32: points then unit outward normals, in the
+  DeepCAD normalised frame (no centring: the frame of the vectors the autoencoder encodes);
+- ``failed_ids`` / ``failed_reasons`` (F,) str: models whose solid could not be built or
+  sampled (the kernel's verdict; timeouts and worker crashes are not recorded, so a rerun
+  tries them again);
+- attributes ``n_points``, ``source``, ``seed``, ``format``, ``code_version`` (informative:
+  a cache is not resampled when the code changes; delete the file to do so).
+
+``source``: ``json`` samples the unquantised JSON shape (normalised by
+``seq.normalization_scale()``, as the evaluation's ground truth is), ``vec`` the shape of the
+quantised vector. Clouds come from the fault-isolated workers of
+:mod:`deepcad_lit.cad.workers` (one model may hang or crash its process, not the run).
+
+Computed once, resumable, atomic: :func:`build_point_cache` samples only the ids the file
+lacks, appending each finished chunk to a partial file ``.partial-<name>`` (datasets resized
+and flushed, a ``complete`` attribute false) that becomes the cache by one ``os.replace``
+when every requested id is in. A killed run leaves at most the partial file, which the next
+run resumes (or, if it cannot be read, discards); the cache itself is only ever a complete
+file. :class:`PointCloudStore` reads it, lazily, once per process (DataLoader workers
+included).
+
+Noise and augmentation (:func:`perturb_cloud`): noise uniform in [-a, a] along each point's
+normal (the supplement's noisy setting, a = 0.02); random rotation about a random axis by up to
+``rotate`` degrees and isotropic scaling by a factor in [1 - s, 1 + s] (both off by default).
+
+Readers (:func:`read_point_cloud`): ``.ply`` (points or a mesh), ``.xyz`` (text, 3 or 6
+columns), ``.npy`` ((N, 3) or (N, 6)), ``.stl`` / ``.obj`` meshes (sampled by area). Bad input
+raises :class:`PointCloudInputError` naming the file and the reason.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import shutil
+import time
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from deepcad_lit.cad import macro as M
+
+log = logging.getLogger(__name__)
+
+N_POINTS = 2048
+SOURCES = ("json", "vec")
+CACHE_FORMAT = 1
+PARTIAL_PREFIX = ".partial-"
+MIN_POINTS = 16                 # fewer than this is not a cloud the encoder can read
+_STR = h5py.string_dtype("utf-8")
+
+
+class PointCloudInputError(ValueError):
+    """A point-cloud or mesh file that cannot be used, with the file and the reason."""
+
+    def __init__(self, path: str | os.PathLike, reason: str):
+        self.path, self.reason = str(path), reason
+        super().__init__(f"{path}: {reason}")
+
+
+def cache_path(root: str | os.PathLike, source: str = "json", n_points: int = N_POINTS
+               ) -> Path:
+    """``root/points_<source>_<n_points>.h5``."""
+    return Path(root) / f"points_{source}_{int(n_points)}.h5"
+
+
+def _partial_path(path: Path) -> Path:
+    return path.with_name(PARTIAL_PREFIX + path.name)
+
+
+# --- reading the cache ---------------------------------------------------------------------
+
+def _strings(ds) -> list[str]:
+    return [v.decode() if isinstance(v, bytes) else str(v) for v in ds[()]]
+
+
+def read_cache_index(path: str | os.PathLike) -> tuple[list[str], dict[str, str], dict]:
+    """(ids with clouds, {failed id: reason}, attributes) of a cache or partial file.
+
+    Raises OSError / KeyError where the file cannot be read as one."""
+    with h5py.File(path, "r") as f:
+        n = int(f.attrs["n_done"])
+        ids = _strings(f["ids"])[:n]
+        n_failed = int(f.attrs["n_failed"])
+        failed = dict(zip(_strings(f["failed_ids"])[:n_failed],
+                          _strings(f["failed_reasons"])[:n_failed]))
+        attrs = {k: (v.decode() if isinstance(v, bytes) else v) for k, v in f.attrs.items()}
+    if len(ids) != n:
+        raise KeyError(f"{n} clouds recorded, {len(ids)} ids")
+    return ids, failed, attrs
+
+
+class PointCloudStore:
+    """The clouds of a cache file by id: ``store.get(id) -> (n, 6) float32`` (KeyError for
+    an id it lacks), ``id in store``, :attr:`failed` ({id: reason}).
+
+    The h5 file is opened on first use in each process (h5py handles do not survive a fork).
+    """
+
+    def __init__(self, path: str | os.PathLike):
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise FileNotFoundError(f"point cloud cache {self.path} does not exist")
+        try:
+            ids, self.failed, self.attrs = read_cache_index(self.path)
+        except (OSError, KeyError, ValueError) as e:
+            raise ValueError(f"{self.path}: not a point cloud cache ({type(e).__name__}: {e})"
+                             ) from e
+        if not self.attrs.get("complete", False):
+            raise ValueError(f"{self.path}: an incomplete point cloud cache")
+        self.index = {mid: i for i, mid in enumerate(ids)}
+        self.n_points = int(self.attrs["n_points"])
+        self._file: h5py.File | None = None
+        self._pid: int | None = None
+
+    def __contains__(self, mid: str) -> bool:
+        return mid in self.index
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    def get(self, mid: str) -> np.ndarray:
+        row = self.index[mid]
+        if self._file is None or self._pid != os.getpid():
+            self._file, self._pid = h5py.File(self.path, "r"), os.getpid()
+        return np.asarray(self._file["points"][row], dtype=np.float32)
+
+    def __getstate__(self):             # DataLoader workers pickle the dataset
+        state = dict(self.__dict__)
+        state["_file"], state["_pid"] = None, None
+        return state
+
+
+# --- building the cache --------------------------------------------------------------------
+
+def _new_file(path: Path, n_points: int, source: str, seed: int) -> None:
+    from deepcad_lit.cad.workers import code_version
+    with h5py.File(path, "w") as f:
+        f.create_dataset("ids", shape=(0,), maxshape=(None,), dtype=_STR, chunks=(1024,))
+        f.create_dataset("points", shape=(0, n_points, 6), maxshape=(None, n_points, 6),
+                         dtype=np.float32, chunks=(1, n_points, 6))
+        f.create_dataset("failed_ids", shape=(0,), maxshape=(None,), dtype=_STR, chunks=(256,))
+        f.create_dataset("failed_reasons", shape=(0,), maxshape=(None,), dtype=_STR,
+                         chunks=(256,))
+        f.attrs.update({"n_points": n_points, "source": source, "seed": seed,
+                        "format": CACHE_FORMAT, "code_version": code_version(),
+                        "n_done": 0, "n_failed": 0, "complete": False})
+
+
+def _check_attrs(path: Path, attrs: Mapping, n_points: int, source: str, seed: int) -> None:
+    want = {"n_points": n_points, "source": source, "seed": seed, "format": CACHE_FORMAT}
+    got = {k: attrs.get(k) for k in want}
+    if any(got[k] != v for k, v in want.items()):
+        raise ValueError(f"{path} holds clouds of {got}, not {want}: delete it or choose "
+                         "another cache")
+
+
+def _append(path: Path, clouds: Sequence[tuple[str, np.ndarray]],
+            failures: Sequence[tuple[str, str]]) -> None:
+    """Append clouds and failures to a partial file; the counts last, then flush."""
+    with h5py.File(path, "a") as f:
+        n, n_failed = int(f.attrs["n_done"]), int(f.attrs["n_failed"])
+        if clouds:
+            for name in ("ids", "points"):       # rows past n_done: a killed run's, dropped
+                f[name].resize(n + len(clouds), axis=0)
+            f["points"][n:n + len(clouds)] = np.stack([c for _, c in clouds]).astype(np.float32)
+            f["ids"][n:n + len(clouds)] = [mid for mid, _ in clouds]
+        if failures:
+            for name in ("failed_ids", "failed_reasons"):
+                f[name].resize(n_failed + len(failures), axis=0)
+            f["failed_ids"][n_failed:] = [mid for mid, _ in failures]
+            f["failed_reasons"][n_failed:] = [r for _, r in failures]
+        f.flush()
+        f.attrs["n_done"] = n + len(clouds)
+        f.attrs["n_failed"] = n_failed + len(failures)
+        f.flush()
+
+
+def _trim(path: Path) -> None:
+    """Cut a partial file's datasets to its recorded counts (a killed run may have resized
+    them past), then mark it complete."""
+    with h5py.File(path, "a") as f:
+        n, n_failed = int(f.attrs["n_done"]), int(f.attrs["n_failed"])
+        for name in ("ids", "points"):
+            f[name].resize(n, axis=0)
+        for name in ("failed_ids", "failed_reasons"):
+            f[name].resize(n_failed, axis=0)
+        f.attrs["complete"] = True
+        f.flush()
+
+
+@dataclass
+class CacheReport:
+    path: str
+    requested: int
+    sampled: int            # clouds made by this call
+    failed: int             # of the requested ids, models with no cloud (kernel verdicts)
+    retried_later: int      # timeouts / crashes of this call: not recorded, tried next time
+    seconds: float
+
+
+def build_point_cache(path: str | os.PathLike, items: Mapping[str, object],
+                      n_points: int = N_POINTS, source: str = "json", seed: int = 0,
+                      workers: int | None = None, timeout: float | None = 60.0,
+                      chunk: int = 64, progress: bool = False,
+                      job: Callable | None = None) -> CacheReport:
+    """Make sure the cache ``path`` holds a cloud (or a recorded failure) for every id of
+    ``items`` ({id: a JSON path or an (N, 17) vector}, what the workers build); sample only
+    what is missing (module doc). ``chunk``: models per append. Returns counts and time."""
+    from deepcad_lit.cad.points import build_and_sample_normals, split_points_normals
+    from deepcad_lit.cad.workers import _cacheable, sample_clouds
+
+    path = Path(path)
+    job = build_and_sample_normals if job is None else job
+    t0 = time.perf_counter()
+    have: set[str] = set()
+    if path.is_file():
+        ids, failed, attrs = read_cache_index(path)
+        _check_attrs(path, attrs, n_points, source, seed)
+        have = set(ids) | set(failed)
+    todo = [mid for mid in items if mid not in have]
+    if not todo:
+        return CacheReport(str(path), len(items), 0, _n_failed(path, items), 0,
+                           time.perf_counter() - t0)
+    partial = _partial_path(path)
+    if partial.exists():
+        try:
+            ids, failed, attrs = read_cache_index(partial)
+            _check_attrs(partial, attrs, n_points, source, seed)
+            if not have <= set(ids) | set(failed):   # not started from this cache
+                raise ValueError("older than the cache")
+            have = set(ids) | set(failed)
+            log.info("resuming %s: %d models already sampled", partial, len(have))
+        except (OSError, KeyError, ValueError) as e:
+            log.warning("discarding %s (%s)", partial, e)
+            partial.unlink()
+    if not partial.exists():
+        partial.parent.mkdir(parents=True, exist_ok=True)
+        if path.is_file():
+            shutil.copyfile(path, partial)
+            with h5py.File(partial, "a") as f:
+                f.attrs["complete"] = False
+        else:
+            _new_file(partial, n_points, source, seed)
+    todo = [mid for mid in items if mid not in have]
+    log.info("sampling %d clouds of %d points (%s) into %s", len(todo), n_points, source, path)
+    sampled = later = 0
+    bar = task = None
+    if progress:
+        from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,
+                                   TimeElapsedColumn, TimeRemainingColumn)
+        bar = Progress(TextColumn("[bold]point clouds"), BarColumn(), MofNCompleteColumn(),
+                       TimeElapsedColumn(), TimeRemainingColumn())
+        bar.start()
+        task = bar.add_task("clouds", total=len(todo))
+    try:
+        for lo in range(0, len(todo), chunk):
+            part = todo[lo:lo + chunk]
+            results = sample_clouds({mid: items[mid] for mid in part}, n_points=n_points,
+                                    seed=seed, workers=workers, timeout=timeout,
+                                    cache_dir=None, job=job)
+            clouds, failures = [], []
+            for mid, r in results.items():
+                if r.valid:
+                    clouds.append((mid, split_points_normals(r.points)))
+                elif _cacheable(r):
+                    failures.append((mid, r.reason or "unknown"))
+                else:
+                    later += 1
+                    log.warning("%s: %s (not recorded: tried again next time)", mid, r.reason)
+            _append(partial, clouds, failures)
+            sampled += len(clouds)
+            if bar is not None:
+                bar.update(task, advance=len(part))
+    finally:
+        if bar is not None:
+            bar.stop()
+    _trim(partial)
+    os.replace(partial, path)
+    report = CacheReport(str(path), len(items), sampled, _n_failed(path, items), later,
+                         time.perf_counter() - t0)
+    log.info("%s: %d clouds sampled, %d of %d requested models without a cloud, %.1fs",
+             path, sampled, report.failed, len(items), report.seconds)
+    return report
+
+
+def _n_failed(path: Path, items: Iterable[str]) -> int:
+    ids, failed, _ = read_cache_index(path)
+    have = set(ids)
+    return sum(mid not in have for mid in items)
+
+
+# --- noise and augmentation ----------------------------------------------------------------
+
+def random_rotation(rng: np.random.Generator, max_degrees: float) -> np.ndarray:
+    """A (3, 3) rotation about a uniformly random axis by an angle uniform in
+    [-max_degrees, max_degrees] (Rodrigues' formula)."""
+    axis = rng.normal(size=3)
+    axis /= np.linalg.norm(axis)
+    angle = np.deg2rad(rng.uniform(-max_degrees, max_degrees))
+    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    return np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * (k @ k)
+
+
+def perturb_cloud(cloud: np.ndarray, rng: np.random.Generator, noise: float = 0.0,
+                  rotate: float = 0.0, scale: float = 0.0) -> np.ndarray:
+    """(n, 6) points + normals -> the same, perturbed (module doc); float32.
+
+    ``noise``: each point moved along its normal by a uniform draw in [-noise, noise];
+    ``rotate``: max degrees about a random axis (points and normals); ``scale``: a factor
+    uniform in [1 - scale, 1 + scale] (points only). Zero: that step is skipped.
+    """
+    cloud = np.array(cloud, dtype=np.float64)
+    pts, nrm = cloud[:, :3], cloud[:, 3:6]
+    if noise:
+        pts += nrm * rng.uniform(-noise, noise, size=(len(pts), 1))
+    if rotate:
+        rot = random_rotation(rng, rotate)
+        pts, nrm = pts @ rot.T, nrm @ rot.T
+    if scale:
+        pts = pts * rng.uniform(1 - scale, 1 + scale)
+    return np.concatenate([pts, nrm], axis=1).astype(np.float32)
+
+
+# --- files of scans and meshes ---------------------------------------------------------------
+
+POINT_FORMATS = (".ply", ".xyz", ".npy")
+MESH_FORMATS = (".stl", ".obj")
+FORMATS = POINT_FORMATS + MESH_FORMATS
+
+
+def _sample_mesh(mesh, n_points: int, seed: int, path) -> tuple[np.ndarray, np.ndarray]:
+    import trimesh
+
+    if len(mesh.faces) == 0:
+        raise PointCloudInputError(path, "a mesh with no faces")
+    if not np.isfinite(mesh.vertices).all():
+        raise PointCloudInputError(path, "the mesh has non-finite (NaN or inf) vertices")
+    if not mesh.area > 0:
+        raise PointCloudInputError(path, "the mesh has zero surface area")
+    pts, faces = trimesh.sample.sample_surface(mesh, int(n_points), seed=seed)
+    tri = mesh.vertices[mesh.faces[faces]]
+    nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+    return np.asarray(pts, np.float64), nrm
+
+
+def _load_trimesh(path: Path):
+    import trimesh
+    try:
+        loaded = trimesh.load(str(path), process=False)
+    except Exception as e:                     # trimesh raises many kinds
+        raise PointCloudInputError(path, f"cannot be read ({type(e).__name__}: {e})") from e
+    if isinstance(loaded, trimesh.Scene):
+        geoms = list(loaded.geometry.values())
+        meshes = [g for g in geoms if isinstance(g, trimesh.Trimesh)]
+        if meshes:
+            return trimesh.util.concatenate(meshes)
+        clouds = [g for g in geoms if isinstance(g, trimesh.PointCloud)]
+        if clouds:
+            return trimesh.PointCloud(np.concatenate([c.vertices for c in clouds]))
+        raise PointCloudInputError(path, "a mesh with no faces" if path.suffix.lower()
+                                   in MESH_FORMATS else "no mesh or points in the file")
+    return loaded
+
+
+def _as_points(array: np.ndarray, path) -> tuple[np.ndarray, np.ndarray | None]:
+    array = np.asarray(array)
+    if array.ndim != 2 or array.shape[1] not in (3, 6):
+        raise PointCloudInputError(path, f"an array of shape {array.shape}; expected (N, 3) "
+                                         "points or (N, 6) points and normals")
+    try:
+        array = array.astype(np.float64)
+    except (TypeError, ValueError) as e:
+        raise PointCloudInputError(path, f"not numbers ({e})") from e
+    pts = array[:, :3]
+    nrm = array[:, 3:6] if array.shape[1] == 6 else None
+    return pts, nrm
+
+
+def read_point_cloud(path: str | os.PathLike, n_points: int = N_POINTS, seed: int = 0,
+                     min_points: int = MIN_POINTS) -> tuple[np.ndarray, np.ndarray | None]:
+    """A scan or mesh file -> (points (n_points, 3) float64, normals (n_points, 3) or None),
+    in the file's own frame and units.
+
+    Meshes (``.stl``, ``.obj``, a ``.ply`` with faces) are sampled uniformly by area (normals
+    of their triangles). Point files (``.ply`` vertices, ``.xyz`` text of 3 or 6 columns,
+    ``.npy`` (N, 3) or (N, 6)) with more than ``n_points`` points are subsampled without
+    replacement, with fewer, topped up by repeating points; both draws use ``seed``. Raises
+    :class:`PointCloudInputError` (empty file, unreadable, NaN or inf values, fewer than
+    ``min_points`` points, all points at one place, a mesh with no faces, an unknown
+    extension), naming the file.
+    """
+    import trimesh
+
+    path = Path(path)
+    ext = path.suffix.lower()
+    if ext not in FORMATS:
+        raise PointCloudInputError(path, f"unknown extension {path.suffix!r}; expected one "
+                                         f"of {', '.join(FORMATS)}")
+    if not path.is_file():
+        raise PointCloudInputError(path, "no such file")
+    if path.stat().st_size == 0:
+        raise PointCloudInputError(path, "empty file")
+    normals: np.ndarray | None
+    if ext in MESH_FORMATS or ext == ".ply":
+        loaded = _load_trimesh(path)
+        if isinstance(loaded, trimesh.Trimesh) and len(loaded.faces):
+            pts, normals = _sample_mesh(loaded, n_points, seed, path)
+            _check_points(pts, path, min_points)
+            return pts, normals
+        if ext in MESH_FORMATS:
+            raise PointCloudInputError(path, "a mesh with no faces")
+        vertex_normals = None
+        if isinstance(loaded, trimesh.PointCloud):
+            vertex_normals = _ply_normals(loaded)
+        pts, normals = np.asarray(getattr(loaded, "vertices", np.zeros((0, 3))), np.float64), \
+            vertex_normals
+    elif ext == ".xyz":
+        try:
+            text = path.read_text(encoding="utf-8", errors="strict")
+            rows = [line.replace(",", " ").split() for line in text.splitlines()
+                    if line.strip() and not line.lstrip().startswith("#")]
+            if not rows:
+                raise PointCloudInputError(path, "no points in the file")
+            widths = {len(r) for r in rows}
+            if len(widths) != 1:
+                raise PointCloudInputError(path, f"rows of {sorted(widths)} columns")
+            array = np.array(rows, dtype=np.float64)
+        except UnicodeDecodeError as e:
+            raise PointCloudInputError(path, "not a text file") from e
+        except ValueError as e:
+            if isinstance(e, PointCloudInputError):
+                raise
+            raise PointCloudInputError(path, f"not numbers ({e})") from e
+        pts, normals = _as_points(array, path)
+    else:                                                        # .npy
+        try:
+            array = np.load(path, allow_pickle=False)
+        except (ValueError, OSError, EOFError) as e:
+            raise PointCloudInputError(path, f"not a .npy array ({e})") from e
+        pts, normals = _as_points(array, path)
+    _check_points(pts, path, min_points)
+    if normals is not None:
+        if not np.isfinite(normals).all():
+            raise PointCloudInputError(path, "non-finite (NaN or inf) normals")
+        length = np.linalg.norm(normals, axis=1, keepdims=True)
+        normals = np.where(length > 0, normals / np.where(length > 0, length, 1), 0.0)
+    rng = np.random.default_rng(seed)
+    if len(pts) >= n_points:
+        pick = np.sort(rng.choice(len(pts), size=n_points, replace=False))
+    else:
+        pick = np.concatenate([np.arange(len(pts)),
+                               rng.choice(len(pts), size=n_points - len(pts), replace=True)])
+    return pts[pick], None if normals is None else normals[pick]
+
+
+def _ply_normals(cloud) -> np.ndarray | None:
+    """The vertex normals of a point-cloud PLY (nx, ny, nz properties), if it has them."""
+    try:
+        vertex = cloud.metadata.get("_ply_raw", {}).get("vertex", {}).get("data")
+        if vertex is not None and all(k in vertex.dtype.names for k in ("nx", "ny", "nz")):
+            return np.stack([vertex[k] for k in ("nx", "ny", "nz")], axis=1).astype(np.float64)
+    except (AttributeError, TypeError):
+        pass
+    return None
+
+
+def _check_points(pts: np.ndarray, path, min_points: int) -> None:
+    if len(pts) == 0:
+        raise PointCloudInputError(path, "no points in the file")
+    if not np.isfinite(pts).all():
+        raise PointCloudInputError(path, "non-finite (NaN or inf) coordinates")
+    if len(pts) < min_points:
+        raise PointCloudInputError(path, f"{len(pts)} points; at least {min_points} needed")
+    if not np.ptp(pts, axis=0).max() > 0:
+        raise PointCloudInputError(path, "every point is at the same place")
+
+
+# --- the frame of the training clouds --------------------------------------------------------
+
+@dataclass(frozen=True)
+class CloudFrame:
+    """The map of a scan into the training clouds' frame: ``(p - center) * scale``."""
+
+    center: np.ndarray           # (3,)
+    scale: float
+
+    def apply(self, points: np.ndarray) -> np.ndarray:
+        return (np.asarray(points, np.float64) - self.center) * self.scale
+
+    def invert(self, points: np.ndarray) -> np.ndarray:
+        return np.asarray(points, np.float64) / self.scale + self.center
+
+
+def fit_frame(points: np.ndarray, extent: float = M.NORM_FACTOR) -> CloudFrame:
+    """The frame that centres the cloud's bounding box at the origin and scales its largest
+    half-extent to ``extent`` (0.75: what a centred model of the dataset measures after the
+    release's normalisation, ``0.75 / max |bbox corner|``)."""
+    points = np.asarray(points, np.float64)
+    lo, hi = points.min(0), points.max(0)
+    half = float((hi - lo).max()) / 2
+    if not half > 0:
+        raise ValueError("a cloud with no extent")
+    return CloudFrame((lo + hi) / 2, extent / half)
+
+
+__all__ = ["PointCloudStore", "PointCloudInputError", "build_point_cache", "cache_path",
+           "read_cache_index", "perturb_cloud", "random_rotation", "read_point_cloud",
+           "fit_frame", "CloudFrame", "CacheReport", "N_POINTS", "SOURCES", "FORMATS",
+           "POINT_FORMATS", "MESH_FORMATS", "MIN_POINTS"]

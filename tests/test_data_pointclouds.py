@@ -1,0 +1,346 @@
+"""Point clouds: surface points with normals, the cache (once, resumable, atomic), noise and
+augmentation, the DataModule's point-cloud option, and the readers of scans and meshes with
+their errors on bad input."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+import trimesh
+
+from deepcad_lit.cad import InvalidSolidError, read_vec
+from deepcad_lit.cad.points import (build_and_sample_normals, sample_points,
+                                    sample_points_normals, split_points_normals)
+from deepcad_lit.cad.solid import build_solid
+from deepcad_lit.data import pointclouds as PC
+from deepcad_lit.data.datamodule import CADDataModule
+
+N_MODELS = 12
+
+
+@pytest.fixture(scope="module")
+def proc(tmp_path_factory) -> Path:
+    """A small procedural data set (cad_json, cad_vec, vectors.h5, split)."""
+    from deepcad_lit.data.convert import pack_tree
+    from deepcad_lit.data.procedural import generate_dataset
+    root = tmp_path_factory.mktemp("proc")
+    generate_dataset(root, N_MODELS, seed=0, workers=1)
+    pack_tree(root)
+    return root
+
+
+@pytest.fixture(scope="module")
+def solid(proc):
+    first = sorted((proc / "cad_vec").rglob("*.h5"))[0]
+    return build_solid(read_vec(first))
+
+
+# --- points with normals -------------------------------------------------------------------
+
+def test_points_with_normals_are_the_sampler_points_with_outward_unit_normals(solid):
+    cloud = sample_points_normals(solid, 1500, seed=3)
+    assert cloud.shape == (1500, 6)
+    np.testing.assert_array_equal(cloud[:, :3], sample_points(solid, 1500, seed=3))
+    np.testing.assert_allclose(np.linalg.norm(cloud[:, 3:], axis=1), 1.0, atol=1e-9)
+    # outward: a point pushed a little along its normal leaves the solid, inward enters it
+    # (the kernel's own point classification)
+    eps = 2e-3 * float(np.ptp(cloud[:, :3], axis=0).max())
+    pick = cloud[::50]
+    outside = [solid.is_inside(tuple(p[:3] + eps * p[3:])) for p in pick]
+    inside = [solid.is_inside(tuple(p[:3] - eps * p[3:])) for p in pick]
+    assert np.mean(outside) < 0.1 and np.mean(inside) > 0.9
+
+
+def test_the_worker_job_stacks_points_and_normals(proc):
+    vec = read_vec(sorted((proc / "cad_vec").rglob("*.h5"))[1])
+    stacked = build_and_sample_normals(vec, 300, 0)
+    assert stacked.shape == (600, 3) and stacked.dtype == np.float32
+    cloud = split_points_normals(stacked)
+    np.testing.assert_allclose(cloud, sample_points_normals(build_solid(vec), 300, 0),
+                               atol=1e-6)
+    with pytest.raises(ValueError):
+        split_points_normals(np.zeros((5, 3)))
+
+
+# --- the cache ------------------------------------------------------------------------------
+
+CALLS: list[str] = []
+
+
+def fake_job(item, n_points, seed):
+    """A stand-in for the kernel: a cloud made from the item's name (or its failure)."""
+    name = str(item)
+    CALLS.append(name)
+    if name.endswith("bad"):
+        raise InvalidSolidError("no volume", name)
+    if name.endswith("stop"):
+        raise KeyboardInterrupt                  # the run killed here
+    rng = np.random.default_rng(sum(name.encode()))
+    pts = rng.uniform(-1, 1, (n_points, 3))
+    nrm = rng.normal(size=(n_points, 3))
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+    return np.concatenate([pts, nrm]).astype(np.float32)
+
+
+def _items(names, folder: Path):
+    """{id: an input file} (the workers hash the file's bytes into the cloud's key)."""
+    items = {}
+    for n in names:
+        (folder / n).write_text(n)
+        items[f"0000/{n}"] = str(folder / n)
+    return items
+
+
+def test_cache_is_made_once_and_records_failures(tmp_path):
+    path = tmp_path / "points_json_64.h5"
+    CALLS.clear()
+    report = PC.build_point_cache(path, _items(["a", "b", "c_bad", "d"], tmp_path), n_points=64,
+                                  workers=0, chunk=2, job=fake_job)
+    assert (report.sampled, report.failed) == (3, 1)
+    assert len(CALLS) == 4
+    store = PC.PointCloudStore(path)
+    assert len(store) == 3 and "0000/c_bad" not in store
+    assert store.failed == {"0000/c_bad": f"no volume: {tmp_path / 'c_bad'}"} or \
+        list(store.failed) == ["0000/c_bad"]
+    cloud = store.get("0000/b")
+    assert cloud.shape == (64, 6) and cloud.dtype == np.float32
+    np.testing.assert_array_equal(cloud, split_points_normals(fake_job(str(tmp_path / "b"), 64, 0)))
+    # a rerun samples nothing, not even the failure; a new id alone is sampled
+    CALLS.clear()
+    again = PC.build_point_cache(path, _items(["a", "b", "c_bad", "d"], tmp_path), n_points=64,
+                                 workers=0, job=fake_job)
+    assert again.sampled == 0 and CALLS == []
+    more = PC.build_point_cache(path, _items(["a", "e"], tmp_path), n_points=64, workers=0, job=fake_job)
+    assert more.sampled == 1 and CALLS == [str(tmp_path / "e")]
+    assert len(PC.PointCloudStore(path)) == 4
+    with pytest.raises(ValueError, match="seed"):
+        PC.build_point_cache(path, _items(["f"], tmp_path), n_points=64, seed=1, workers=0, job=fake_job)
+
+
+def test_a_killed_run_leaves_no_cache_and_the_next_run_resumes(tmp_path):
+    path = tmp_path / "points_json_32.h5"
+    names = ["a", "b", "c", "d", "e_stop", "f", "g"]
+    CALLS.clear()
+    with pytest.raises(KeyboardInterrupt):
+        PC.build_point_cache(path, _items(names, tmp_path), n_points=32, workers=0, chunk=2, job=fake_job)
+    assert not path.exists()                                # nothing reads as complete
+    partial = path.with_name(PC.PARTIAL_PREFIX + path.name)
+    ids, failed, attrs = PC.read_cache_index(partial)
+    assert ids == ["0000/a", "0000/b", "0000/c", "0000/d"] and not attrs["complete"]
+    with pytest.raises(FileNotFoundError):
+        PC.PointCloudStore(path)
+    CALLS.clear()
+    names[4] = "e"
+    report = PC.build_point_cache(path, _items(names, tmp_path), n_points=32, workers=0, chunk=2,
+                                  job=fake_job)
+    assert CALLS == [str(tmp_path / n) for n in "efg"]      # only what was missing
+    assert report.sampled == 3 and not partial.exists()
+    store = PC.PointCloudStore(path)
+    assert len(store) == 7 and store.attrs["complete"]
+    # an unreadable partial file is discarded, not trusted
+    partial.write_bytes(b"not hdf5")
+    PC.build_point_cache(path, _items(["h"], tmp_path), n_points=32, workers=0, job=fake_job)
+    assert len(PC.PointCloudStore(path)) == 8
+
+
+def test_cache_through_the_workers_on_real_solids(proc, tmp_path):
+    vecs = {p.stem: read_vec(p) for p in sorted((proc / "cad_vec").rglob("*.h5"))[:3]}
+    path = tmp_path / "points_vec_256.h5"
+    report = PC.build_point_cache(path, vecs, n_points=256, source="vec", workers=1)
+    assert report.sampled == 3 and report.failed == 0
+    store = PC.PointCloudStore(path)
+    for mid, vec in vecs.items():
+        cloud = store.get(mid)
+        np.testing.assert_allclose(cloud, sample_points_normals(build_solid(vec), 256, 0),
+                                   atol=1e-6)
+
+
+# --- noise and augmentation ----------------------------------------------------------------
+
+def test_noise_moves_points_along_their_normals_only():
+    rng = np.random.default_rng(0)
+    pts = rng.uniform(-1, 1, (500, 3))
+    nrm = rng.normal(size=(500, 3))
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+    cloud = np.concatenate([pts, nrm], 1)
+    noisy = PC.perturb_cloud(cloud, np.random.default_rng(1), noise=0.02)
+    shift = noisy[:, :3] - pts
+    along = (shift * nrm).sum(1)
+    np.testing.assert_allclose(shift, along[:, None] * nrm, atol=1e-6)
+    assert np.abs(along).max() <= 0.02 + 1e-6 and np.abs(along).max() > 0.015
+    np.testing.assert_array_equal(noisy[:, 3:], cloud[:, 3:].astype(np.float32))
+    np.testing.assert_array_equal(noisy, PC.perturb_cloud(cloud, np.random.default_rng(1),
+                                                          noise=0.02))
+    np.testing.assert_array_equal(PC.perturb_cloud(cloud, rng), cloud.astype(np.float32))
+
+
+def test_rotation_and_scale_augmentation():
+    rng = np.random.default_rng(0)
+    rot = PC.random_rotation(rng, 30)
+    np.testing.assert_allclose(rot @ rot.T, np.eye(3), atol=1e-12)
+    assert np.linalg.det(rot) == pytest.approx(1.0)
+    angle = np.degrees(np.arccos((np.trace(rot) - 1) / 2))
+    assert 0 < angle <= 30 + 1e-9
+    cloud = np.concatenate([rng.uniform(-1, 1, (100, 3)), np.tile([0, 0, 1.0], (100, 1))], 1)
+    out = PC.perturb_cloud(cloud, np.random.default_rng(2), rotate=45, scale=0.1)
+    ratio = np.linalg.norm(out[:, :3], axis=1) / np.linalg.norm(cloud[:, :3], axis=1)
+    assert np.allclose(ratio, ratio[0], atol=1e-5) and 0.9 <= ratio[0] <= 1.1
+    np.testing.assert_allclose(np.linalg.norm(out[:, 3:], axis=1), 1.0, atol=1e-6)
+
+
+# --- the DataModule ----------------------------------------------------------------------------
+
+def test_datamodule_without_points_is_unchanged(proc):
+    dm = CADDataModule(root=str(proc), batch_size=4)
+    dm.setup()
+    batch = next(iter(dm.train_dataloader()))
+    assert set(batch) == {"command", "args", "vec", "id"}
+    assert dm.points is None and not list(proc.glob("points_*.h5"))
+
+
+def test_datamodule_with_point_clouds(proc, tmp_path):
+    cache = tmp_path / "clouds.h5"
+    opts = {"n": 128, "noise": 0.02, "cache": str(cache), "workers": 1, "progress": False}
+    dm = CADDataModule(root=str(proc), batch_size=4, points=opts, max_train=4)
+    dm.prepare_data()
+    assert cache.is_file()
+    dm.setup()
+    n_ids = sum(len(v) for v in dm.split_ids.values())
+    assert len(PC.PointCloudStore(cache)) == n_ids          # the selected ids only
+    train = next(iter(dm.train_dataloader()))
+    assert train["points"].shape == (4, 128, 6) and train["points"].dtype.is_floating_point
+    # the JSON shape in the normalised frame: inside the cube, never centred
+    assert train["points"][..., :3].abs().max() <= 0.75 + 0.02 + 1e-4
+    # noise: one fixed draw per test model, a new one per training epoch
+    test = [b["points"] for b in dm.test_dataloader()]
+    again = [b["points"] for b in dm.test_dataloader()]
+    assert all((a == b).all() for a, b in zip(test, again))
+    loader = dm.train_dataloader()
+    e0 = {i: p for b in loader for i, p in zip(b["id"], b["points"])}
+    e1 = {i: p for b in loader for i, p in zip(b["id"], b["points"])}
+    assert all(not (e0[i] == e1[i]).all() for i in e0)
+    clean = PC.PointCloudStore(cache)
+    mid = train["id"][0]
+    shift = (train["points"][0, :, :3].numpy() - clean.get(mid)[:, :3])
+    assert 0 < np.abs(shift).max() <= 0.02 + 1e-5
+    # ids without a cloud are left out of their split
+    with h5py.File(cache, "r") as f:
+        assert int(f.attrs["n_done"]) == n_ids
+    opts2 = {**opts, "noise": 0.0}
+    dm2 = CADDataModule(root=str(proc), batch_size=4, points=opts2, max_train=4,
+                        ids=dm.split_ids["train"][:2] + dm.split_ids["test"])
+    dm2.setup()
+    assert len(dm2.split_ids["train"]) == 2
+
+
+def test_point_options_are_checked(proc):
+    with pytest.raises(ValueError, match="unknown point-cloud options"):
+        CADDataModule(root=str(proc), points={"noize": 0.02})
+    with pytest.raises(ValueError, match="source"):
+        CADDataModule(root=str(proc), points={"source": "mesh"})
+
+
+# --- readers --------------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def mesh(solid):
+    """The test solid as a mesh at another scale and place (a scan's frame)."""
+    from deepcad_lit.cad.points import to_trimesh
+    m = to_trimesh(solid)
+    m.apply_scale(40.0)
+    m.apply_translation([100.0, -20.0, 5.0])
+    return m
+
+
+def _box(pts):
+    return np.stack([pts.min(0), pts.max(0)])
+
+
+@pytest.mark.parametrize("fmt", ["stl", "obj", "ply_mesh", "ply", "xyz", "xyz6", "npy", "npy6"])
+def test_readers_on_each_format(fmt, mesh, tmp_path):
+    surface, faces = trimesh.sample.sample_surface(mesh, 5000, seed=1)
+    normals = mesh.face_normals[faces]
+    path = tmp_path / f"input.{fmt.replace('_mesh', '').rstrip('6')}"
+    if fmt in ("stl", "obj", "ply_mesh"):
+        mesh.export(path)
+    elif fmt == "ply":
+        trimesh.PointCloud(surface).export(path)
+    elif fmt.startswith("xyz"):
+        np.savetxt(path, np.concatenate([surface, normals], 1) if fmt == "xyz6" else surface)
+    else:
+        np.save(path, np.concatenate([surface, normals], 1) if fmt == "npy6" else surface)
+    pts, nrm = PC.read_point_cloud(path, n_points=2048, seed=0)
+    assert pts.shape == (2048, 3)
+    assert (nrm is not None) == (fmt in ("stl", "obj", "ply_mesh", "xyz6", "npy6"))
+    if nrm is not None:
+        np.testing.assert_allclose(np.linalg.norm(nrm, axis=1), 1.0, atol=1e-6)
+    # the file's own frame: inside the mesh's box, spanning most of it
+    box, want = _box(pts), mesh.bounds
+    assert (box[0] >= want[0] - 1e-3).all() and (box[1] <= want[1] + 1e-3).all()
+    assert (np.ptp(pts, 0) > 0.9 * np.ptp(want, 0)).all()
+    np.testing.assert_array_equal(pts, PC.read_point_cloud(path, n_points=2048, seed=0)[0])
+
+
+def test_small_clouds_are_topped_up_and_large_ones_subsampled(tmp_path):
+    pts = np.random.default_rng(0).uniform(size=(100, 3))
+    np.save(tmp_path / "small.npy", pts)
+    out, _ = PC.read_point_cloud(tmp_path / "small.npy", n_points=256)
+    np.testing.assert_array_equal(out[:100], pts)               # all of them, then repeats
+    assert {tuple(p) for p in out} == {tuple(p) for p in pts}
+    big = np.random.default_rng(1).uniform(size=(5000, 3))
+    np.save(tmp_path / "big.npy", big)
+    out, _ = PC.read_point_cloud(tmp_path / "big.npy", n_points=256)
+    assert len({tuple(p) for p in out}) == 256
+
+
+def _bad_inputs(tmp_path: Path) -> dict[str, tuple[Path, str]]:
+    files = {}
+    (tmp_path / "empty.ply").write_bytes(b"")
+    files["empty"] = (tmp_path / "empty.ply", "empty file")
+    nan = np.random.default_rng(0).uniform(size=(100, 3))
+    nan[7, 1] = np.nan
+    np.save(tmp_path / "nan.npy", nan)
+    files["nan npy"] = (tmp_path / "nan.npy", "NaN")
+    np.savetxt(tmp_path / "nan.xyz", nan)
+    files["nan xyz"] = (tmp_path / "nan.xyz", "NaN")
+    # a mesh with no faces: an STL of zero triangles, an OBJ of vertices only
+    (tmp_path / "nofaces.stl").write_bytes(b"\0" * 80 + (0).to_bytes(4, "little"))
+    files["no faces stl"] = (tmp_path / "nofaces.stl", "no faces")
+    (tmp_path / "nofaces.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\n")
+    files["no faces obj"] = (tmp_path / "nofaces.obj", "no faces")
+    np.savetxt(tmp_path / "three.xyz", np.eye(3))
+    files["3 points"] = (tmp_path / "three.xyz", "3 points")
+    (tmp_path / "scan.pcd").write_text("1 2 3\n")
+    files["unknown extension"] = (tmp_path / "scan.pcd", "unknown extension")
+    np.save(tmp_path / "same.npy", np.ones((50, 3)))
+    files["one place"] = (tmp_path / "same.npy", "same place")
+    np.save(tmp_path / "wide.npy", np.zeros((50, 4)))
+    files["wrong width"] = (tmp_path / "wide.npy", "(N, 3)")
+    (tmp_path / "words.xyz").write_text("a b c\n" * 20)
+    files["not numbers"] = (tmp_path / "words.xyz", "not numbers")
+    return files
+
+
+def test_bad_input_gets_one_clear_error_naming_the_file(tmp_path):
+    for what, (path, reason) in _bad_inputs(tmp_path).items():
+        with pytest.raises(PC.PointCloudInputError) as info:
+            PC.read_point_cloud(path)
+        message = str(info.value)
+        assert str(path) in message and reason in message, (what, message)
+        assert isinstance(info.value, ValueError)
+
+
+def test_fit_frame_maps_into_the_training_extent_and_back():
+    pts = np.random.default_rng(0).uniform([10, -5, 3], [50, 5, 4], size=(200, 3))
+    frame = PC.fit_frame(pts)
+    mapped = frame.apply(pts)
+    lo, hi = mapped.min(0), mapped.max(0)
+    np.testing.assert_allclose((lo + hi) / 2, 0, atol=1e-12)
+    assert np.abs(mapped).max() == pytest.approx(0.75)
+    np.testing.assert_allclose(frame.invert(mapped), pts, atol=1e-9)
+    with pytest.raises(ValueError):
+        PC.fit_frame(np.ones((5, 3)))

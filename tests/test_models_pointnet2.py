@@ -1,0 +1,161 @@
+"""PointNet++ in plain torch: farthest point sampling and ball query against brute-force numpy
+references, the encoder's shape, range, eval-mode determinism and gradient flow."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from deepcad_lit.models import PointNet2Encoder
+from deepcad_lit.models import pointnet2 as P
+
+# a small configuration: the same levels, fewer points (the test's time)
+SMALL = dict(centres=(64, 32, 16), radii=(0.1, 0.2, 0.4), k=8,
+             mlps=((8, 8, 16), (16, 16, 32), (32, 32, 64), (64, 64, 128)), head=(64, 32))
+
+
+def fps_reference(points: np.ndarray, n: int, start: int = 0) -> np.ndarray:
+    """One cloud (N, 3) -> (n,): the definition, written the slow way."""
+    chosen = [start]
+    for _ in range(n - 1):
+        best, best_d = None, -1.0
+        for j in range(len(points)):          # the lowest index wins a tie (strict >)
+            d = min(float(((points[j] - points[c]) ** 2).sum()) for c in chosen)
+            if d > best_d:
+                best, best_d = j, d
+        chosen.append(best)
+    return np.array(chosen)
+
+
+def ball_reference(points: np.ndarray, centres: np.ndarray, radius: float, k: int
+                   ) -> np.ndarray:
+    """(N, 3), (S, 3) -> (S, k): the first k points in index order strictly within the
+    radius, padded with the first one found (the nearest point where the ball is empty)."""
+    out = np.zeros((len(centres), k), dtype=np.int64)
+    for s, c in enumerate(centres):
+        d = ((points - c) ** 2).sum(-1)
+        found = [j for j in range(len(points)) if d[j] < radius ** 2][:k]
+        if not found:
+            found = [int(np.argmin(d))]
+        out[s] = found + [found[0]] * (k - len(found))
+    return out
+
+
+@pytest.mark.parametrize("start", [0, 5])
+def test_farthest_point_sample_equals_the_reference(start):
+    rng = np.random.default_rng(0)
+    clouds = rng.uniform(-1, 1, size=(3, 60, 3))
+    got = P.farthest_point_sample(torch.as_tensor(clouds), 20, start=start)
+    assert got.shape == (3, 20) and got.dtype == torch.long
+    for b in range(3):
+        np.testing.assert_array_equal(got[b].numpy(), fps_reference(clouds[b], 20, start))
+    assert (got[:, 0] == start).all()
+    assert all(len(set(row.tolist())) == 20 for row in got)        # distinct points
+
+
+def test_farthest_point_sample_ties_go_to_the_lowest_index():
+    # a 4 x 4 grid: many points at the same distance, every tie decided by the index
+    g = np.stack(np.meshgrid(np.arange(4.0), np.arange(4.0), [0.0], indexing="ij"),
+                 -1).reshape(-1, 3)
+    got = P.farthest_point_sample(torch.as_tensor(g)[None], 16)[0].numpy()
+    np.testing.assert_array_equal(got, fps_reference(g, 16))
+    assert got[:2].tolist() == [0, 15]          # the far corner; then ties: lowest index
+    # float32 and float64 agree here (exact small integers)
+    np.testing.assert_array_equal(
+        P.farthest_point_sample(torch.as_tensor(g, dtype=torch.float32)[None], 16)[0].numpy(),
+        got)
+
+
+def test_farthest_point_sample_rejects_bad_arguments():
+    pts = torch.rand(1, 10, 3)
+    for bad in (dict(n=0), dict(n=11), dict(n=3, start=10)):
+        with pytest.raises(ValueError):
+            P.farthest_point_sample(pts, **bad)
+    with pytest.raises(ValueError, match="expected"):
+        P.farthest_point_sample(torch.rand(10, 3), 2)
+
+
+@pytest.mark.parametrize("radius,k", [(0.3, 8), (0.6, 16), (2.0, 5)])
+def test_ball_query_equals_the_reference(radius, k):
+    rng = np.random.default_rng(1)
+    clouds = rng.uniform(-1, 1, size=(2, 200, 3))
+    centres_idx = rng.choice(200, size=(2, 30), replace=False)
+    centres = np.stack([clouds[b, centres_idx[b]] for b in range(2)])
+    got = P.ball_query(torch.as_tensor(clouds), torch.as_tensor(centres), radius, k)
+    assert got.shape == (2, 30, k) and got.dtype == torch.long
+    for b in range(2):
+        np.testing.assert_array_equal(got[b].numpy(),
+                                      ball_reference(clouds[b], centres[b], radius, k))
+
+
+def test_ball_query_padding_empty_balls_and_blocks(monkeypatch):
+    rng = np.random.default_rng(2)
+    pts = rng.uniform(-1, 1, size=(3, 40, 3))
+    # centres off the cloud: some balls are empty (their nearest point), some partly filled
+    centres = rng.uniform(-1.5, 1.5, size=(3, 25, 3))
+    # k larger than the cloud: the first found repeats
+    for k, radius in ((6, 0.25), (50, 0.8)):
+        want = np.stack([ball_reference(pts[b], centres[b], radius, k) for b in range(3)])
+        # blocks of one cloud at a time give the same answer as one block
+        monkeypatch.setattr(P, "BALL_QUERY_BLOCK", 1)
+        small = P.ball_query(torch.as_tensor(pts), torch.as_tensor(centres), radius, k)
+        monkeypatch.setattr(P, "BALL_QUERY_BLOCK", 1 << 22)
+        whole = P.ball_query(torch.as_tensor(pts), torch.as_tensor(centres), radius, k)
+        np.testing.assert_array_equal(small.numpy(), want)
+        np.testing.assert_array_equal(whole.numpy(), want)
+    empty = (((pts[:, None] - centres[:, :, None]) ** 2).sum(-1) >= 0.25 ** 2).all(-1)
+    assert empty.any() and (~empty).any()           # both cases were exercised
+
+
+def test_encoder_shape_range_and_eval_determinism():
+    torch.manual_seed(0)
+    net = PointNet2Encoder(out_dim=24, **SMALL).eval()
+    x = torch.rand(5, 256, 3) * 1.5 - 0.75
+    with torch.no_grad():
+        z = net(x)
+        assert z.shape == (5, 24) and z.dtype == torch.float32
+        assert (z.abs() < 1).all()                                 # tanh
+        torch.testing.assert_close(net(x), z, rtol=0, atol=0)      # deterministic
+        # eval mode: an item's latent does not depend on the rest of its batch
+        torch.testing.assert_close(net(x[2:3]), z[2:3], rtol=1e-5, atol=1e-6)
+        assert not torch.allclose(z[0], z[1])                      # inputs matter
+    assert net.config["centres"] == [64, 32, 16] and net.config["out_dim"] == 24
+    rebuilt = PointNet2Encoder(**net.config)
+    assert sum(p.numel() for p in rebuilt.parameters()) == sum(p.numel() for p in net.parameters())
+
+
+def test_encoder_gradients_reach_every_parameter_and_training_lowers_the_loss():
+    torch.manual_seed(0)
+    net = PointNet2Encoder(out_dim=8, in_features=3, **SMALL).train()
+    x = torch.cat([torch.rand(3, 128, 3) - 0.5, torch.nn.functional.normalize(
+        torch.randn(3, 128, 3), dim=-1)], dim=-1)
+    target = torch.rand(3, 8) - 0.5
+    loss = ((net(x) - target) ** 2).mean()
+    loss.backward()
+    for name, p in net.named_parameters():
+        assert p.grad is not None and torch.isfinite(p.grad).all(), name
+        assert p.grad.abs().sum() > 0, name
+    opt = torch.optim.Adam(net.parameters(), lr=1e-2)
+    first = float(loss.detach())
+    for _ in range(20):
+        opt.zero_grad()
+        loss = ((net(x) - target) ** 2).mean()
+        loss.backward()
+        opt.step()
+    assert loss.item() < 0.3 * first
+
+
+def test_encoder_rejects_inputs_of_the_wrong_width():
+    net = PointNet2Encoder(out_dim=8, in_features=3, **SMALL)
+    with pytest.raises(ValueError, match=r"expected \(B, N, 6\)"):
+        net(torch.rand(2, 256, 3))
+    with pytest.raises(ValueError, match="MLPs"):
+        PointNet2Encoder(centres=(64, 32), radii=(0.1, 0.2), mlps=((8,), (8,)))
+
+
+def test_the_supplement_configuration_by_default():
+    net = PointNet2Encoder()
+    assert net.config["centres"] == [512, 256, 128]
+    assert net.config["radii"] == [0.1, 0.2, 0.4]
+    assert net.out_dim == 256 and isinstance(net.head[-1], torch.nn.Tanh)
