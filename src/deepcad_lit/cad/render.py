@@ -32,13 +32,13 @@ import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
 from .atomic import atomic_path
-from .errors import CADFormatError, InvalidSolidError
+from .errors import CADFormatError
 
 # --- the fixed camera, light and colours ------------------------------------------------------
 
 # Where the camera looks from (towards the origin): front-right, above; not the exact
 # isometric (1, -1, 1), whose view lines up the edges of axis-aligned boxes.
-VIEW_FROM = (1.0, -1.35, 0.95)
+VIEW_FROM = (1.0, -1.35, 1.2)
 # World up (z), drawn upwards.
 UP = (0.0, 0.0, 1.0)
 # Towards the light, in world coordinates: from above, a little left of the camera, so the
@@ -50,11 +50,13 @@ DIFFUSE = 0.58
 PART_COLOR = (150, 184, 222)
 EDGE_COLOR = (30, 34, 40)
 BACKGROUND = (255, 255, 255)
-# fit=False frames this cube of normalised units (DeepCAD models: [-0.75, 0.75]^3).
-FRAME_CUBE = 0.8
+# fit=False frames this cube of normalised units: the DeepCAD normalisation puts every model
+# in [-0.75, 0.75]^3 (its largest |bounding-box corner| is 0.75); a reconstruction that
+# strays beyond is cut at the picture's border.
+FRAME_CUBE = 0.75
 # Empty border around the framed region, as a fraction of the half width: the cube's
 # projection (fit=False), the object's own (fit=True).
-MARGIN = 0.04
+MARGIN = 0.03
 FIT_MARGIN = 0.1
 # Anti-aliasing: the image is drawn this many times larger, then box-filtered down.
 SUPERSAMPLE = 2
@@ -128,10 +130,11 @@ def _rasterize(tri: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray, np.ndar
     """Z-buffer of projected triangles ``tri`` (F, 3 corners, 3: x_px, y_px, depth).
 
     Returns ``depth`` (n*n,) float64 (inf: background), ``face`` (n*n,) int64 (-1:
-    background): the nearest triangle at each pixel centre, and ``bary`` (n*n, 2) float32:
-    the weights of its corners 1 and 2 there (corner 0 gets the rest). Each triangle's bounding box of
-    pixels is tested at once (barycentric coordinates and depth are affine in the pixel
-    position under an orthographic camera), in chunks of :data:`_CHUNK` candidates.
+    background): the nearest triangle at each pixel centre, and ``weights`` (n*n, 2)
+    float32: the barycentric weights of its corners 1 and 2 there (corner 0 gets the rest).
+    Each triangle's bounding box of pixels is tested at once (barycentric coordinates and
+    depth are affine in the pixel position under an orthographic camera), in chunks of
+    :data:`_CHUNK` candidates.
     """
     depth = np.full(n * n, np.inf)
     face = np.full(n * n, -1, dtype=np.int64)
@@ -149,45 +152,45 @@ def _rasterize(tri: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray, np.ndar
     keep = np.flatnonzero((np.abs(area) > 1e-12) & (w > 0) & (h > 0))
     if keep.size == 0:
         return depth, face, weights
-    # Affine coefficients (a, b, c) of the barycentric weights l1, l2 and of the depth:
-    # value(px, py) = a * px + b * py + c.
-    xk, yk, zk, ak = x[keep], y[keep], z[keep], area[keep]
-    inv = 1.0 / ak
-    # l1 = ((px-x0)(y2-y0) - (x2-x0)(py-y0)) / area, l2 = ((x1-x0)(py-y0) - (px-x0)(y1-y0)) / area
-    a1 = (yk[:, 2] - yk[:, 0]) * inv
-    b1 = -(xk[:, 2] - xk[:, 0]) * inv
-    c1 = -(a1 * xk[:, 0] + b1 * yk[:, 0])
-    a2 = -(yk[:, 1] - yk[:, 0]) * inv
-    b2 = (xk[:, 1] - xk[:, 0]) * inv
-    c2 = -(a2 * xk[:, 0] + b2 * yk[:, 0])
+    # Barycentric weights l1, l2 (of corners 1, 2) and the depth are affine in the pixel
+    # position; written relative to corner 0 (u = px - x0, v = py - y0) they are
+    # l1 = a1 u + b1 v, l2 = a2 u + b2 v, depth = z0 + az u + bz v, whose terms stay of the
+    # triangle's own size, so float32 suffices for the weights even far from the origin.
+    xk, yk, zk = x[keep], y[keep], z[keep]
+    inv = 1.0 / area[keep]
+    a1, b1 = (yk[:, 2] - yk[:, 0]) * inv, -(xk[:, 2] - xk[:, 0]) * inv
+    a2, b2 = -(yk[:, 1] - yk[:, 0]) * inv, (xk[:, 1] - xk[:, 0]) * inv
     dz1, dz2 = zk[:, 1] - zk[:, 0], zk[:, 2] - zk[:, 0]
     az, bz = a1 * dz1 + a2 * dz2, b1 * dz1 + b2 * dz2
-    cz = zk[:, 0] + c1 * dz1 + c2 * dz2
-    bary = np.stack([a1, b1, c1, a2, b2, c2], axis=1).astype(np.float32)
-    plane = np.stack([az, bz, cz], axis=1)
+    bary = np.stack([a1, b1, a2, b2], axis=1).astype(np.float32)
+    plane = np.stack([az, bz, zk[:, 0]], axis=1)
+    x0k, y0k, wk = x0[keep], y0[keep], w[keep].astype(np.int32)
+    # Pixel centre of each box's first pixel, relative to the triangle's corner 0.
+    origin = np.stack([x0k + 0.5 - xk[:, 0], y0k + 0.5 - yk[:, 0]], axis=1).astype(np.float32)
     counts = (w[keep] * h[keep]).astype(np.int64)
-    x0k, y0k, wk = x0[keep], y0[keep], w[keep]
-    eps = np.float32(-2e-4)     # float32 rounding must not open cracks between triangles
+    eps = np.float32(-1e-4)          # a shared edge's pixel centre belongs to both sides
     csum = np.cumsum(counts)
     start = 0
     while start < keep.size:
         base = csum[start - 1] if start else 0
         stop = max(int(np.searchsorted(csum, base + _CHUNK, side="right")), start + 1)
         cnt = counts[start:stop]
-        idx = np.repeat(np.arange(start, stop), cnt)
-        local = np.arange(int(cnt.sum()), dtype=np.int64) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+        total = int(cnt.sum())
+        idx = np.repeat(np.arange(start, stop, dtype=np.int32), cnt)
+        local = (np.arange(total, dtype=np.int32)
+                 - np.repeat((np.cumsum(cnt) - cnt).astype(np.int32), cnt))
         dy, dx = np.divmod(local, wk[idx])
-        px, py = x0k[idx] + dx, y0k[idx] + dy
-        # Barycentric weights in float32 (pixel coordinates are small): the hot loop.
-        fx, fy = px.astype(np.float32) + 0.5, py.astype(np.float32) + 0.5
+        o = origin[idx]
+        u = dx.astype(np.float32) + o[:, 0]
+        v = dy.astype(np.float32) + o[:, 1]
         c = bary[idx]
-        l1 = c[:, 0] * fx + c[:, 1] * fy + c[:, 2]
-        l2 = c[:, 3] * fx + c[:, 4] * fy + c[:, 5]
+        l1 = c[:, 0] * u + c[:, 1] * v
+        l2 = c[:, 2] * u + c[:, 3] * v
         inside = np.flatnonzero((l1 >= eps) & (l2 >= eps) & (l1 + l2 <= 1 - eps))
         ii = idx[inside]
         pz = plane[ii]
-        zz = pz[:, 0] * fx[inside] + pz[:, 1] * fy[inside] + pz[:, 2]
-        pix = py[inside] * n + px[inside]
+        zz = pz[:, 2] + pz[:, 0] * u[inside] + pz[:, 1] * v[inside]
+        pix = (y0k[ii] + dy[inside]) * n + x0k[ii] + dx[inside]
         np.minimum.at(depth, pix, zz)
         win = zz <= depth[pix]
         face[pix[win]] = keep[ii[win]]
@@ -299,9 +302,10 @@ def render_mesh(vertices: np.ndarray, faces: np.ndarray,
     (K, 3) each, in the same units (a solid's B-rep edges), drawn dark where not hidden by
     the surface; the silhouettes of curved faces (where the vertex normals, shared within
     a face, turn away from the camera; consistent winding within a face assumed) and the
-    outline are drawn as well. ``fit=False`` frames the cube [-FRAME_CUBE, FRAME_CUBE]^3 (the same scale for
-    every model); ``fit=True`` the mesh's own bounding box. ``color``: RGB 0-255 (default
-    :data:`PART_COLOR`). ``supersample``: drawn that many times larger, then averaged down.
+    outline are drawn as well. ``fit=False`` frames the cube [-FRAME_CUBE, FRAME_CUBE]^3
+    (the same scale for every model); ``fit=True`` the mesh's own bounding box. ``color``:
+    RGB 0-255 (default :data:`PART_COLOR`). ``supersample``: drawn that many times larger,
+    then averaged down.
     """
     size = _check_size(size)
     ss = max(int(supersample), 1)
@@ -345,7 +349,7 @@ def render_mesh(vertices: np.ndarray, faces: np.ndarray,
     # Lines: B-rep edges, silhouettes, outline; depth-tested against the surface nearby.
     line = np.zeros((n, n), dtype=bool)
     depth2 = depth.reshape(n, n)
-    depth_max = _dilate_max(np.where(np.isfinite(depth2), depth2, np.inf), 1)
+    depth_max = _dilate_max(depth2, 1)               # background: inf, every line passes
     bias = EDGE_DEPTH_BIAS_PX * ss * frame.px_world
     width = EDGE_WIDTH * ss
     segs = [np.stack([p[:-1], p[1:]], axis=1) for p in polylines if len(p) >= 2]
@@ -796,5 +800,5 @@ __all__ = [
     "VIEW_FROM", "UP", "LIGHT_FROM", "PART_COLOR", "EDGE_COLOR", "FRAME_CUBE", "camera_basis",
     "render_mesh", "render_solid", "render_points", "edge_polylines", "placeholder", "caption",
     "gallery", "pair_gallery", "save_png", "render_item", "render_job", "image_from_rows",
-    "render_many", "RENDER_SUFFIXES", "InvalidSolidError",
+    "render_many", "RENDER_SUFFIXES",
 ]

@@ -26,7 +26,6 @@ import numpy as np
 from omegaconf import DictConfig
 
 from deepcad_lit.cad.atomic import TMP_PREFIX, write_text
-from deepcad_lit.cad.errors import UsageError
 from deepcad_lit.cad.render import (RENDER_SUFFIXES, gallery, placeholder, render_many,
                                     save_png)
 
@@ -38,15 +37,14 @@ REPORT_NAME = "render.json"
 
 def find_inputs(path: Path) -> list[Path]:
     """The renderable files at ``path``: itself, or those under it (recursive, sorted, temp
-    files left out). Raises UsageError for a missing path or a file of another kind."""
+    files left out). Raises FileNotFoundError for a missing path, ValueError for a file of
+    another kind (``python -m deepcad_lit`` prints either as one ``error:`` line)."""
     if not path.exists():
-        raise UsageError(f"input {path} does not exist",
-                         "input=FILE or input=DIR (.step, .stp, .h5 or .json files; a relative "
-                         "path is taken from the folder the command runs in)")
+        raise FileNotFoundError(f"input {path} does not exist (input=FILE or input=DIR of "
+                                f"{', '.join(RENDER_SUFFIXES)} files)")
     if path.is_file():
         if path.suffix.lower() not in RENDER_SUFFIXES:
-            raise UsageError(f"input {path} is not a {', '.join(RENDER_SUFFIXES)} file",
-                             "input=FILE with one of those suffixes, or input=DIR")
+            raise ValueError(f"input {path} is not a {', '.join(RENDER_SUFFIXES)} file")
         return [path]
     return sorted(p for p in path.rglob("*") if p.is_file()
                   and p.suffix.lower() in RENDER_SUFFIXES and not p.name.startswith(TMP_PREFIX))
