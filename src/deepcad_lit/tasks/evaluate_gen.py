@@ -169,9 +169,14 @@ def evaluate_generation(generated: Mapping[str, Any], reference: Mapping[str, An
     per_repeat = []
     t0 = time.perf_counter()
     for r, (gen_ids, ref_ids) in enumerate(zip(gen_subsets, ref_subsets)):
-        if not gen_ids or not ref_ids:
-            raise ValueError(f"repeat {r}: {len(gen_ids)} generated and {len(ref_ids)} "
-                             "reference shapes with a cloud; need at least one of each")
+        if not ref_ids:
+            raise ValueError(f"repeat {r}: no reference shape with a cloud (of "
+                             f"{len(reference)}); check the reference data")
+        if not gen_ids:            # nothing generated built: nothing to compare (nan)
+            log.warning("repeat %d: none of the generated shapes built a solid", r)
+            per_repeat.append({"cov": float("nan"), "mmd": float("nan"), "jsd": float("nan"),
+                               "n_generated": 0, "n_reference": len(ref_ids)})
+            continue
         if len(gen_ids) < n_generated or len(ref_ids) < n_reference:
             log.warning("repeat %d: %d generated (asked %d) and %d reference (asked %d) "
                         "shapes with a cloud", r, len(gen_ids), n_generated, len(ref_ids),

@@ -1,0 +1,136 @@
+"""Random generation end to end through the real CLI on the project's own procedural data:
+the main job (a tiny autoencoder and a short GAN run, each writing checkpoints), then, in fresh
+processes, ``task=generate`` (files, report, gallery, resume), ``task=evaluate_gen`` with both
+baselines and ``task=interpolate`` from those checkpoints; and the per-model export job on
+real vectors (STEP that reads back, STL, PNG)."""
+
+from __future__ import annotations
+
+import functools
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import convert_vectors
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _cli(*args: str, run_dir: Path, timeout: int = 600) -> subprocess.CompletedProcess:
+    env = dict(os.environ, DEEPCAD_ROOT=str(ROOT), OMP_NUM_THREADS="1")
+    proc = subprocess.run([sys.executable, "-m", "deepcad_lit", *args,
+                           f"hydra.run.dir={run_dir}"], cwd=ROOT, env=env,
+                          capture_output=True, text=True, timeout=timeout)
+    assert proc.returncode == 0, (proc.stdout[-3000:], proc.stderr[-3000:])
+    return proc
+
+
+def _data(root: Path) -> list[str]:
+    return ["data=procedural", f"data.root={root}", "data.generate.n=48",
+            "data.generate.workers=2", "data.num_workers=0"]
+
+
+@pytest.fixture(scope="module")
+def main_run(tmp_path_factory) -> tuple[Path, Path]:
+    base = tmp_path_factory.mktemp("gen")
+    data_root, run = base / "proc", base / "main"
+    _cli(*_data(data_root), "data.batch_size=8", "model=autoencoder_tiny", "budget=0.6",
+         "shares.autoencoder=0.5", "shares.gan=0.1", "n_reconstruct=4", "n_generate=4",
+         "model.scheduler=null", "logger=csv", run_dir=run)
+    return data_root, run
+
+
+def test_the_main_job_writes_its_report(main_run):
+    _, run = main_run
+    metrics = json.loads((run / "metrics.json").read_text())
+    assert metrics["autoencoder"]["global_step"] > 0
+    assert metrics["gan"]["train"]["iterations"] > 0
+    assert metrics["gan"]["generate"]["drawn"] == 4
+    report = (run / "report.md").read_text()
+    for picture in ("reconstruction_gallery.png", "generated/gallery.png"):
+        assert (run / picture).is_file() and f"]({picture})" in report
+    assert (run / "gan" / "checkpoints" / "lgan.ckpt").is_file()
+
+
+def test_generate_writes_its_files_and_resumes(main_run, tmp_path):
+    from build123d import import_step
+
+    data_root, run = main_run
+    ckpt = run / "gan" / "checkpoints" / "lgan.ckpt"
+    out = tmp_path / "out"
+    proc = _cli("task=generate", f"ckpt={ckpt}", "n=8", f"out={out}", "workers=2",
+                run_dir=tmp_path / "run")
+    report = json.loads((out / "report.json").read_text())
+    status = json.loads((out / "status.json").read_text())
+    assert report["drawn"] == 8 and len(status) == 8
+    assert len(list((out / "models").glob("*.h5"))) == 8
+    valid = [m for m, s in status.items() if s == "valid"]
+    assert report["valid"] == len(valid)
+    assert report["valid_share"] == pytest.approx(len(valid) / 8)
+    for mid in valid:
+        for ext in (".step", ".stl", ".png"):
+            assert (out / "models" / f"{mid}{ext}").is_file()
+        assert import_step(str(out / "models" / f"{mid}.step")).volume > 0
+    assert set(report["failures"]) == set(status) - set(valid)
+    assert (out / "gallery.png").is_file() and "models/s" in proc.stdout
+    # a rerun finds everything done and changes nothing
+    before = {p.name: p.stat().st_mtime_ns for p in (out / "models").iterdir()}
+    _cli("task=generate", f"ckpt={ckpt}", "n=8", f"out={out}", "workers=2",
+         run_dir=tmp_path / "run2")
+    assert {p.name: p.stat().st_mtime_ns for p in (out / "models").iterdir()} == before
+    assert json.loads((out / "status.json").read_text()) == status
+
+
+def test_evaluate_gen_with_baselines_and_interpolate(main_run, tmp_path):
+    data_root, run = main_run
+    ckpt = run / "gan" / "checkpoints" / "lgan.ckpt"
+    _cli("task=evaluate_gen", f"ckpt={ckpt}", *_data(data_root), "n_generated=6",
+         "n_reference=3", "repeats=2", "n_points=256", "baselines=true", "workers=2",
+         f"cache_dir={tmp_path / 'clouds'}", run_dir=tmp_path / "eval")
+    metrics = json.loads((tmp_path / "eval" / "metrics.json").read_text())
+    methods = metrics["methods"]
+    assert set(methods) == {"DeepCAD", "(a) uniform z, decoded", "(b) training models"}
+    b = methods["(b) training models"]
+    assert b["novelty"] == 0.0 and b["valid_share"] == 1.0     # training models, all valid
+    for s in methods.values():
+        assert 0 <= s["uniqueness"] <= 1 and 0 <= s["novelty"] <= 1
+        if s["generated_sampled"] > s["generated_invalid"]:     # something to compare
+            assert 0 <= s["cov_pct"] <= 100 and s["jsd_x1e2"] >= 0
+    assert "(b) training models" in (tmp_path / "eval" / "table.md").read_text()
+
+    split = json.loads((data_root / "train_val_test_split.json").read_text())
+    a, b_id = split["test"][0], split["train"][0]
+    ae = run / "checkpoints" / "last.ckpt"
+    _cli("task=interpolate", f"ckpt={ae}", f"a={a}", f"b={b_id}", "k=3", *_data(data_root),
+         "workers=2", run_dir=tmp_path / "interp")
+    out = tmp_path / "interp" / "interpolation"
+    assert (out / "strip.png").is_file()
+    assert len(list(out.glob("step_*.h5"))) == 3
+
+
+def test_export_model_on_real_vectors(deepcad_json_dir, tmp_path):
+    from build123d import import_step
+    from PIL import Image
+
+    from deepcad_lit.cad.artifacts import export_model
+    from deepcad_lit.cad.workers import sample_clouds
+    from deepcad_lit.tasks.generate import write_generated
+
+    vecs = convert_vectors(sorted(deepcad_json_dir.glob("*.json"))[:4])
+    paths = {mid: str(write_generated(tmp_path / f"{mid}.h5", mid, v))
+             for mid, v in vecs.items()}
+    (tmp_path / "broken.h5").write_bytes(b"no h5")
+    paths["broken"] = str(tmp_path / "broken.h5")
+    results = sample_clouds(paths, n_points=100, workers=2,
+                            job=functools.partial(export_model, size=64))
+    assert not results["broken"].valid and "cannot read" in results["broken"].reason
+    for mid in vecs:
+        assert results[mid].valid and results[mid].points.shape == (100, 3)
+        assert import_step(str(tmp_path / f"{mid}.step")).volume > 0
+        assert (tmp_path / f"{mid}.stl").stat().st_size > 84
+        assert Image.open(tmp_path / f"{mid}.png").size == (64, 64)
