@@ -5,7 +5,7 @@ No torch here: everything above builds on this.
 
 from . import macro
 from .curves import Arc, Circle, Line, Loop, Profile
-from .errors import CADError, CADFormatError, InvalidSolidError
+from .errors import CADError, CADFormatError, InvalidSolidError, UsageError
 from .fusion360 import load_fusion360_json, parse_fusion360
 from .h5io import read_vec, write_vec
 from .json_io import load_json, parse_json
@@ -14,8 +14,9 @@ from .sequence import CADSequence, Extrude
 
 __all__ = [
     "macro", "Arc", "Circle", "Line", "Loop", "Profile", "CADError", "CADFormatError",
-    "InvalidSolidError", "read_vec", "write_vec", "load_json", "parse_json", "ENCODINGS",
-    "SketchPlane", "CADSequence", "Extrude", "load_fusion360_json", "parse_fusion360",
+    "InvalidSolidError", "UsageError", "read_vec", "write_vec", "load_json", "parse_json",
+    "ENCODINGS", "SketchPlane", "CADSequence", "Extrude", "load_fusion360_json",
+    "parse_fusion360",
 ]
 
 # Solids, STEP / STL and surface points are loaded on first use, not with the package:

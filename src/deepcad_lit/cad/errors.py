@@ -25,3 +25,17 @@ class CADFormatError(CADError, ValueError):
 
 class InvalidSolidError(CADError, RuntimeError):
     """The kernel cannot build the solid, or what it built is not a valid solid."""
+
+
+class UsageError(Exception):
+    """A mistake in how a job was asked for (a path with no data, a checkpoint that does not
+    fit the run, an option the machine cannot honour), with the fix.
+
+    Any layer may raise it; ``python -m deepcad_lit`` prints ``error: <message>`` and
+    ``fix: <fix>`` on stderr and exits with status 2, no stack trace.
+    """
+
+    def __init__(self, message: str, fix: str | None = None):
+        self.message = message
+        self.fix = fix
+        super().__init__(message if not fix else f"{message} (fix: {fix})")
