@@ -40,7 +40,8 @@ import numpy as np
 
 from . import macro as M
 from .errors import CADError, CADFormatError
-from .json_io import parse_plane, parse_point, parse_profile, read_json_document   # shared with the DeepCAD reader
+from .json_io import (parse_json, parse_plane, parse_point, parse_profile,   # shared with
+                      read_json_document)                                  # the DeepCAD reader
 from .sequence import CADSequence, Extrude
 
 DISTANCE_EXTENT = "DistanceExtentDefinition"
@@ -207,3 +208,44 @@ def parse_fusion360(data: dict[str, Any], name: str | None = None) -> CADSequenc
 def load_fusion360_json(path: str | os.PathLike) -> CADSequence:
     """Read a Fusion 360 Gallery reconstruction JSON file as a CADSequence in model units."""
     return parse_fusion360(read_json_document(path), os.fspath(path))
+
+
+# --- either kind of JSON --------------------------------------------------------------
+
+def is_fusion360(data: Any) -> bool:
+    """Whether a parsed JSON document is a Fusion 360 Gallery reconstruction file (its top
+    level has a ``timeline``; DeepCAD's Onshape files have none)."""
+    return isinstance(data, dict) and "timeline" in data
+
+
+def is_fusion360_file(path: str | os.PathLike) -> bool:
+    """:func:`is_fusion360` of a file; False where it cannot be read (the reader that
+    loads it later says why)."""
+    try:
+        return is_fusion360(read_json_document(path))
+    except CADFormatError:
+        return False
+
+
+def load_cad_json(path: str | os.PathLike) -> CADSequence:
+    """A DeepCAD or a Fusion 360 Gallery JSON file, whichever it is, as a CADSequence in
+    model units. Raises CADFormatError naming the file."""
+    data = read_json_document(path)
+    if is_fusion360(data):
+        return parse_fusion360(data, os.fspath(path))
+    return parse_json(data, os.fspath(path))
+
+
+def build_and_sample_json(item: Any, n_points: int = 2000, seed: int = 0) -> np.ndarray:
+    """The cloud job of ``cad.workers.sample_clouds`` for ground truths that may be Fusion
+    360 files: a ``.json`` path is read by :func:`load_cad_json` and normalised (scaled by
+    ``normalization_scale()``, no centring, as the vectors are), then built and sampled;
+    every other item goes to ``workers.build_and_sample``. (n_points, 3) float32."""
+    from .workers import build_and_sample
+    if isinstance(item, (str, os.PathLike)) and os.fspath(item).endswith(".json"):
+        from .points import sample_points
+        from .solid import build_solid
+        path = os.fspath(item)
+        solid = build_solid(load_cad_json(path).normalize(), path)
+        return np.asarray(sample_points(solid, n_points, seed), dtype=np.float32)
+    return build_and_sample(item, n_points, seed)

@@ -2,7 +2,10 @@
 
 Input: ``source/XXXX/ID.json`` (the release's layout) or flat ``source/ID.json`` (then the
 folder ``XXXX`` is the id's first 4 characters, as in the release, where ``00010001`` lives in
-``0001``). Ids are ``"XXXX/ID"``, the spelling of ``train_val_test_split.json``.
+``0001``), or one JSON file. Ids are ``"XXXX/ID"``, the spelling of
+``train_val_test_split.json``. Each file is read by the reader its content asks for
+(:func:`deepcad_lit.cad.fusion360.load_cad_json`): DeepCAD (Onshape) JSON, or Fusion 360
+Gallery reconstruction JSON (``conf/data/fusion360.yaml`` converts those).
 
 Output, in ``out/``:
 
@@ -14,6 +17,8 @@ Output, in ``out/``:
 - ``vectors.h5`` (``pack=True``): every converted vector padded to 60 rows as int16 in
   ``vecs`` (M, 60, 17), ``ids`` (M,) fixed-length byte strings, ``lengths`` (M,) int16 (rows
   before padding, the final EOS included); sorted by id (:func:`pack_tree`).
+- ``ids.txt``: the converted ids, one a line, sorted (a split list: ``data.split_override``
+  and ``data.ids`` read such files).
 - ``journal.jsonl``: the per-id record that makes a rerun resume. Its first line names the
   encoding; then one line per finished id (``{"id", "status", "reason"}``), appended by the
   parent process only after the id's vector file is in place, in one ``write`` each. A run
@@ -42,8 +47,9 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from deepcad_lit.cad import CADFormatError, load_json, macro as M, write_vec
-from deepcad_lit.cad.atomic import atomic_path
+from deepcad_lit.cad import CADFormatError, macro as M, write_vec
+from deepcad_lit.cad.atomic import atomic_path, write_text
+from deepcad_lit.cad.fusion360 import load_cad_json
 from deepcad_lit.cad.plane import check_encoding
 
 from .store import PACKED_NAME, TMP_PREFIX, VEC_DIR, TreeStore   # TMP_PREFIX: write_vec's too
@@ -51,6 +57,7 @@ from .store import PACKED_NAME, TMP_PREFIX, VEC_DIR, TreeStore   # TMP_PREFIX: w
 log = logging.getLogger(__name__)
 
 REPORT_NAME = "report.json"
+IDS_NAME = "ids.txt"
 JOURNAL_NAME = "journal.jsonl"
 LOCK_NAME = ".convert.lock"
 PACK_DTYPE = np.int16           # levels are -1..255; int8 would not hold them
@@ -69,10 +76,14 @@ def model_id(json_path: Path, source: Path) -> str:
 
 
 def find_json(source: str | os.PathLike) -> list[tuple[str, Path]]:
-    """Every ``(id, path)`` under ``source`` (``XXXX/ID.json`` or ``ID.json``), sorted by id."""
+    """Every ``(id, path)`` under ``source`` (``XXXX/ID.json`` or ``ID.json``), sorted by id;
+    a ``.json`` file as ``source`` is that one file (its id as if its folder were flat)."""
     source = Path(source)
+    if source.is_file() and source.suffix == ".json":
+        return [(model_id(source, source.parent), source)]
     if not source.is_dir():
-        raise FileNotFoundError(f"source folder {source} does not exist")
+        what = "is not a folder or a .json file" if source.exists() else "does not exist"
+        raise FileNotFoundError(f"source {source} {what}")
     found: dict[str, Path] = {}
     paths = [*source.glob("*.json"), *source.glob("*/*.json")]
     for path in paths:
@@ -120,9 +131,10 @@ def reason_group(reason: str) -> str:
 
 def convert_one(json_path: str | os.PathLike, out_path: str | os.PathLike,
                 encoding: str = "release") -> tuple[str, str | None]:
-    """Convert one JSON file into the vector file ``out_path``: ``(status, reason)``."""
+    """Convert one JSON file (DeepCAD or Fusion 360) into the vector file ``out_path``:
+    ``(status, reason)``."""
     try:
-        vec = load_json(json_path).to_vector(encoding)
+        vec = load_cad_json(json_path).to_vector(encoding)
     except CADFormatError as e:
         return SKIPPED, e.reason
     except Exception as e:  # noqa: BLE001 -- a bug must not stop the batch; it is reported
@@ -322,6 +334,8 @@ def convert_tree(source: str | os.PathLike, out: str | os.PathLike, encoding: st
     check_encoding(encoding)
     source, out = Path(source).resolve(), Path(out)
     items = find_json(source)
+    if not items:
+        raise FileNotFoundError(f"no .json files in {source} (nor in its subfolders)")
     out.mkdir(parents=True, exist_ok=True)
     with _locked(out):
         _remove_temporaries(out)
@@ -335,12 +349,14 @@ def convert_tree(source: str | os.PathLike, out: str | os.PathLike, encoding: st
             journal.close()
         ids = [mid for mid, _ in items]
         report = build_report(journal.records, ids, source, encoding)
+        converted_ids = [mid for mid in ids if journal.records[mid][0] == CONVERTED]
+        # before report.json, which says the conversion finished
+        write_text(out / IDS_NAME, "".join(f"{mid}\n" for mid in converted_ids))
         _write_json(out / REPORT_NAME, report)
         if pack:
-            converted = [mid for mid in ids if journal.records[mid][0] == CONVERTED]
             dest = out / PACKED_NAME
-            if _packed_ids(dest) != converted:
-                pack_tree(out, dest, converted, {"encoding": encoding})
+            if _packed_ids(dest) != converted_ids:
+                pack_tree(out, dest, converted_ids, {"encoding": encoding})
     log.info("converted %d of %d (%d skipped, %d errors)", report["converted"], report["total"],
              report["skipped"], report["errors"])
     return report
