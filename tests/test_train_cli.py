@@ -17,6 +17,7 @@ from hydra.core.global_hydra import GlobalHydra
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, open_dict
 
+from deepcad_lit.cad import UsageError
 from deepcad_lit.data.datamodule import CADDataModule
 from deepcad_lit.lit import CADAutoencoder
 from deepcad_lit.tasks import collect, train
@@ -41,7 +42,7 @@ def data_root(deepcad_json_dir, tmp_path_factory) -> Path:
 
 def small_run(data_root: Path) -> list[str]:
     """Overrides for a small run on the 64 real models."""
-    return ["data=deepcad", f"data.root={data_root}", "data.batch_size=16",
+    return ["task=train", "data=deepcad", f"data.root={data_root}", "data.batch_size=16",
             "data.num_workers=0", "model=autoencoder_tiny", "logger=none"]
 
 
@@ -58,12 +59,51 @@ def compose_run(overrides: list[str], output_dir: Path) -> DictConfig:
     return cfg
 
 
-def cli(args: list[str], cwd: Path, timeout: int = 600) -> subprocess.CompletedProcess:
-    env = {**os.environ, "DEEPCAD_ROOT": str(ROOT), "HYDRA_FULL_ERROR": "1"}
-    proc = subprocess.run([sys.executable, "-m", "deepcad_lit", *args], cwd=cwd, env=env,
-                          capture_output=True, text=True, timeout=timeout)
+def cli_env(debug: bool = True) -> dict[str, str]:
+    """The environment of a CLI subprocess: this checkout as the project root; ``debug``:
+    HYDRA_FULL_ERROR=1 (full traces), else without it (what a user sees)."""
+    env = {**os.environ, "DEEPCAD_ROOT": str(ROOT)}
+    env.pop("HYDRA_FULL_ERROR", None)
+    if debug:
+        env["HYDRA_FULL_ERROR"] = "1"
+    return env
+
+
+def run_cli(args: list[str], cwd: Path = ROOT, timeout: int = 600,
+            debug: bool = True) -> subprocess.CompletedProcess:
+    """``python -m deepcad_lit <args>`` in a subprocess, whatever its exit status."""
+    return subprocess.run([sys.executable, "-m", "deepcad_lit", *args], cwd=cwd,
+                          env=cli_env(debug), capture_output=True, text=True, timeout=timeout)
+
+
+def cli(args: list[str], cwd: Path = ROOT, timeout: int = 600) -> subprocess.CompletedProcess:
+    """:func:`run_cli` that must succeed."""
+    proc = run_cli(args, cwd, timeout)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     return proc
+
+
+def make_procedural(root: Path, n: int) -> Path:
+    """``n`` models of the project's own generator in ``root`` (cad_json/, cad_vec/, a 90/5/5
+    split, vectors.h5): data that needs nothing from ../shared."""
+    from deepcad_lit.data.convert import pack_tree
+    from deepcad_lit.data.procedural import generate_dataset
+    generate_dataset(root, n, seed=0, workers=1)
+    pack_tree(root)
+    return root
+
+
+@pytest.fixture(scope="session")
+def procedural_root(tmp_path_factory) -> Path:
+    """60 procedural models (54 / 3 / 3), made once per test session."""
+    return make_procedural(tmp_path_factory.mktemp("procedural60"), 60)
+
+
+def tiny_run(data_root: Path) -> list[str]:
+    """Overrides for a few real steps of the tiny model on ``data_root`` (a deepcad-layout
+    folder), batches of 4, no loader workers."""
+    return ["task=train", "data=deepcad", f"data.root={data_root}", "data.batch_size=4",
+            "data.num_workers=0", "model=autoencoder_tiny"]
 
 
 @pytest.mark.parametrize("experiment", EXPERIMENTS)
@@ -194,14 +234,29 @@ def test_resume_from_a_checkpoint(data_root, tmp_path):
     assert tested["best_checkpoint"] == str(last) and tested["global_step"] == 2
     assert 0 <= tested["metrics"]["test/acc_cmd"] <= 1
     assert not any(k.startswith("train/") for k in tested["metrics"])
-    with pytest.raises(FileNotFoundError, match="ckpt_path"):
+    with pytest.raises(UsageError, match="ckpt_path"):
         train.run(compose_run([*overrides, f"ckpt_path={tmp_path / 'nope.ckpt'}"],
                               tmp_path / "third"))
+    # ckpt_path=last: the newest last.ckpt of the task's runs under paths.log_dir
+    runs = tmp_path / "logs" / "train" / "runs"
+    for name, mtime in (("older", 1_000_000), ("newer", 2_000_000)):
+        (runs / name / "checkpoints").mkdir(parents=True)
+        target = runs / name / "checkpoints" / "last.ckpt"
+        target.write_bytes(last.read_bytes())
+        os.utime(target, (mtime, mtime))
+    cfg = compose_run(["task=train", "ckpt_path=last"], tmp_path / "fourth")
+    with open_dict(cfg):
+        cfg.paths.log_dir = str(tmp_path / "logs")
+    assert train.resume_checkpoint(cfg) == str(runs / "newer" / "checkpoints" / "last.ckpt")
+    with open_dict(cfg):
+        cfg.paths.log_dir = str(tmp_path / "no_logs")
+    with pytest.raises(UsageError, match="ckpt_path=last: no last.ckpt"):
+        train.resume_checkpoint(cfg)
 
 
 def test_slurm_launcher_composes(data_root, tmp_path):
-    cfg = compose_run(["hydra/launcher=submitit_slurm", "trainer=ddp", "trainer.devices=4",
-                       "trainer.num_nodes=2", "+experiment=ours"], tmp_path)
+    cfg = compose_run(["task=train", "hydra/launcher=submitit_slurm", "trainer=ddp",
+                       "trainer.devices=4", "trainer.num_nodes=2", "+experiment=ours"], tmp_path)
     launcher = cfg.hydra.launcher
     assert launcher._target_.endswith("submitit_launcher.SlurmLauncher")
     assert (launcher.tasks_per_node, launcher.gpus_per_node, launcher.nodes) == (4, 4, 2)
@@ -213,15 +268,15 @@ def test_slurm_launcher_composes(data_root, tmp_path):
     ("ddp_sim", "devices", 2), ("fdr", "fast_dev_run", True), ("overfit", "overfit_batches", 3),
     ("limit", "limit_train_batches", 0.2)])
 def test_trainer_presets(preset, key, value, tmp_path):
-    cfg = compose_run([f"trainer={preset}"], tmp_path)
+    cfg = compose_run(["task=train", f"trainer={preset}"], tmp_path)
     assert cfg.trainer[key] == value
     assert cfg.trainer.gradient_clip_val == 1.0
 
 
 def test_paper_configuration_composes(tmp_path):
     """The default model is the paper's; the default optimizer Adam 1e-3 with 2000 warm-up
-    steps; the default data batch 512."""
-    cfg = compose_run([], tmp_path)
+    steps; the default data batch 512 (task=train: the main job sizes its own run)."""
+    cfg = compose_run(["task=train"], tmp_path)
     net = cfg.model.net
     assert (net.d_model, net.n_heads, net.n_layers_enc, net.n_layers_dec, net.dim_ff,
             net.dropout, net.d_z, net.arg_embed_dim) == (256, 8, 4, 4, 512, 0.1, 256, 256)

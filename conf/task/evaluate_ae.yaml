@@ -3,6 +3,8 @@
 # invalid ratio; per_model.csv, metrics.json and table.md in the run dir.
 #   python -m deepcad_lit task=evaluate_ae predictions=DIR [gt_json=DIR] [method=Ours]
 #   python -m deepcad_lit task=evaluate_ae ckpt=PATH [data=...]   (reconstructs first)
+#   python -m deepcad_lit task=evaluate_ae ckpt=PATH data=fusion360  (Table 4: the cross-dataset
+#     test, the paper's line printed beside ours)
 task_name: evaluate_ae
 entry: deepcad_lit.tasks.evaluate_ae.run
 predictions: null   # folder of result files (out_vec, gt_vec); null: reconstruct with ckpt
@@ -11,6 +13,8 @@ out: null           # where reconstruct writes (null: <run dir>/predictions)
 device: cpu         # of the reconstruction
 overwrite: false
 method: Ours        # the table line's name
+paper_row: null     # the paper's line printed beside ours; null: by the data config
+                    # (data=fusion360: Table 4), none for other data
 gt_json: null       # unquantised JSON tree (XXXX/ID.json or flat); null: the data config's source
 gt_points: auto     # auto: JSON where found, else gt_vec | json: JSON only | vec: gt_vec only
 n_points: 2000      # points per surface

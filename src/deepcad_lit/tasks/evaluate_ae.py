@@ -16,8 +16,12 @@ Scored as format.md section 5 says:
 Ground-truth points come from the unquantised JSON model where its file is found under
 ``gt_json`` (the release's way: the JSON solid scaled by ``seq.normalization_scale()``), else
 from the ``gt_vec`` of the result file; ``gt_points=json|vec`` forces one. ``metrics.json``
-says how many came from each. Outputs in the run dir: ``per_model.csv``, ``metrics.json``,
-``table.md`` (the paper's layout), and the table line on stdout.
+says how many came from each. The JSON may be DeepCAD's or Fusion 360 Gallery's (each file
+read by the reader its content asks for, :func:`deepcad_lit.cad.fusion360.load_cad_json`):
+``data=fusion360`` is the paper's cross-dataset test, and its table gets the paper's Table 4
+line beside ours (:data:`PAPER_ROWS`). Outputs in the run dir: ``per_model.csv``,
+``metrics.json``, ``table.md`` (the paper's layout), and the table on stdout. A result file
+that cannot be read is named in the log and counted invalid; the run goes on.
 """
 
 from __future__ import annotations
@@ -36,8 +40,10 @@ import numpy as np
 from omegaconf import DictConfig
 
 from deepcad_lit.cad import macro as M
-from deepcad_lit.cad.workers import (default_workers, failure_class, sample_clouds,
-                                     summarize, warm_up)
+from deepcad_lit.cad.errors import UsageError
+from deepcad_lit.cad.fusion360 import build_and_sample_json, is_fusion360_file
+from deepcad_lit.cad.workers import (build_and_sample, default_workers, failure_class,
+                                     sample_clouds, summarize, warm_up)
 
 from deepcad_lit.data.results import Prediction, find_gt_json, load_predictions
 
@@ -46,6 +52,12 @@ log = logging.getLogger(__name__)
 CD_SCALE = 1e3          # the tables print CD x 10^3
 TABLE_HEADER = "| method | ACC_cmd | ACC_param | median CD | invalid % |"
 TABLE_RULE = "|---|---|---|---|---|"
+# The paper's own lines, printed beside ours where the data is the paper's test set:
+# Table 4 (DeepCAD trained on its data, tested on Fusion 360 Gallery files).
+PAPER_ROWS = {
+    "fusion360": {"method": "DeepCAD (paper, Table 4)", "acc_cmd": 0.9790,
+                  "acc_param": 0.9645, "cd_median_x1e3": 0.796, "invalid_ratio": 0.0162},
+}
 
 
 # --- inputs ------------------------------------------------------------------------------
@@ -108,10 +120,15 @@ def evaluate_predictions(preds: Sequence[Prediction], gt_json: str | os.PathLike
         else:
             items[("gt", k)], source = p.gt_vec, "vec"
         gt_source.append(source)
+    # Fusion 360 ground truths need their own reader in the workers; DeepCAD-only runs keep
+    # the default job (and the cloud cache keys every other run shares)
+    fusion = any(isinstance(v, (str, os.PathLike)) and str(v).endswith(".json")
+                 and is_fusion360_file(v) for k, v in items.items() if k[0] == "gt")
+    job = build_and_sample_json if fusion else build_and_sample
     t0 = time.perf_counter()
     clouds = sample_clouds(items, n_points=n_points, seed=seed, workers=workers,
                            timeout=timeout, cache_dir=cache_dir, progress=progress,
-                           description="solids + points")
+                           description="solids + points", job=job)
     cloud_seconds = time.perf_counter() - t0
 
     # 3. Chamfer distance where both clouds exist
@@ -183,6 +200,19 @@ def _pct(x: float | None) -> str:
     return "-" if x is None else f"{100 * x:.2f}"
 
 
+def paper_row(cfg: DictConfig) -> dict[str, Any] | None:
+    """The paper's line for this run's data (``PAPER_ROWS`` by the data config's name, or
+    ``paper_row=fusion360``), or None."""
+    name = cfg.get("paper_row")
+    if name is None:
+        try:
+            from hydra.core.hydra_config import HydraConfig
+            name = HydraConfig.get().runtime.choices.get("data")
+        except (ImportError, ValueError):
+            name = None
+    return PAPER_ROWS.get(str(name)) if name else None
+
+
 def table_line(method: str, summary: dict[str, Any]) -> str:
     """The row of Table 2: method, ACC_cmd %, ACC_param %, median CD x 10^3, invalid %."""
     cd = summary["cd_median_x1e3"]
@@ -194,9 +224,19 @@ CSV_FIELDS = ("id", "acc_cmd", "acc_param", "cd_x1e3", "valid", "reason", "gt_so
               "gt_reason", "file")
 
 
-def write_report(out_dir: str | os.PathLike, method: str, report: dict[str, Any]
-                 ) -> dict[str, Path]:
-    """``per_model.csv``, ``metrics.json`` and ``table.md`` in ``out_dir`` (each atomically)."""
+def table_lines(method: str, summary: dict[str, Any],
+                paper: dict[str, Any] | None = None) -> list[str]:
+    """The Markdown table: header, rule, our line, and the paper's line if given."""
+    lines = [TABLE_HEADER, TABLE_RULE, table_line(method, summary)]
+    if paper is not None:
+        lines.append(table_line(paper["method"], paper))
+    return lines
+
+
+def write_report(out_dir: str | os.PathLike, method: str, report: dict[str, Any],
+                 paper: dict[str, Any] | None = None) -> dict[str, Path]:
+    """``per_model.csv``, ``metrics.json`` and ``table.md`` in ``out_dir`` (each atomically);
+    ``paper``: the paper's line, written under ours in the table and kept in metrics.json."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = {name: out_dir / name for name in ("per_model.csv", "metrics.json", "table.md")}
@@ -214,10 +254,11 @@ def write_report(out_dir: str | os.PathLike, method: str, report: dict[str, Any]
             w.writerow({k: ("" if row.get(k) is None else row.get(k)) for k in CSV_FIELDS})
 
     atomic(paths["per_model.csv"], write_csv)
+    extra = {"paper": paper} if paper is not None else {}
     atomic(paths["metrics.json"], lambda f: json.dump(
-        {"method": method, **report["summary"]}, f, indent=2))
+        {"method": method, **report["summary"], **extra}, f, indent=2))
     atomic(paths["table.md"], lambda f: f.write(
-        "\n".join([TABLE_HEADER, TABLE_RULE, table_line(method, report["summary"])]) + "\n"))
+        "\n".join(table_lines(method, report["summary"], paper)) + "\n"))
     return paths
 
 
@@ -241,13 +282,18 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     predictions = cfg.get("predictions")
     if not predictions:
         if not cfg.get("ckpt"):
-            raise ValueError("task=evaluate_ae needs predictions=DIR or ckpt=PATH")
+            raise UsageError("task=evaluate_ae needs something to score",
+                             "predictions=DIR (result files of task=reconstruct) or "
+                             "ckpt=PATH (an autoencoder checkpoint: reconstructs first)")
         from .reconstruct import run as reconstruct_run
         predictions = cfg.get("out") or str(out_dir / "predictions")
         reconstruct_run(cfg, out=predictions)
     preds, unreadable = load_predictions(predictions)
+    if not preds and not unreadable:
+        raise UsageError(f"no result files (*.h5) in {predictions}",
+                         "predictions=DIR of task=reconstruct's output, or ckpt=PATH")
     for path, reason in unreadable:
-        log.warning("%s: %s (counted invalid)", path, reason)
+        log.warning("unreadable result file %s: %s (counted invalid)", path, reason)
     gt_json = default_gt_json(cfg) if cfg.get("gt_points", "auto") != "vec" else None
     log.info("%d result files in %s; ground truth points from %s", len(preds) + len(unreadable),
              predictions, f"JSON under {gt_json} where found, else gt_vec" if gt_json
@@ -259,7 +305,8 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         progress=bool(cfg.get("progress", True)), eta=int(cfg.get("eta", 3)),
         trim=float(cfg.get("trim", 0.1)), unreadable=unreadable)
     s = report["summary"]
-    paths = write_report(out_dir, cfg.method, report)
+    paper = paper_row(cfg)
+    paths = write_report(out_dir, cfg.method, report, paper)
     log.info("kernel + sampling %.1fs, CD %.1fs: %.2f models/s on %s workers (%d of %d clouds "
              "from the cache)", s["seconds_clouds"], s["seconds_cd"], s["models_per_s"] or 0,
              default_workers() if cfg.get("workers") is None else cfg.workers,
@@ -271,8 +318,10 @@ def run(cfg: DictConfig) -> dict[str, Any]:
                  s["cd_models"], s["cd_median_x1e3"], s["cd_mean_x1e3"], 100 * s["cd_trim"],
                  s["cd_trimmed_mean_x1e3"])
     log.info("invalid %d of %d: %s", s["invalid"], s["models"], s["invalid_by_reason"])
-    print(TABLE_HEADER)
-    print(TABLE_RULE)
-    print(table_line(cfg.method, s))
+    if unreadable:
+        log.info("%d unreadable result files among them: %s", len(unreadable),
+                 ", ".join(Path(p).name for p, _ in unreadable))
+    for line in table_lines(cfg.method, s, paper):
+        print(line)
     log.info("wrote %s", ", ".join(str(p) for p in paths.values()))
     return s

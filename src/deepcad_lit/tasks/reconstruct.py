@@ -24,6 +24,7 @@ from pathlib import Path
 
 from omegaconf import DictConfig
 
+from deepcad_lit.cad.errors import UsageError
 from deepcad_lit.data.results import prediction_filename, write_prediction
 
 
@@ -46,9 +47,10 @@ def reconstruct(model, datamodule, out: str | os.PathLike, device: str = "cpu",
     out = Path(out)
     datamodule.setup("test")
     if datamodule.representation.name != model.representation.name:
-        raise ValueError(f"the checkpoint's representation {model.representation.name!r} is "
-                         f"not the data's {datamodule.representation.name!r} "
-                         f"(data.representation=...)")
+        raise UsageError(f"the checkpoint's representation {model.representation.name!r} is "
+                         f"not the data's {datamodule.representation.name!r}",
+                         f"data.representation={model.representation.name} (the "
+                         "checkpoint's), or a checkpoint trained on this representation")
     model = model.to(device).eval()
     done = {p.name for p in out.glob("*.h5")} if out.is_dir() and not overwrite else set()
     written = skipped = 0
@@ -85,19 +87,37 @@ def reconstruct(model, datamodule, out: str | os.PathLike, device: str = "cpu",
 
 
 def load_model(ckpt: str | os.PathLike, device: str = "cpu"):
-    """The autoencoder LightningModule of a checkpoint (its network rebuilt from its config)."""
+    """The autoencoder LightningModule of a checkpoint (its network rebuilt from its config),
+    loaded as torch loads by default (``weights_only``). A UsageError names a file that is
+    missing or is not an autoencoder checkpoint."""
     from deepcad_lit.lit.autoencoder import CADAutoencoder
-    return CADAutoencoder.load_from_checkpoint(str(ckpt), map_location=device)
+    from .train import read_checkpoint
+
+    path = Path(ckpt)
+    if not path.is_file():
+        raise UsageError(f"checkpoint {path} does not exist",
+                         "ckpt=PATH of a checkpoint that task=train wrote "
+                         "(<run dir>/checkpoints/*.ckpt)")
+    hp = read_checkpoint(path).get("hyper_parameters") or {}
+    if "net_config" not in hp:
+        raise UsageError(f"{path} is not an autoencoder checkpoint (its hyperparameters have "
+                         "no net_config)",
+                         "ckpt=PATH of a checkpoint that task=train wrote")
+    return CADAutoencoder.load_from_checkpoint(str(path), map_location=device)
 
 
 def run(cfg: DictConfig, out: str | os.PathLike | None = None) -> dict:
     """Reconstruct into ``out`` (default ``cfg.out``, else ``<run dir>/predictions``)."""
     from hydra.utils import instantiate
 
+    from .train import check_data
+
     if not cfg.get("ckpt"):
-        raise ValueError("task=reconstruct needs ckpt=PATH (a trained autoencoder checkpoint)")
+        raise UsageError(f"task={cfg.get('task_name') or 'reconstruct'} needs a checkpoint",
+                         "ckpt=PATH (a trained autoencoder: <run dir>/checkpoints/*.ckpt)")
     out = out or cfg.get("out") or os.path.join(cfg.paths.output_dir, "predictions")
     device = cfg.get("device") or "cpu"
+    check_data(cfg.data)
     model = load_model(cfg.ckpt, device)
     datamodule = instantiate(cfg.data)
     datamodule.prepare_data()

@@ -3,20 +3,31 @@
     python -m deepcad_lit [data=...] [model=...] [trainer=...] [+experiment=NAME] [ckpt_path=...]
 
 Seeds everything (``seed``), builds the datamodule, the model (its network sized from the
-data's representation), the callbacks, loggers and trainer from their config groups, fits
-(resuming from ``ckpt_path``, or from the run folder's own ``checkpoints/last.ckpt`` when a
-requeued job finds one), then tests the best checkpoint when ``test`` is true
-(``+train=false ckpt_path=PATH`` tests that checkpoint without training). The final metrics
-go to ``<run dir>/metrics.json`` (what ``task=collect`` reads), written atomically: the
-method, representation, steps, the best checkpoint and every logged value (nan as null).
+data's representation), the callbacks, loggers and trainer from their config groups, fits,
+then tests the best checkpoint when ``test`` is true (``+train=false ckpt_path=PATH`` tests
+that checkpoint without training). The final metrics go to ``<run dir>/metrics.json`` (what
+``task=collect`` reads), written atomically: the method, representation, steps, the best
+checkpoint and every logged value (nan as null).
+
+Resuming (:func:`resume_checkpoint`): ``ckpt_path=PATH``; ``ckpt_path=last``, the run
+folder's own ``checkpoints/last.ckpt``, else the newest ``last.ckpt`` of the task's earlier
+runs (``paths.log_dir/<task_name>/runs/*/checkpoints/``); or no ``ckpt_path`` in a run folder
+that has a ``last.ckpt`` already (the same ``hydra.run.dir`` again, a requeued job). The step
+counter, epoch, optimizer and schedule continue from the checkpoint, and the CSV log carries
+the earlier run's rows up to the checkpoint's step (:func:`carry_csv_history`), so the curves
+are whole. A checkpoint of another network size or representation is refused with the fix
+(:func:`check_checkpoint_fits`), as is a data folder with no data (:func:`check_data`).
 """
 
 from __future__ import annotations
 
+import csv
 import json
 import logging
 import math
 import os
+import warnings
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -24,9 +35,11 @@ import hydra
 import lightning as L
 import torch
 from lightning.pytorch.callbacks import LearningRateMonitor
+from lightning.pytorch.loggers import CSVLogger
 from omegaconf import DictConfig, OmegaConf
 
 from deepcad_lit.cad.atomic import write_text
+from deepcad_lit.cad.errors import UsageError
 
 log = logging.getLogger(__name__)
 
@@ -54,16 +67,194 @@ def write_json(path: str | os.PathLike, data: dict) -> None:
     write_text(path, json.dumps(data, indent=2, sort_keys=True))
 
 
+LAST = "last"                    # ckpt_path=last
+SHAPELESS = ("dropout",)         # network settings a checkpoint's weights do not depend on
+SPLIT_NAME = "train_val_test_split.json"
+SPLITS = ("train", "validation", "test")
+
+
+# --- the data ----------------------------------------------------------------------------
+
+def check_data(data: Mapping) -> None:
+    """A UsageError with the fix where the data config points at no data: ``root`` without
+    ``vectors.h5`` or ``cad_vec/`` (and nothing to make them from), or no split file.
+
+    Data made on first use (``generate``, or ``convert_from`` until its ``report.json``
+    exists) is checked for its source only."""
+    root = Path(str(data.get("root")))
+    if data.get("generate"):
+        return
+    source = data.get("convert_from")
+    converting = bool(source) and not (root / "report.json").is_file()
+    if converting and not Path(str(source)).exists():
+        raise UsageError(f"no data at {root}, and nothing to convert it from: its JSON "
+                         f"source {source} does not exist",
+                         "data.convert_from=DIR (a folder of JSON files), or data=deepcad "
+                         "data.root=DIR for vectors you have")
+    store = data.get("store")
+    if store and not Path(str(store)).exists():
+        raise UsageError(f"no vector store at data.store={store}",
+                         "data.store=PATH of a packed .h5 or a folder with cad_vec/, or "
+                         "data.store=null to read data.root")
+    if not converting and not store and not (root / "vectors.h5").is_file() \
+            and not (root / "cad_vec").is_dir():
+        what = "does not exist" if not root.exists() else "has no vectors.h5, no cad_vec/"
+        raise UsageError(
+            f"no data at {root} (the folder {what})",
+            "download the DeepCAD release's data.tar, unpack it and pass its data folder "
+            "(the one with cad_vec/ and train_val_test_split.json): data=deepcad "
+            f"data.root=DIR/data; or convert JSON into {root}: python -m deepcad_lit "
+            f"task=convert source=JSON_DIR out={root}")
+    override = data.get("split_override")
+    if isinstance(override, Mapping) and all(name in override for name in SPLITS):
+        return
+    split = Path(str(data.get("split_file") or root / SPLIT_NAME))
+    if not split.is_file() and not isinstance(override, str):
+        raise UsageError(f"no split file {split}",
+                         f"the release's train_val_test_split.json belongs in {root}, or "
+                         "name it: data.split_file=PATH")
+
+
+# --- resuming ----------------------------------------------------------------------------
+
+def _runs_dir(cfg: DictConfig) -> Path:
+    return Path(str(cfg.paths.log_dir)) / str(cfg.get("task_name") or "train") / "runs"
+
+
+def find_last_checkpoint(cfg: DictConfig) -> Path | None:
+    """This run folder's ``checkpoints/last.ckpt``, else the newest ``last.ckpt`` among the
+    task's earlier runs (``paths.log_dir/<task_name>/runs/*/checkpoints/``), else None."""
+    own = Path(cfg.paths.output_dir) / "checkpoints" / "last.ckpt"
+    if own.is_file():
+        return own
+    found = [p for p in _runs_dir(cfg).glob("*/checkpoints/last.ckpt") if p.is_file()]
+    return max(found, key=lambda p: p.stat().st_mtime) if found else None
+
+
 def resume_checkpoint(cfg: DictConfig) -> str | None:
-    """``ckpt_path`` if given, else the run folder's ``checkpoints/last.ckpt`` if it exists
-    (a SLURM job requeued after a timeout runs again in the same folder)."""
-    if cfg.get("ckpt_path"):
-        path = Path(str(cfg.ckpt_path))
-        if not path.is_file():
-            raise FileNotFoundError(f"ckpt_path {path} does not exist")
+    """The checkpoint to resume (or, with ``train=false``, to test), logged; None for a
+    fresh start.
+
+    ``ckpt_path=PATH``: that file; ``ckpt_path=last``: :func:`find_last_checkpoint` (a
+    UsageError if there is none); no ``ckpt_path``: the run folder's own
+    ``checkpoints/last.ckpt`` if it exists (a rerun in the same ``hydra.run.dir``, or a SLURM
+    job requeued after a timeout)."""
+    value = cfg.get("ckpt_path")
+    own = Path(cfg.paths.output_dir) / "checkpoints" / "last.ckpt"
+    if value is None or str(value) == "":
+        if own.is_file():
+            log.info("resuming from this run folder's own %s", own)
+            return str(own)
+        return None
+    if str(value) == LAST:
+        path = find_last_checkpoint(cfg)
+        if path is None:
+            raise UsageError(f"ckpt_path=last: no last.ckpt in this run folder nor in any "
+                             f"earlier run under {_runs_dir(cfg)}/*/checkpoints/",
+                             "train first (a run saves checkpoints/last.ckpt as it goes), "
+                             "or name the checkpoint: ckpt_path=PATH")
+        where = "this run folder" if path == own else f"the newest run, {path.parent.parent}"
+        log.info("ckpt_path=last: resuming from %s (%s)", path, where)
         return str(path)
-    last = Path(cfg.paths.output_dir) / "checkpoints" / "last.ckpt"
-    return str(last) if last.is_file() else None
+    path = Path(str(value))
+    if not path.is_file():
+        raise UsageError(f"ckpt_path {path} does not exist",
+                         "ckpt_path=last resumes the newest run of this task; or pass an "
+                         "existing .ckpt file")
+    log.info("resuming from %s", path)
+    return str(path)
+
+
+def read_checkpoint(path: str | os.PathLike) -> dict:
+    """A checkpoint as torch's default (``weights_only``) load reads it; a UsageError where
+    it cannot."""
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:   # noqa: BLE001 -- truncated, not a checkpoint, foreign pickle
+        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise UsageError(f"cannot read checkpoint {path} ({type(e).__name__}: {first})",
+                         "pass a checkpoint that task=train wrote (its checkpoints/*.ckpt)"
+                         ) from e
+
+
+def _run_choice(ckpt: Path, group: str) -> str | None:
+    """The option of ``group`` the checkpoint's own run used (its ``.hydra/hydra.yaml``)."""
+    hydra_yaml = ckpt.parent.parent / ".hydra" / "hydra.yaml"
+    try:
+        return OmegaConf.load(hydra_yaml).hydra.runtime.choices.get(group)
+    except Exception:        # noqa: BLE001 -- no such file, or not Hydra's: no hint
+        return None
+
+
+def check_checkpoint_fits(path: str | os.PathLike, net_config: Mapping,
+                          representation: str) -> dict:
+    """The checkpoint (:func:`read_checkpoint`), or a UsageError with the fix where its
+    network (``net_config``) or representation is not this run's."""
+    path = Path(path)
+    state = read_checkpoint(path)
+    hp = state.get("hyper_parameters") or {}
+    theirs = dict(hp.get("net_config") or {})
+    rep = hp.get("representation", "ours")
+    if rep != representation:
+        raise UsageError(f"checkpoint {path} is of representation {rep!r}, this run's data "
+                         f"is {representation!r}",
+                         f"data.representation={rep} (or the experiment it was trained "
+                         "with), or a checkpoint of this representation")
+    diffs = [f"{k} {theirs[k]} (this run: {net_config.get(k)})" for k in sorted(theirs)
+             if k in net_config and k not in SHAPELESS and theirs[k] != net_config.get(k)]
+    if diffs:
+        model = _run_choice(path, "model")
+        raise UsageError(f"checkpoint {path} is of another network size: {', '.join(diffs)}",
+                         (f"model={model} (the model it was trained with)" if model else
+                          "the model config it was trained with (e.g. model=autoencoder_tiny)")
+                         + ", or start a new run without ckpt_path")
+    return state
+
+
+def _run_dir_of(ckpt: Path) -> Path | None:
+    return ckpt.parent.parent if ckpt.parent.name == "checkpoints" else None
+
+
+def _number(text: str) -> float | int | None:
+    if text == "":
+        return None
+    value = float(text)
+    return int(value) if value.is_integer() and "." not in text and "e" not in text else value
+
+
+def carry_csv_history(loggers: list, output_dir: Path, ckpt: str | os.PathLike,
+                      global_step: int) -> int:
+    """Carry the CSV rows of the checkpoint's run (those before its ``global_step``; rows
+    after it were logged by steps the resumed run does again) into this run's CSV log.
+
+    Call before the loggers' first write: in the same run folder the CSV logger deletes its
+    old ``metrics.csv`` when it starts. Returns the rows carried."""
+    source_run = _run_dir_of(Path(ckpt))
+    carried = 0
+    for logger in loggers:
+        if not isinstance(logger, CSVLogger) or source_run is None:
+            continue
+        try:
+            rel = Path(logger.log_dir).resolve().relative_to(output_dir.resolve())
+        except ValueError:
+            continue
+        old = source_run / rel / "metrics.csv"
+        if not old.is_file():
+            continue
+        with open(old, newline="", encoding="utf-8") as f:
+            rows = [r for r in csv.DictReader(f)
+                    if r.get("step") not in (None, "") and int(float(r["step"])) < global_step]
+        with warnings.catch_warnings():      # its "previous log files will be deleted":
+            warnings.filterwarnings("ignore", message="Experiment logs directory")  # carried
+            writer = logger.experiment
+        for row in rows:
+            step = int(float(row.pop("step")))
+            values = {k: _number(v) for k, v in row.items() if k and v not in (None, "")}
+            writer.log_metrics(values, step)
+        writer.save()
+        carried += len(rows)
+        log.info("carried %d CSV rows (steps < %d) from %s", len(rows), global_step, old)
+    return carried
 
 
 def run(cfg: DictConfig) -> dict:
@@ -71,6 +262,7 @@ def run(cfg: DictConfig) -> dict:
     if cfg.get("seed") is not None:
         L.seed_everything(cfg.seed, workers=True)
     output_dir = Path(cfg.paths.output_dir)
+    check_data(cfg.data)
 
     log.info("data <%s>", cfg.data._target_)
     datamodule: L.LightningDataModule = hydra.utils.instantiate(cfg.data)
@@ -80,6 +272,16 @@ def run(cfg: DictConfig) -> dict:
     loggers = instantiate_list(cfg.get("logger"))
     if not loggers:                  # logger=none: a learning-rate monitor has nowhere to write
         callbacks = [c for c in callbacks if not isinstance(c, LearningRateMonitor)]
+    ckpt = resume_checkpoint(cfg)
+    if ckpt is not None:
+        state = check_checkpoint_fits(ckpt, model.net.config, model.representation.name)
+        if cfg.get("train", True):
+            carry_csv_history(loggers, output_dir, ckpt, int(state.get("global_step") or 0))
+            # Lightning's remarks on a resume that is meant: the same folder holds its own
+            # checkpoints; another run's folder leaves that run's top-k list behind
+            warnings.filterwarnings("ignore", message=r"Checkpoint directory .* exists and "
+                                                      r"is not empty")
+            warnings.filterwarnings("ignore", message=r"The dirpath has changed from")
     log.info("trainer <%s>", cfg.trainer._target_)
     trainer: L.Trainer = hydra.utils.instantiate(cfg.trainer, callbacks=callbacks,
                                                  logger=loggers or False)
@@ -88,11 +290,11 @@ def run(cfg: DictConfig) -> dict:
 
     metrics: dict[str, Any] = {}
     if cfg.get("train", True):
-        trainer.fit(model=model, datamodule=datamodule, ckpt_path=resume_checkpoint(cfg))
+        trainer.fit(model=model, datamodule=datamodule, ckpt_path=ckpt)
         metrics.update({k: _scalar(v) for k, v in trainer.callback_metrics.items()})
         best = trainer.checkpoint_callback.best_model_path if trainer.checkpoint_callback else ""
     else:                                              # train=false: test ckpt_path
-        best = resume_checkpoint(cfg) or ""
+        best = ckpt or ""
     if cfg.get("test"):
         if not best:
             log.warning("no best checkpoint (no ModelCheckpoint, or fast_dev_run): "

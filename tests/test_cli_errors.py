@@ -1,0 +1,186 @@
+"""The errors a user meets, through the real CLI: each prints ``error: ...`` and ``fix: ...``
+on stderr, no stack trace, and exits with status 2; a batch job with one bad input file
+names it and finishes. ``HYDRA_FULL_ERROR=1`` keeps the full trace for developers.
+
+Data: the project's procedural generator and a checkpoint of an untrained tiny network,
+made here (nothing from ../shared)."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+
+from test_train_cli import procedural_root, run_cli, tiny_run  # noqa: F401 (fixture)
+
+
+def user_error(args: list[str], cwd: Path | None = None) -> tuple[str, str]:
+    """Run the CLI as a user would (no HYDRA_FULL_ERROR); it must fail with a usage error.
+    Returns (the error line's text, the fix line's text)."""
+    proc = run_cli(args, debug=False, timeout=300, **({"cwd": cwd} if cwd else {}))
+    err = proc.stderr
+    assert proc.returncode == 2, f"exit {proc.returncode}\n{proc.stdout[-2000:]}\n{err[-3000:]}"
+    assert "Traceback" not in err and "Traceback" not in proc.stdout, err
+    lines = [line for line in err.splitlines() if line.strip()]
+    errors = [line for line in lines if line.startswith("error: ")]
+    fixes = [line for line in lines if line.startswith("fix: ")]
+    assert len(errors) == 1 and len(fixes) == 1, err
+    assert lines[-2:] == [errors[0], fixes[0]], err      # the last thing printed
+    return errors[0][len("error: "):], fixes[0][len("fix: "):]
+
+
+@pytest.fixture(scope="module")
+def tiny_ckpt(tmp_path_factory) -> Path:
+    """A checkpoint of an untrained tiny network (representation ``ours``), as a trainer
+    writes it."""
+    import lightning as L
+    import torch
+
+    from deepcad_lit.lit.autoencoder import CADAutoencoder
+    from deepcad_lit.models.autoencoder import CADTransformer
+
+    torch.manual_seed(0)
+    model = CADAutoencoder(CADTransformer(d_model=32, n_heads=2, n_layers_enc=1,
+                                          n_layers_dec=1, dim_ff=32, d_z=16, arg_embed_dim=8))
+    trainer = L.Trainer(logger=False, enable_checkpointing=False, enable_progress_bar=False)
+    trainer.strategy.connect(model)
+    path = tmp_path_factory.mktemp("ckpt") / "tiny.ckpt"
+    trainer.save_checkpoint(path)
+    return path
+
+
+def test_no_data_at_data_root(tmp_path):
+    empty = tmp_path / "data"
+    empty.mkdir()
+    error, fix = user_error([*tiny_run(empty), f"hydra.run.dir={tmp_path / 'run'}"])
+    assert error == f"no data at {empty} (the folder has no vectors.h5, no cad_vec/)"
+    assert "data.tar" in fix and f"task=convert source=JSON_DIR out={empty}" in fix
+
+
+def test_no_split_file(procedural_root, tmp_path):
+    root = tmp_path / "data"
+    shutil.copytree(procedural_root / "cad_vec", root / "cad_vec")
+    error, fix = user_error([*tiny_run(root), f"hydra.run.dir={tmp_path / 'run'}"])
+    assert error == f"no split file {root / 'train_val_test_split.json'}"
+    assert "data.split_file=PATH" in fix
+
+
+def test_full_trace_for_developers(tmp_path):
+    args = ["task=convert", f"source={tmp_path / 'nothing'}", f"out={tmp_path / 'out'}",
+            f"hydra.run.dir={tmp_path / 'run'}"]
+    error, _ = user_error(args)
+    assert error == f"source {tmp_path / 'nothing'} does not exist"
+    proc = run_cli(args, debug=True, timeout=300)          # HYDRA_FULL_ERROR=1
+    assert proc.returncode != 0
+    assert "Traceback" in proc.stderr and "UsageError: source" in proc.stderr
+
+
+@pytest.mark.parametrize("args,error,fix", [
+    (["task=nope"], "there is no task 'nope' (no conf/task/nope.yaml)", "task=NAME with NAME "
+     "one of: "),
+    (["+experiment=nope"], "there is no experiment 'nope'", "+experiment=NAME with NAME one of: "),
+    (["data=nope"], "there is no data 'nope'", "data=NAME with NAME one of: "),
+    (["task=train", "trainer.max_epoch=3"], "unknown setting 'trainer.max_epoch': trainer has "
+     "no key 'max_epoch'", "add it as a new key with +trainer.max_epoch=3"),
+    (["task=train", "trainer.max_epochs=["], "cannot read the override 'trainer.max_epochs=['",
+     "write overrides as key=value"),
+    (["task=convert"], "task=convert needs a value for 'source'", "add source=... to the command"),
+])
+def test_unknown_names_and_missing_values(args, error, fix, tmp_path):
+    got_error, got_fix = user_error([*args, f"hydra.run.dir={tmp_path}"])
+    assert got_error.startswith(error), got_error
+    assert fix in got_fix, got_fix
+    if "one of" in fix:                   # the options are named
+        expected = {"task": "train", "+experiment": "ours", "data": "procedural"}
+        assert expected[args[0].split("=")[0]] in got_fix.split("one of: ")[1].split(", ")
+
+
+def test_gpu_trainer_without_a_gpu(procedural_root, tmp_path):
+    import torch
+    if torch.cuda.is_available():
+        pytest.skip("this machine has a GPU")
+    error, fix = user_error([*tiny_run(procedural_root), "trainer=gpu",
+                             f"hydra.run.dir={tmp_path}"])
+    assert "sees no GPU" in error and "trainer=cpu" in fix
+
+
+def test_checkpoint_of_another_representation(procedural_root, tiny_ckpt, tmp_path):
+    error, fix = user_error(["task=reconstruct", f"ckpt={tiny_ckpt}", "data=deepcad",
+                             f"data.root={procedural_root}", "data.num_workers=0",
+                             "data.representation=rel", f"hydra.run.dir={tmp_path}"])
+    assert error == "the checkpoint's representation 'ours' is not the data's 'rel'"
+    assert fix.startswith("data.representation=ours")
+
+
+def test_checkpoint_of_another_model_size(procedural_root, tiny_ckpt, tmp_path):
+    """Resuming a tiny network's checkpoint with the paper-size model config."""
+    error, fix = user_error(["task=train", "data=deepcad", f"data.root={procedural_root}",
+                             "data.num_workers=0", f"ckpt_path={tiny_ckpt}",
+                             f"hydra.run.dir={tmp_path}"])
+    assert error.startswith(f"checkpoint {tiny_ckpt} is of another network size: ")
+    assert "d_model 32 (this run: 256)" in error
+    assert "start a new run without ckpt_path" in fix
+
+
+def test_file_that_is_not_a_checkpoint(procedural_root, tmp_path):
+    fake = tmp_path / "fake.ckpt"
+    fake.write_text("not a checkpoint")
+    error, fix = user_error(["task=reconstruct", f"ckpt={fake}", "data=deepcad",
+                             f"data.root={procedural_root}", "data.num_workers=0",
+                             f"hydra.run.dir={tmp_path / 'run'}"])
+    assert error.startswith(f"cannot read checkpoint {fake}")
+    assert "task=train" in fix
+
+
+def test_convert_a_folder_with_one_bad_json(procedural_root, tmp_path):
+    """A batch: the file that does not parse is skipped and named; the rest convert."""
+    source = tmp_path / "json"
+    good = sorted((procedural_root / "cad_json").rglob("*.json"))[:3]
+    for path in good:
+        (source / path.parent.name).mkdir(parents=True, exist_ok=True)
+        shutil.copy(path, source / path.parent.name / path.name)
+    bad = source / "0000" / "00009999.json"
+    bad.write_text('{"entities": {"a": ')                   # truncated
+    out = tmp_path / "out"
+    proc = run_cli(["task=convert", f"source={source}", f"out={out}", "workers=1",
+                    "progress=false", f"hydra.run.dir={tmp_path / 'run'}"], debug=False)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    report = json.loads((out / "report.json").read_text())
+    assert report["converted"] == 3 and report["skipped"] == 1
+    assert report["reasons"]["0000/00009999"].startswith("cannot read JSON")
+    assert "0000/00009999" in proc.stdout                  # named on the console
+    assert len((out / "ids.txt").read_text().split()) == 3
+
+
+def test_convert_one_bad_json_file(tmp_path):
+    bad = tmp_path / "broken.json"
+    bad.write_text("[1, 2")
+    error, fix = user_error(["task=convert", f"source={bad}", f"out={tmp_path / 'out'}",
+                             f"hydra.run.dir={tmp_path / 'run'}"])
+    assert error.startswith(f"{bad}: cannot read JSON")
+    assert fix
+
+
+def test_evaluate_with_a_corrupt_result_file(procedural_root, tmp_path):
+    """A result file that does not parse is named, counted invalid, and the run completes."""
+    from deepcad_lit.cad import read_vec
+    from deepcad_lit.data.results import write_prediction
+
+    predictions = tmp_path / "predictions"
+    vec_files = sorted((procedural_root / "cad_vec").rglob("*.h5"))[:2]
+    for path in vec_files:
+        vec = read_vec(path)
+        write_prediction(predictions, f"{path.parent.name}/{path.stem}", vec, vec)
+    corrupt = predictions / "broken_result.h5"
+    corrupt.write_bytes(b"\x89HDF\r\n\x1a\n truncated")
+    run_dir = tmp_path / "run"
+    proc = run_cli(["task=evaluate_ae", f"predictions={predictions}", "gt_points=vec",
+                    "workers=1", "progress=false", "cache_dir=null",
+                    f"hydra.run.dir={run_dir}"], debug=False, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert str(corrupt) in proc.stdout + proc.stderr
+    metrics = json.loads((run_dir / "metrics.json").read_text())
+    assert metrics["models"] == 3 and metrics["unreadable_files"] == 1
+    assert metrics["invalid"] == 1 and metrics["acc_cmd"] == 1.0
