@@ -87,6 +87,8 @@ def test_full_trace_for_developers(tmp_path):
     (["task=train", "trainer.max_epochs=["], "cannot read the override 'trainer.max_epochs=['",
      "write overrides as key=value"),
     (["task=convert"], "task=convert needs a value for 'source'", "add source=... to the command"),
+    (["task=evaluate_ae", "predictions=.", "gt_json=/no/such/dir"],
+     "gt_json=/no/such/dir is not a folder", "gt_points=vec"),
 ])
 def test_unknown_names_and_missing_values(args, error, fix, tmp_path):
     got_error, got_fix = user_error([*args, f"hydra.run.dir={tmp_path}"])

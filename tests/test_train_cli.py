@@ -248,6 +248,11 @@ def test_resume_from_a_checkpoint(data_root, tmp_path):
     with open_dict(cfg):
         cfg.paths.log_dir = str(tmp_path / "logs")
     assert train.resume_checkpoint(cfg) == str(runs / "newer" / "checkpoints" / "last.ckpt")
+    # a last.ckpt cut short (a kill while it was written): the newest readable one beside it
+    newer = runs / "newer" / "checkpoints"
+    (newer / "epoch_0000.ckpt").write_bytes(last.read_bytes())
+    (newer / "last.ckpt").write_bytes(last.read_bytes()[:1000])
+    assert train.resume_checkpoint(cfg) == str(newer / "epoch_0000.ckpt")
     with open_dict(cfg):
         cfg.paths.log_dir = str(tmp_path / "no_logs")
     with pytest.raises(UsageError, match="ckpt_path=last: no last.ckpt"):

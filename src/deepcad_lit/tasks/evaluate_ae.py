@@ -264,8 +264,13 @@ def write_report(out_dir: str | os.PathLike, method: str, report: dict[str, Any]
 
 def default_gt_json(cfg: DictConfig) -> str | None:
     """``gt_json``, else the data config's JSON source: ``data.convert_from``, or
-    ``data.root/cad_json`` where that folder exists."""
+    ``data.root/cad_json`` where that folder exists. A ``gt_json`` that is no folder is a
+    UsageError (else every ground truth would quietly come from its vector)."""
     if cfg.get("gt_json"):
+        if not Path(str(cfg.gt_json)).is_dir():
+            raise UsageError(f"gt_json={cfg.gt_json} is not a folder",
+                             "gt_json=DIR of the ground truth's JSON files (XXXX/ID.json or "
+                             "ID.json), or gt_points=vec to score against the vectors")
         return str(cfg.gt_json)
     data = cfg.get("data") or {}
     for candidate in (data.get("convert_from"),
@@ -276,6 +281,7 @@ def default_gt_json(cfg: DictConfig) -> str | None:
 
 
 def run(cfg: DictConfig) -> dict[str, Any]:
+    gt_json = default_gt_json(cfg) if cfg.get("gt_points", "auto") != "vec" else None
     if cfg.get("workers") != 0:
         warm_up()                  # the workers' kernel imports while torch imports here
     out_dir = Path(cfg.paths.output_dir)
@@ -294,7 +300,6 @@ def run(cfg: DictConfig) -> dict[str, Any]:
                          "predictions=DIR of task=reconstruct's output, or ckpt=PATH")
     for path, reason in unreadable:
         log.warning("unreadable result file %s: %s (counted invalid)", path, reason)
-    gt_json = default_gt_json(cfg) if cfg.get("gt_points", "auto") != "vec" else None
     log.info("%d result files in %s; ground truth points from %s", len(preds) + len(unreadable),
              predictions, f"JSON under {gt_json} where found, else gt_vec" if gt_json
              else "gt_vec")

@@ -143,8 +143,9 @@ def resume_checkpoint(cfg: DictConfig) -> str | None:
     own = Path(cfg.paths.output_dir) / "checkpoints" / "last.ckpt"
     if value is None or str(value) == "":
         if own.is_file():
-            log.info("resuming from this run folder's own %s", own)
-            return str(own)
+            path = readable_or_newest(own)
+            log.info("resuming from this run folder's own %s", path)
+            return str(path)
         return None
     if str(value) == LAST:
         path = find_last_checkpoint(cfg)
@@ -154,6 +155,7 @@ def resume_checkpoint(cfg: DictConfig) -> str | None:
                              "train first (a run saves checkpoints/last.ckpt as it goes), "
                              "or name the checkpoint: ckpt_path=PATH")
         where = "this run folder" if path == own else f"the newest run, {path.parent.parent}"
+        path = readable_or_newest(path)
         log.info("ckpt_path=last: resuming from %s (%s)", path, where)
         return str(path)
     path = Path(str(value))
@@ -163,6 +165,22 @@ def resume_checkpoint(cfg: DictConfig) -> str | None:
                          "existing .ckpt file")
     log.info("resuming from %s", path)
     return str(path)
+
+
+def readable_or_newest(last: Path) -> Path:
+    """``last`` if torch can read it, else the newest readable checkpoint beside it (Lightning
+    writes checkpoints in place: a run killed while writing leaves ``last.ckpt`` cut short);
+    ``last`` itself where none is readable (the error then names it)."""
+    candidates = [last] + sorted((p for p in last.parent.glob("*.ckpt") if p != last),
+                                 key=lambda p: p.stat().st_mtime, reverse=True)
+    for path in candidates:
+        try:
+            torch.load(path, map_location="cpu", weights_only=True)
+        except Exception:    # noqa: BLE001 -- cut short or foreign: try the next
+            log.warning("cannot read %s (cut short by a kill while it was written?)", path)
+            continue
+        return path
+    return last
 
 
 def read_checkpoint(path: str | os.PathLike) -> dict:
