@@ -216,8 +216,8 @@ def user_error(exc: BaseException) -> tuple[str, str | None] | None:
                         "check the trainer settings (python -m deepcad_lit ... --cfg job)")
         return None
     if isinstance(exc, CADError):
-        return str(exc), ("the file is not a model this project reads (DeepCAD or Fusion 360 "
-                          "JSON, an (N, 17) vector .h5); check or replace it")
+        return str(exc), ("check or replace the file named above, or leave it out (a folder "
+                          "as input: batch jobs skip such files and list them with the reason)")
     if isinstance(exc, FileNotFoundError):
         return str(exc), ("check the path (a relative path is taken from the folder the "
                           "command runs in)")
