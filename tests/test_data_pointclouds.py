@@ -4,7 +4,6 @@ their errors on bad input."""
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import h5py
@@ -114,11 +113,13 @@ def test_cache_is_made_once_and_records_failures(tmp_path):
     again = PC.build_point_cache(path, _items(["a", "b", "c_bad", "d"], tmp_path), n_points=64,
                                  workers=0, job=fake_job)
     assert again.sampled == 0 and CALLS == []
-    more = PC.build_point_cache(path, _items(["a", "e"], tmp_path), n_points=64, workers=0, job=fake_job)
+    more = PC.build_point_cache(path, _items(["a", "e"], tmp_path), n_points=64, workers=0,
+                                job=fake_job)
     assert more.sampled == 1 and CALLS == [str(tmp_path / "e")]
     assert len(PC.PointCloudStore(path)) == 4
     with pytest.raises(ValueError, match="seed"):
-        PC.build_point_cache(path, _items(["f"], tmp_path), n_points=64, seed=1, workers=0, job=fake_job)
+        PC.build_point_cache(path, _items(["f"], tmp_path), n_points=64, seed=1, workers=0,
+                             job=fake_job)
 
 
 def test_a_killed_run_leaves_no_cache_and_the_next_run_resumes(tmp_path):
@@ -126,7 +127,8 @@ def test_a_killed_run_leaves_no_cache_and_the_next_run_resumes(tmp_path):
     names = ["a", "b", "c", "d", "e_stop", "f", "g"]
     CALLS.clear()
     with pytest.raises(KeyboardInterrupt):
-        PC.build_point_cache(path, _items(names, tmp_path), n_points=32, workers=0, chunk=2, job=fake_job)
+        PC.build_point_cache(path, _items(names, tmp_path), n_points=32, workers=0, chunk=2,
+                             job=fake_job)
     assert not path.exists()                                # nothing reads as complete
     partial = path.with_name(PC.PARTIAL_PREFIX + path.name)
     ids, failed, attrs = PC.read_cache_index(partial)

@@ -1,0 +1,21 @@
+# @package _global_
+# A scan or mesh (.ply .xyz .npy .stl .obj), or a folder of them, to CAD: NAME.h5 (the CAD
+# vector), NAME.step (in the input's frame), NAME.png (input points beside the solid) and
+# report.json in out (default: the run dir).
+#   python -m deepcad_lit task=pc2cad input=FILE_OR_FOLDER ckpt=PATH [out=DIR]
+task_name: pc2cad
+entry: deepcad_lit.tasks.pc2cad.run
+input: ???          # a file, or a folder of files
+ckpt: ???           # a checkpoint of task=train_pc2cad (it records its autoencoder)
+ae_ckpt: null       # the autoencoder, if it is no longer where the checkpoint says
+out: null           # null: the run dir
+normalize: bbox     # bbox: centre the bounding box, largest half-extent -> 0.75 (and back)
+                    # none: the input is already in the DeepCAD normalised frame
+n_points: 2048      # points read from each file (subsampled / topped up; meshes sampled)
+seed: 0
+device: cpu
+batch_size: 32
+workers: null       # processes building the solids; null: all cores; 0: here (no isolation)
+timeout: 60         # seconds per solid (build + STEP + PNG)
+overwrite: false    # false: inputs whose NAME.h5 exists are skipped (resume)
+progress: true

@@ -1,0 +1,36 @@
+# @package _global_
+# Train the point-cloud encoder (PointNet++) to regress a trained autoencoder's z, on the
+# point clouds of the data's models (sampled once into a cache beside the vectors), then test
+# its best checkpoint (val/mse).
+#   python -m deepcad_lit task=train_pc2cad ae_ckpt=PATH [data=...] [epochs=200] [points.noise=0.02]
+# The module's config is `encoder` (conf/model/pc2cad.yaml, placed there: a task cannot
+# override the model group, which comes after it in the root defaults), e.g. encoder.net.k=16.
+# batch_size, epochs and monitor are the task's for the same reason (the data, trainer and
+# callbacks groups would override them): they set data.batch_size, trainer.max_epochs and the
+# checkpoint's monitor.
+defaults:
+  - /model@encoder: pc2cad
+  - _self_
+
+task_name: train_pc2cad
+entry: deepcad_lit.tasks.train_pc2cad.run
+ae_ckpt: ???        # the autoencoder checkpoint (task=train) whose z is regressed
+ckpt_path: null     # resume from this checkpoint
+test: true          # score the best checkpoint on the test split afterwards
+batch_size: 128     # the supplement's
+epochs: 200         # the supplement's full schedule (+trainer.max_time=... bounds the wall clock)
+monitor: val/mse    # what the checkpoint callback keeps the best of (min)
+monitor_mode: min
+threads: null       # torch.set_num_threads (null: torch's default)
+points:             # the data's point clouds (deepcad_lit.data.datamodule, points=...)
+  source: json      # json: the unquantised JSON shape | vec: the quantised vector's
+  n: 2048
+  seed: 0
+  noise: 0.0        # 0.02: the supplement's noisy setting (along the normal, every split)
+  rotate: 0.0       # train augmentation: max degrees about a random axis (off)
+  scale: 0.0        # train augmentation: scale in [1 - s, 1 + s] (off)
+  cache: null       # null: <data.root>/points_<source>_<n>.h5
+  json_root: null   # null: data.convert_from, else <data.root>/cad_json
+  workers: null     # sampling processes; null: all cores
+  timeout: 60
+  progress: true

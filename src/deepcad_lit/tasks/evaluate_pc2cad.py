@@ -1,0 +1,153 @@
+"""``task=evaluate_pc2cad``: point cloud to CAD on the test split, the supplement's Table 6.
+
+    python -m deepcad_lit task=evaluate_pc2cad ckpt=PATH [data=...] [noise=[0.0,0.02]]
+
+For each input setting (``noise``: 0 is the clean row ``Ours``, 0.02 the noisy
+``Ours-noise``, uniform in [-0.02, 0.02] along the normal, one fixed draw per model): the
+encoder maps every test model's cloud (the data's point-cloud cache, ``points``) to z, the
+autoencoder decodes it, and the predictions (``predictions_<row>/``, the release's result
+layout) are scored by :func:`deepcad_lit.tasks.evaluate_ae.evaluate_predictions` exactly as
+the autoencoder is: ACC_cmd, ACC_param (eta 3), median CD x 10^3 against the unquantised
+JSON shape, invalid ratio. With ``ae_reference`` the autoencoder's own reconstruction of the
+same ids is scored beside them (what the point-cloud encoder loses is the gap).
+
+Outputs in the run dir: one folder per row (``per_model.csv``, ``metrics.json``,
+``table.md``), and ``table.md`` / ``metrics.json`` of all rows with the paper's two lines
+(trained on the full data) under them; the table on stdout.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from pathlib import Path
+from typing import Any
+
+from omegaconf import DictConfig, OmegaConf
+
+from deepcad_lit.cad.atomic import write_text
+from deepcad_lit.data.results import load_predictions, write_prediction
+
+from .evaluate_ae import (TABLE_HEADER, TABLE_RULE, default_gt_json, evaluate_predictions,
+                          table_line, write_report)
+from .train import write_json
+from .train_pc2cad import build_datamodule
+
+log = logging.getLogger(__name__)
+
+# The supplement's Table 6 (trained on the full DeepCAD data), fractions as our summaries.
+PAPER_ROWS = [
+    {"method": "Ours (paper, Table 6)", "acc_cmd": 0.8595, "acc_param": 0.7422,
+     "cd_median_x1e3": 10.30, "invalid_ratio": 0.1208},
+    {"method": "Ours-noise (paper, Table 6)", "acc_cmd": 0.8465, "acc_param": 0.7423,
+     "cd_median_x1e3": 10.44, "invalid_ratio": 0.1382},
+]
+
+
+def row_name(noise: float) -> str:
+    return "Ours" if not noise else "Ours-noise"
+
+
+def predict(model, datamodule, out: str | os.PathLike, use_ae: bool = False,
+            device: str = "cpu", progress: bool = True) -> dict[str, Any]:
+    """Write one result file per test model: the point-cloud encoder's decoded prediction
+    (or, ``use_ae``, the autoencoder's reconstruction from the vector), and the stored
+    vector as ground truth. Returns counts."""
+    import torch
+
+    out = Path(out)
+    datamodule.setup("test")
+    loader = datamodule.test_dataloader()
+    written = 0
+    bar = task = None
+    if progress:
+        from rich.progress import Progress
+        bar = Progress()
+        bar.start()
+        task = bar.add_task("autoencoder" if use_ae else "point clouds", total=len(loader))
+    try:
+        with torch.no_grad():
+            for batch in loader:
+                if not batch["id"]:
+                    continue
+                if use_ae:
+                    vecs = model.ae.reconstruct(batch["command"].to(device),
+                                                batch["args"].to(device))
+                else:
+                    vecs = model.decode_vectors(model(batch["points"].to(device)))
+                for mid, vec in zip(batch["id"], vecs.cpu().numpy()):
+                    write_prediction(out, mid, vec, datamodule.store.get(mid))
+                    written += 1
+                if bar is not None:
+                    bar.update(task, advance=1)
+    finally:
+        if bar is not None:
+            bar.stop()
+    return {"written": written, "out": str(out)}
+
+
+def table(rows: list[dict[str, Any]]) -> str:
+    """The Markdown table of ``rows`` (each a summary with a ``method``)."""
+    return "\n".join([TABLE_HEADER, TABLE_RULE, *(table_line(r["method"], r) for r in rows)])
+
+
+def run(cfg: DictConfig) -> dict[str, Any]:
+    from deepcad_lit.cad.workers import warm_up
+
+    from .pc2cad import load_model
+
+    if not cfg.get("ckpt"):
+        raise ValueError("task=evaluate_pc2cad needs ckpt=PATH (a checkpoint of "
+                         "task=train_pc2cad)")
+    if cfg.get("workers") != 0:
+        warm_up()
+    out_dir = Path(cfg.paths.output_dir)
+    device = cfg.get("device") or "cpu"
+    model = load_model(cfg.ckpt, cfg.get("ae_ckpt"), device)
+    gt_json = default_gt_json(cfg)
+    noises = [float(x) for x in (OmegaConf.to_container(cfg.noise)
+                                 if OmegaConf.is_list(cfg.noise) else [cfg.noise])]
+    settings: list[tuple[str, float, bool]] = [(row_name(x), x, False) for x in noises]
+    if cfg.get("ae_reference", True):
+        settings.append(("Autoencoder (same ids)", 0.0, True))
+    rows, details = [], {}
+    ids: list[str] | None = None
+    for name, noise, use_ae in settings:
+        # only the test split is scored: no clouds are sampled for the others
+        datamodule = build_datamodule(cfg, points={**dict(OmegaConf.to_container(
+            cfg.points, resolve=True)), "noise": noise}, max_train=0, max_val=0)
+        datamodule.prepare_data()
+        datamodule.setup("test")
+        if ids is None:
+            ids = list(datamodule.split_ids["test"])
+            log.info("test split: %d models with a point cloud (%d without, left out)",
+                     len(ids), datamodule.dropped_points.get("test", 0))
+        folder = out_dir / f"predictions_{_slug(name)}"
+        predict(model, datamodule, folder, use_ae=use_ae, device=device,
+                progress=bool(cfg.get("progress", True)))
+        preds, unreadable = load_predictions(folder)
+        report = evaluate_predictions(
+            preds, gt_json=gt_json, n_points=int(cfg.n_points), seed=int(cfg.seed),
+            workers=cfg.get("workers"), timeout=cfg.get("timeout"),
+            cache_dir=cfg.get("cache_dir"), progress=bool(cfg.get("progress", True)),
+            eta=int(cfg.get("eta", 3)), unreadable=unreadable)
+        write_report(out_dir / _slug(name), name, report)
+        summary = {"method": name, "noise": noise, **report["summary"]}
+        rows.append(summary)
+        details[name] = summary
+        log.info("%s", table_line(name, summary))
+    text = table(rows + PAPER_ROWS)
+    write_text(out_dir / "table.md", text + "\n")
+    result = {"ckpt": str(cfg.ckpt), "ae_ckpt": model.hparams["ae_ckpt"],
+              "ae_sha256": model.hparams["ae_sha256"], "test_ids": len(ids or []),
+              "gt_json": gt_json, "rows": rows, "paper": PAPER_ROWS}
+    write_json(out_dir / "metrics.json", result)
+    print(text)
+    return result
+
+
+def _slug(name: str) -> str:
+    return "".join(c if c.isalnum() else "_" for c in name).strip("_").lower()
+
+
+__all__ = ["run", "predict", "table", "PAPER_ROWS", "row_name"]

@@ -1,0 +1,315 @@
+"""``task=pc2cad``: a scan or a mesh in, a CAD model out (PointNet++ -> z -> the decoder).
+
+    python -m deepcad_lit task=pc2cad input=FILE_OR_FOLDER ckpt=PATH [out=DIR]
+
+``input``: a ``.ply``, ``.xyz``, ``.npy`` point cloud or a ``.stl`` / ``.obj`` mesh (sampled
+uniformly by area), at any scale and position, or a folder of such files (a progress bar; a
+bad file is reported and skipped, the others done). ``ckpt``: a checkpoint of
+``task=train_pc2cad`` (it names its autoencoder; ``ae_ckpt=PATH`` if that has moved).
+
+The frame. The encoder was trained on clouds in the DeepCAD normalised frame (each model
+scaled so that its bounding box fits [-0.75, 0.75]^3 about the origin, no centring). A scan
+comes in its own frame, so with ``normalize=bbox`` (default) it is mapped in by
+``(p - c) * s``: ``c`` the centre of its bounding box, ``s`` the factor that makes its largest
+half-extent 0.75 (what a centred dataset model measures); the decoded solid is mapped back by
+the inverse, ``x / s + c``, so the STEP file lies where the scan does, in its units.
+``normalize=none`` takes the input as already in the normalised frame (e.g. clouds sampled
+from the dataset's vectors). ``n_points`` points (2048) are read from each file (a larger
+cloud subsampled, a smaller one topped up by repetition, seeded by ``seed``).
+
+Outputs per input ``NAME.EXT`` in ``out`` (default: the run dir), each written atomically:
+
+- ``NAME.h5``: ``vec`` (N, 17) int64, the CAD vector (normalised frame, up to its EOS;
+  ``read_vec`` reads it), ``z`` (d_z,), ``points`` (n, 3) float32 the normalised input;
+  attributes ``input``, ``center``, ``scale`` (the frame), ``ckpt``, ``valid``, ``reason``;
+- ``NAME.step``: the solid in the input's frame (absent where the vector makes no solid);
+- ``NAME.png``: the input points beside the solid, both in the normalised frame (the
+  network's view; a placeholder with the reason where there is no solid);
+
+and ``report.json`` (every input: done, invalid with the kernel's reason, or bad with the
+reader's). Solids are built, exported and drawn in the fault-isolated workers of
+:mod:`deepcad_lit.cad.workers` (a model that hangs or crashes the kernel fails alone). A rerun
+skips inputs whose ``.h5`` exists (``overwrite=true`` redoes them).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from omegaconf import DictConfig
+
+from deepcad_lit.cad.atomic import atomic_path, write_text
+from deepcad_lit.data.pointclouds import (FORMATS, CloudFrame, PointCloudInputError,
+                                          fit_frame, read_point_cloud)
+
+log = logging.getLogger(__name__)
+
+REPORT_NAME = "report.json"
+PNG_SIZE = 256
+
+
+@dataclass
+class Input:
+    """One input file on its way through the job."""
+
+    path: Path
+    name: str                                   # the outputs' stem
+    points: np.ndarray | None = None            # (n, 3) normalised
+    normals: np.ndarray | None = None
+    frame: CloudFrame | None = None
+    z: np.ndarray | None = None
+    vec: np.ndarray | None = None
+    status: str = "pending"                     # done | invalid | bad | skipped
+    reason: str = ""
+    outputs: dict[str, str] = field(default_factory=dict)
+
+
+def list_inputs(path: str | os.PathLike) -> list[Path]:
+    """``path`` itself, or the files of a folder (sorted; hidden and temp files left out;
+    every other file is taken, so one of an unknown kind is reported, not silently passed)."""
+    path = Path(path)
+    if path.is_dir():
+        return sorted(p for p in path.iterdir() if p.is_file() and not p.name.startswith("."))
+    if not path.exists():
+        raise FileNotFoundError(f"input {path} does not exist")
+    return [path]
+
+
+def output_names(paths: list[Path]) -> list[str]:
+    """The outputs' stem of each input: its stem, or ``stem_ext`` where two inputs share one."""
+    stems = [p.stem for p in paths]
+    return [p.stem if stems.count(p.stem) == 1 else f"{p.stem}_{p.suffix.lstrip('.').lower()}"
+            for p in paths]
+
+
+def prepare_input(item: Input, n_points: int, seed: int, normalize: str) -> None:
+    """Read and normalise one file into ``item`` (raises PointCloudInputError)."""
+    pts, normals = read_point_cloud(item.path, n_points=n_points, seed=seed)
+    if normalize == "bbox":
+        frame = fit_frame(pts)
+    elif normalize == "none":
+        frame = CloudFrame(np.zeros(3), 1.0)
+    else:
+        raise ValueError(f"normalize={normalize!r}: expected bbox or none")
+    item.points, item.normals, item.frame = frame.apply(pts).astype(np.float32), normals, frame
+
+
+def encode(model, items: list[Input], device: str = "cpu", batch_size: int = 32) -> None:
+    """z and the decoded vector of every prepared item (in batches)."""
+    import torch
+
+    from deepcad_lit.data.results import cut_at_eos
+
+    for lo in range(0, len(items), batch_size):
+        chunk = items[lo:lo + batch_size]
+        clouds = []
+        for it in chunk:
+            normals = it.normals if it.normals is not None else np.zeros_like(it.points)
+            clouds.append(np.concatenate([it.points, normals], axis=1))
+        batch = torch.as_tensor(np.stack(clouds), dtype=torch.float32, device=device)
+        with torch.no_grad():
+            z = model(batch)
+            vecs = model.decode_vectors(z).cpu().numpy()
+        for it, zi, v in zip(chunk, z.cpu().numpy(), vecs):
+            it.z, it.vec = zi, cut_at_eos(v).astype(np.int64)
+
+
+def write_vector_file(path: Path, item: Input, ckpt: str, valid: bool, reason: str) -> None:
+    import h5py
+
+    with atomic_path(path) as tmp, h5py.File(tmp, "w") as f:
+        f.create_dataset("vec", data=item.vec)
+        f.create_dataset("z", data=item.z.astype(np.float32))
+        f.create_dataset("points", data=item.points.astype(np.float32))
+        f.attrs.update({"input": str(item.path), "center": item.frame.center,
+                        "scale": item.frame.scale, "ckpt": str(ckpt), "valid": valid,
+                        "reason": reason})
+
+
+# --- in the workers ------------------------------------------------------------------------
+
+def build_export_job(payload: dict, n_points: int, seed: int) -> np.ndarray:
+    """A :data:`deepcad_lit.cad.workers.CloudJob`: build the solid of ``payload["vec"]``,
+    draw the PNG (input points beside it, normalised frame), map it back to the input's frame
+    and write the STEP file. Returns the (2, 3) bounding box of the written solid."""
+    del n_points, seed
+    from deepcad_lit.cad.render import pair_gallery, render_points, render_solid, save_png
+    from deepcad_lit.cad.solid import build_solid, export_step
+
+    solid = build_solid(np.asarray(payload["vec"]), payload["name"])
+    size = int(payload.get("size", PNG_SIZE))
+    picture = pair_gallery([render_points(payload["points"], size=size)],
+                           [render_solid(solid, size=size)], captions=[payload["name"]],
+                           left_label="input points", right_label="CAD model")
+    scale, center = float(payload["scale"]), [float(c) for c in payload["center"]]
+    placed = solid.scale(1.0 / scale).translate(center)
+    export_step(placed, payload["step"])
+    save_png(picture, payload["png"])
+    box = placed.bounding_box()
+    return np.array([[box.min.X, box.min.Y, box.min.Z], [box.max.X, box.max.Y, box.max.Z]],
+                    dtype=np.float32)
+
+
+def _failure_png(item: Input, reason: str, path: Path, size: int = PNG_SIZE) -> None:
+    from deepcad_lit.cad.render import pair_gallery, placeholder, render_points, save_png
+    save_png(pair_gallery([render_points(item.points, size=size)],
+                          [placeholder(f"no solid: {reason}", size)], captions=[item.name],
+                          left_label="input points", right_label="CAD model"), path)
+
+
+def build_all(payloads: dict[str, dict], workers: int | None, timeout: float | None,
+              progress: bool) -> dict:
+    """{name: CloudResult} of :func:`build_export_job` on every payload, in the pool."""
+    from deepcad_lit.cad.workers import default_workers, run_jobs
+
+    names = list(payloads)
+    results: dict = {}
+    bar = task = None
+    if progress and names:
+        from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,
+                                   TimeElapsedColumn)
+        bar = Progress(TextColumn("[bold]solids + STEP + PNG"), BarColumn(),
+                       MofNCompleteColumn(), TimeElapsedColumn())
+        bar.start()
+        task = bar.add_task("solids", total=len(names))
+
+    def done(index: int, result) -> None:
+        results[names[index]] = result
+        if bar is not None:
+            bar.update(task, advance=1)
+
+    try:
+        run_jobs([payloads[n] for n in names], build_export_job, 1, 0,
+                 default_workers() if workers is None else int(workers), timeout, done)
+    finally:
+        if bar is not None:
+            bar.stop()
+    return results
+
+
+# --- the job -------------------------------------------------------------------------------
+
+def pc2cad(model, inputs: list[Path], out: str | os.PathLike, ckpt: str = "",
+           n_points: int = 2048, seed: int = 0, normalize: str = "bbox", device: str = "cpu",
+           workers: int | None = None, timeout: float | None = 60.0,
+           overwrite: bool = False, progress: bool = True, batch_size: int = 32
+           ) -> list[Input]:
+    """Run every input file through ``model`` (a PointCloudEncoderModule); write the outputs
+    (module doc). A bad file is recorded (status ``bad``) and the others go on."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    items = [Input(p, name) for p, name in zip(inputs, output_names(inputs))]
+    todo: list[Input] = []
+    bar = task = None
+    if progress:
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
+        bar = Progress(TextColumn("[bold]read + encode"), BarColumn(), MofNCompleteColumn())
+        bar.start()
+        task = bar.add_task("inputs", total=len(items))
+    try:
+        for it in items:
+            if not overwrite and (out / f"{it.name}.h5").exists():
+                it.status = "skipped"
+            else:
+                try:
+                    prepare_input(it, n_points, seed, normalize)
+                    if getattr(model, "use_normals", False) and it.normals is None:
+                        raise PointCloudInputError(
+                            it.path, "this encoder reads normals and the file has none "
+                                     "(a mesh, or (N, 6) points and normals)")
+                    todo.append(it)
+                except PointCloudInputError as e:
+                    it.status, it.reason = "bad", e.reason
+                    log.warning("skipping %s: %s", it.path, e.reason)
+            if bar is not None:
+                bar.update(task, advance=1)
+        encode(model, todo, device=device, batch_size=batch_size)
+    finally:
+        if bar is not None:
+            bar.stop()
+    payloads = {}
+    for it in todo:
+        it.outputs = {k: str(out / f"{it.name}.{k}") for k in ("h5", "step", "png")}
+        payloads[it.name] = {"vec": it.vec, "name": it.name, "points": it.points,
+                             "center": it.frame.center, "scale": it.frame.scale,
+                             "step": it.outputs["step"], "png": it.outputs["png"]}
+    results = build_all(payloads, workers, timeout, progress)
+    for it in todo:
+        r = results[it.name]
+        valid = r.valid
+        it.status, it.reason = ("done", "") if valid else ("invalid", r.reason or "failed")
+        if not valid:
+            Path(it.outputs["step"]).unlink(missing_ok=True)    # an older run's
+            del it.outputs["step"]
+            _failure_png(it, it.reason, Path(it.outputs["png"]))
+            log.warning("%s: no solid (%s)", it.path, it.reason)
+        write_vector_file(Path(it.outputs["h5"]), it, ckpt, valid, it.reason)
+    return items
+
+
+def report(items: list[Input], seconds: float) -> dict[str, Any]:
+    counts = {s: sum(it.status == s for it in items)
+              for s in ("done", "invalid", "bad", "skipped")}
+    return {"inputs": len(items), **counts, "seconds": seconds,
+            "seconds_per_file": seconds / max(1, len(items) - counts["skipped"]),
+            "files": [{"input": str(it.path), "status": it.status, "reason": it.reason,
+                       **it.outputs} for it in items]}
+
+
+def load_model(ckpt: str | os.PathLike, ae_ckpt: str | None = None, device: str = "cpu"):
+    """The PointCloudEncoderModule of a checkpoint, in eval mode (``ae_ckpt``: where its
+    autoencoder is now, if it moved)."""
+    from deepcad_lit.lit.pc2cad import PointCloudEncoderModule
+
+    ckpt = Path(ckpt)
+    if not ckpt.is_file():
+        raise FileNotFoundError(f"ckpt {ckpt} does not exist (a checkpoint of "
+                                "task=train_pc2cad)")
+    kwargs = {"ae_ckpt": str(ae_ckpt)} if ae_ckpt else {}
+    model = PointCloudEncoderModule.load_from_checkpoint(str(ckpt), map_location=device,
+                                                         **kwargs)
+    return model.eval()
+
+
+def run(cfg: DictConfig) -> dict[str, Any]:
+    if not cfg.get("input"):
+        raise ValueError("task=pc2cad needs input=FILE or input=FOLDER "
+                         f"(point clouds {', '.join(FORMATS)})")
+    if not cfg.get("ckpt"):
+        raise ValueError("task=pc2cad needs ckpt=PATH (a checkpoint of task=train_pc2cad)")
+    if cfg.get("workers") != 0:
+        from deepcad_lit.cad.workers import warm_up
+        warm_up()                  # the workers' kernel imports while torch imports here
+    inputs = list_inputs(cfg.input)
+    single = not Path(cfg.input).is_dir()
+    if single:                     # one file: a bad one is the job's one clear error
+        read_point_cloud(inputs[0], n_points=int(cfg.n_points), seed=int(cfg.seed))
+    out = Path(cfg.get("out") or cfg.paths.output_dir)
+    device = cfg.get("device") or "cpu"
+    model = load_model(cfg.ckpt, cfg.get("ae_ckpt"), device)
+    t0 = time.perf_counter()
+    items = pc2cad(model, inputs, out, ckpt=str(cfg.ckpt), n_points=int(cfg.n_points),
+                   seed=int(cfg.seed), normalize=str(cfg.normalize), device=device,
+                   workers=cfg.get("workers"), timeout=cfg.get("timeout"),
+                   overwrite=bool(cfg.get("overwrite", False)),
+                   progress=bool(cfg.get("progress", True)),
+                   batch_size=int(cfg.get("batch_size", 32)))
+    summary = report(items, time.perf_counter() - t0)
+    write_text(out / REPORT_NAME, json.dumps(summary, indent=1))
+    if single and items[0].status == "bad":
+        raise PointCloudInputError(items[0].path, items[0].reason)
+    log.info("%d inputs: %d done, %d without a solid, %d bad, %d skipped (%.2fs a file) -> %s",
+             summary["inputs"], summary["done"], summary["invalid"], summary["bad"],
+             summary["skipped"], summary["seconds_per_file"], out)
+    return summary
+
+
+__all__ = ["run", "pc2cad", "load_model", "list_inputs", "output_names", "build_export_job",
+           "Input", "REPORT_NAME"]

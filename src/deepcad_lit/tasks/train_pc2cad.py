@@ -1,0 +1,127 @@
+"""``task=train_pc2cad``: train the point-cloud encoder on a trained autoencoder's latents.
+
+    python -m deepcad_lit task=train_pc2cad ae_ckpt=PATH [data=...] [epochs=200] \\
+        [points.noise=0.02] ['+trainer.max_time="00:00:30:00"'] [threads=1]
+
+The structure of ``task=train``: seeds everything, builds the datamodule with point clouds
+(``points``: sampled on first use into a cache beside the vectors), the module
+(``encoder``: conf/model/pc2cad.yaml, its network sized to the autoencoder's d_z, the
+autoencoder frozen), the
+callbacks, loggers and trainer from their groups; fits (resuming from ``ckpt_path`` or the
+run folder's ``checkpoints/last.ckpt``), then tests the best checkpoint (by ``monitor``,
+val/mse) when ``test`` is true. ``batch_size``, ``epochs`` and ``monitor`` are the task's own
+keys (module doc of the config). The final metrics go to ``<run dir>/metrics.json``
+(atomically): the autoencoder (path, hash), steps, the best checkpoint, every logged value.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+from typing import Any
+
+import hydra
+import lightning as L
+import torch
+from lightning.pytorch.callbacks import LearningRateMonitor
+from omegaconf import DictConfig, OmegaConf, open_dict
+
+from .train import (METRICS_NAME, _progress, _scalar, instantiate_list, resume_checkpoint,
+                    write_json)
+
+log = logging.getLogger(__name__)
+
+
+def point_options(cfg: DictConfig) -> dict:
+    """The task's ``points`` options as a plain dict."""
+    points = cfg.get("points")
+    return dict(OmegaConf.to_container(points, resolve=True)) if points is not None else {}
+
+
+def build_datamodule(cfg: DictConfig, **overrides):
+    """The data config's CADDataModule with point clouds (``cfg.points``), the task's
+    ``batch_size``, and ``overrides``."""
+    kwargs: dict[str, Any] = {"points": point_options(cfg)}
+    if cfg.get("batch_size"):
+        kwargs["batch_size"] = int(cfg.batch_size)
+    kwargs.update(overrides)
+    return hydra.utils.instantiate(cfg.data, **kwargs)
+
+
+def _monitor(cfg: DictConfig) -> None:
+    """Point the checkpoint and early-stopping callbacks at ``cfg.monitor`` (the callbacks
+    group is written for the autoencoder's val/acc_param, which this module logs only every
+    few epochs)."""
+    monitor, mode = cfg.get("monitor", "val/mse"), cfg.get("monitor_mode", "min")
+    watchers = ("ModelCheckpoint", "EarlyStopping")
+    for c in (cfg.get("callbacks") or {}).values():
+        target = str(c.get("_target_", "")) if isinstance(c, DictConfig) else ""
+        if target.endswith(watchers) and c.get("monitor"):
+            with open_dict(c):
+                c.monitor, c.mode = monitor, mode
+
+
+def run(cfg: DictConfig) -> dict:
+    """Train (and test); returns the metrics written to ``metrics.json``."""
+    if cfg.get("threads"):
+        torch.set_num_threads(int(cfg.threads))
+    if cfg.get("seed") is not None:
+        L.seed_everything(cfg.seed, workers=True)
+    output_dir = Path(cfg.paths.output_dir)
+
+    log.info("data <%s> with point clouds %s", cfg.data._target_, point_options(cfg))
+    datamodule = build_datamodule(cfg)
+    log.info("model <%s>, autoencoder %s", cfg.encoder._target_, cfg.ae_ckpt)
+    model: L.LightningModule = hydra.utils.instantiate(cfg.encoder)
+    if datamodule.representation.name != model.ae.representation.name:
+        raise ValueError(f"the autoencoder's representation {model.ae.representation.name!r} "
+                         f"is not the data's {datamodule.representation.name!r} "
+                         "(data.representation=...)")
+    _monitor(cfg)
+    callbacks = instantiate_list(cfg.get("callbacks"))
+    loggers = instantiate_list(cfg.get("logger"))
+    if not loggers:
+        callbacks = [c for c in callbacks if not isinstance(c, LearningRateMonitor)]
+    trainer_kwargs: dict[str, Any] = {}
+    if cfg.get("epochs") is not None:
+        trainer_kwargs["max_epochs"] = int(cfg.epochs)
+    trainer: L.Trainer = hydra.utils.instantiate(cfg.trainer, callbacks=callbacks,
+                                                 logger=loggers or False, **trainer_kwargs)
+    for logger in loggers:
+        logger.log_hyperparams(OmegaConf.to_container(cfg, resolve=True))
+
+    metrics: dict[str, Any] = {}
+    if cfg.get("train", True):
+        trainer.fit(model=model, datamodule=datamodule, ckpt_path=resume_checkpoint(cfg))
+        metrics.update({k: _scalar(v) for k, v in trainer.callback_metrics.items()})
+        best = trainer.checkpoint_callback.best_model_path if trainer.checkpoint_callback else ""
+    else:
+        best = resume_checkpoint(cfg) or ""
+    if cfg.get("test"):
+        if not best:
+            log.warning("no best checkpoint (no ModelCheckpoint, or fast_dev_run): "
+                        "testing the current weights")
+        trainer.test(model=model, datamodule=datamodule, ckpt_path=best or None)
+        metrics.update({k: _scalar(v) for k, v in trainer.callback_metrics.items()
+                        if k.startswith("test/")})
+
+    result = {
+        "method": cfg.get("method") or "PointNet++ -> DeepCAD",
+        "ae_ckpt": model.hparams["ae_ckpt"],
+        "ae_sha256": model.hparams["ae_sha256"],
+        "points": point_options(cfg),
+        "train_models": len(datamodule.split_ids.get("train", [])),
+        "dropped_points": dict(datamodule.dropped_points),
+        "seed": cfg.get("seed"),
+        "best_checkpoint": best or None,
+        **_progress(trainer, best),
+        "parameters": sum(p.numel() for p in model.net.parameters()),
+        "metrics": metrics,
+    }
+    if trainer.is_global_zero:
+        write_json(output_dir / METRICS_NAME, result)
+        log.info("metrics: %s -> %s", metrics, output_dir / METRICS_NAME)
+    return result
+
+
+__all__ = ["run", "build_datamodule", "point_options"]

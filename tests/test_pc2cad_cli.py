@@ -1,0 +1,161 @@
+"""The CI smoke of point cloud to CAD: a tiny autoencoder trained a few real steps, the
+point-cloud encoder a few steps on cached clouds of procedural data (task=train_pc2cad), then
+``task=pc2cad`` in a fresh process on a folder holding a ``.ply`` scan, an ``.stl`` mesh (at
+another scale and place) and a bad file: STEP files that read back where the inputs lie, the
+vector files and pictures, the bad file reported and skipped; and evaluate_pc2cad's table.
+
+The autoencoder is trained on one model only, so that whatever z the (barely trained)
+encoder makes decodes into a solid: what is checked is the plumbing, not the accuracy."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+import trimesh
+
+from deepcad_lit.cad import read_vec
+from deepcad_lit.data.pointclouds import PointCloudInputError
+from deepcad_lit.lit.frozen import file_sha256
+
+from test_train_cli import compose_run
+
+ROOT = Path(__file__).resolve().parents[1]
+N_MODELS = 24
+SMALL_NET = ["encoder.net.k=8", "encoder.net.mlps=[[8,8,16],[16,16,32],[32,32,64],[64,64,128]]",
+             "encoder.net.head=[64]"]
+
+
+@pytest.fixture(scope="module")
+def proc(tmp_path_factory) -> Path:
+    from deepcad_lit.data.convert import pack_tree
+    from deepcad_lit.data.procedural import generate_dataset
+    root = tmp_path_factory.mktemp("proc")
+    generate_dataset(root, N_MODELS, seed=0, workers=1)
+    pack_tree(root)
+    return root
+
+
+def _data(root: Path) -> list[str]:
+    return ["data=procedural", f"data.root={root}", "data.generate=null", "data.num_workers=0",
+            "logger=none"]
+
+
+@pytest.fixture(scope="module")
+def trained(proc, tmp_path_factory) -> dict:
+    """The autoencoder (30 steps on one model) and the encoder (2 steps on 8 models)."""
+    from deepcad_lit.tasks import train, train_pc2cad
+
+    base = tmp_path_factory.mktemp("runs")
+    one = json.loads((proc / "train_val_test_split.json").read_text())["train"][0]
+    repeated = ",".join([one] * 120)
+    train.run(compose_run([
+        *_data(proc), "model=autoencoder_tiny", "data.batch_size=4", "trainer.max_epochs=1",
+        f"data.split_override={{train:[{repeated}],validation:[{one}],test:[{one}]}}",
+        "test=false", "callbacks=model_checkpoint", "callbacks.model_checkpoint.monitor=null",
+        "trainer.check_val_every_n_epoch=100"], base / "ae"))
+    ae = base / "ae" / "checkpoints" / "last.ckpt"
+    result = train_pc2cad.run(compose_run([
+        "task=train_pc2cad", f"ae_ckpt={ae}", *_data(proc), "data.max_train=8", "batch_size=4",
+        "epochs=1", "points.workers=2", "points.progress=false", "callbacks=model_checkpoint",
+        *SMALL_NET], base / "pc"))
+    return {"ae": ae, "pc": Path(result["best_checkpoint"]), "result": result, "one": one,
+            "base": base}
+
+
+def test_train_pc2cad_on_cached_clouds(trained, proc):
+    result = trained["result"]
+    assert result["ae_sha256"] == file_sha256(trained["ae"])
+    assert result["global_step"] == 2 and result["train_models"] == 8      # 8 / 4 a batch
+    assert trained["pc"].is_file() and "epoch_" in trained["pc"].name     # best by val/mse
+    assert result["metrics"]["val/mse"] > 0 and "test/acc_cmd" in result["metrics"]
+    cache = proc / "points_json_2048.h5"
+    with h5py.File(cache, "r") as f:               # the selected ids only: 8 + 1 + 1 (+ fails)
+        assert f.attrs["complete"] and int(f.attrs["n_done"]) + int(f.attrs["n_failed"]) == 10
+    written = json.loads((trained["pc"].parents[1] / "metrics.json").read_text())
+    assert written["best_checkpoint"] == str(trained["pc"])
+
+
+@pytest.fixture(scope="module")
+def inputs(trained, proc, tmp_path_factory) -> dict:
+    """A folder: the one model's solid as an STL mesh (x 40, moved) and a PLY scan of it,
+    and an empty .xyz."""
+    from deepcad_lit.cad.points import to_trimesh
+    from deepcad_lit.cad.solid import build_solid
+    folder = tmp_path_factory.mktemp("inputs")
+    mid = trained["one"]
+    mesh = to_trimesh(build_solid(read_vec(proc / "cad_vec" / f"{mid}.h5")))
+    mesh.apply_scale(40.0)
+    mesh.apply_translation([100.0, -20.0, 5.0])
+    mesh.export(folder / "part.stl")
+    scan = trimesh.sample.sample_surface(mesh, 3000, seed=1)[0]
+    trimesh.PointCloud(scan).export(folder / "scan.ply")
+    (folder / "broken.xyz").write_text("")
+    return {"folder": folder, "bounds": mesh.bounds}
+
+
+def test_pc2cad_on_a_scan_and_a_mesh_in_a_fresh_process(trained, inputs, tmp_path):
+    from build123d import import_step
+
+    run_dir = tmp_path / "run"
+    env = {**os.environ, "DEEPCAD_ROOT": str(ROOT)}
+    proc = subprocess.run(
+        [sys.executable, "-m", "deepcad_lit", "task=pc2cad", f"input={inputs['folder']}",
+         f"ckpt={trained['pc']}", f"hydra.run.dir={run_dir}", "workers=2", "progress=false"],
+        cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    report = json.loads((run_dir / "report.json").read_text())
+    status = {Path(f["input"]).name: f for f in report["files"]}
+    broken = status["broken.xyz"]
+    assert broken["status"] == "bad" and "empty file" in broken["reason"]
+    assert "broken.xyz" in proc.stdout + proc.stderr                 # reported, then skipped
+    lo, hi = inputs["bounds"]
+    for name in ("part", "scan"):
+        assert status[f"{name}.{'stl' if name == 'part' else 'ply'}"]["status"] == "done"
+        solid = import_step(str(run_dir / f"{name}.step"))          # reads back
+        assert solid.volume > 0
+        box = solid.bounding_box()
+        b_lo = np.array([box.min.X, box.min.Y, box.min.Z])
+        b_hi = np.array([box.max.X, box.max.Y, box.max.Z])
+        # mapped back into the input's frame: where the input is, at its scale
+        assert (np.minimum(b_hi, hi) > np.maximum(b_lo, lo)).all()     # the boxes overlap
+        ratio = (b_hi - b_lo).max() / (hi - lo).max()
+        assert 0.4 < ratio < 2.5
+        with h5py.File(run_dir / f"{name}.h5", "r") as f:
+            vec = f["vec"][()]
+            assert vec.shape[1] == 17 and f.attrs["valid"] and f["points"].shape == (2048, 3)
+            np.testing.assert_allclose(np.abs(f["points"][()]).max(), 0.75, atol=1e-5)
+        np.testing.assert_array_equal(read_vec(run_dir / f"{name}.h5"), vec)
+        png = (run_dir / f"{name}.png").read_bytes()
+        assert png[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_one_bad_file_is_one_clear_error(trained, inputs, tmp_path):
+    from deepcad_lit.tasks import pc2cad
+    bad = inputs["folder"] / "broken.xyz"
+    cfg = compose_run(["task=pc2cad", f"input={bad}", f"ckpt={trained['pc']}"], tmp_path)
+    with pytest.raises(PointCloudInputError, match=r"broken\.xyz: empty file"):
+        pc2cad.run(cfg)
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        pc2cad.run(compose_run(["task=pc2cad", f"input={tmp_path / 'none.ply'}",
+                                f"ckpt={trained['pc']}"], tmp_path))
+
+
+def test_resume_skips_done_inputs(trained, inputs, tmp_path):
+    """In process, inline workers: a second run over the same folder does nothing again."""
+    from deepcad_lit.tasks import pc2cad
+    folder = tmp_path / "in"
+    folder.mkdir()
+    (folder / "scan.ply").write_bytes((inputs["folder"] / "scan.ply").read_bytes())
+    overrides = ["task=pc2cad", f"input={folder}", f"ckpt={trained['pc']}", "workers=0",
+                 "progress=false", f"out={tmp_path / 'out'}"]
+    first = pc2cad.run(compose_run(overrides, tmp_path / "a"))
+    assert first["done"] == 1
+    second = pc2cad.run(compose_run(overrides, tmp_path / "b"))
+    assert second["skipped"] == 1 and second["done"] == 0
