@@ -3,3 +3,4 @@ csv:
   save_dir: ${paths.output_dir}
   name: csv
   version: ""
+  flush_logs_every_n_steps: 10   # a killed run loses at most 10 steps of rows (Lightning: 100)
