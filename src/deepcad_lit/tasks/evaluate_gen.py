@@ -326,17 +326,19 @@ def run(cfg: DictConfig) -> dict[str, Any]:
                                               else None)
     if json_root is None and cfg.get("reference") and Path(ref_root, "cad_json").is_dir():
         json_root = str(Path(ref_root, "cad_json"))
+    # the split: reference_split_file, else the data config's own split file (data=shared0001
+    # reads the release's), else <reference>/train_val_test_split.json
+    split_file = cfg.get("reference_split_file") or (
+        data.get("split_file") if not cfg.get("reference") else None)
     reference = reference_items(ref_root, cfg.get("reference_split", "test"), json_root,
-                                cfg.get("reference_points", "json"),
-                                cfg.get("reference_split_file"))
+                                cfg.get("reference_points", "json"), split_file)
     n_json = sum(isinstance(v, Path) for v in reference.values())
     log.info("%d generated shapes (%d unreadable); reference: %d %s shapes of %s "
              "(%d from JSON, %d from vectors)", len(generated), len(unreadable),
              len(reference), cfg.get("reference_split", "test"), ref_root, n_json,
              len(reference) - n_json)
 
-    train = (train_vectors(ref_root, cfg.get("reference_split_file"))
-             if cfg.get("novelty", True) else {})
+    train = train_vectors(ref_root, split_file) if cfg.get("novelty", True) else {}
     if cfg.get("baselines"):
         if ae is None and cfg.get("ae_ckpt"):
             from deepcad_lit.lit.frozen import load_frozen_autoencoder
