@@ -18,6 +18,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
+import torch
 import trimesh
 
 from deepcad_lit.cad import read_vec
@@ -27,7 +28,7 @@ from deepcad_lit.lit.frozen import file_sha256
 from test_train_cli import compose_run
 
 ROOT = Path(__file__).resolve().parents[1]
-N_MODELS = 24
+N_MODELS = 16
 SMALL_NET = ["encoder.net.k=8", "encoder.net.mlps=[[8,8,16],[16,16,32],[32,32,64],[64,64,128]]",
              "encoder.net.head=[64]"]
 
@@ -80,6 +81,8 @@ def test_train_pc2cad_on_cached_clouds(trained, proc):
         assert f.attrs["complete"] and int(f.attrs["n_done"]) + int(f.attrs["n_failed"]) == 10
     written = json.loads((trained["pc"].parents[1] / "metrics.json").read_text())
     assert written["best_checkpoint"] == str(trained["pc"])
+    final = torch.load(written["final_checkpoint"], map_location="cpu", weights_only=True)
+    assert final["global_step"] == 2 and final["hyper_parameters"]["ae_sha256"]
 
 
 @pytest.fixture(scope="module")

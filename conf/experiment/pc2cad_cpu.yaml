@@ -1,7 +1,8 @@
 # @package _global_
 # Point cloud to CAD on a CPU budget: the same levels (512 / 256 / 128 centres, radii 0.1 /
-# 0.2 / 0.4), 16 points a ball and half-width MLPs (~7x less compute a cloud than
-# model=pc2cad; benchmarks/pc2cad.py measures both), and a larger learning rate for a short
+# 0.2 / 0.4), 16 points a ball and half-width MLPs (on one CPU thread a training step is
+# ~6x, a forward ~3x faster than model=pc2cad: benchmarks/pc2cad.py), batch 32 (batch_size=32)
+# and a larger learning rate for a short
 # run. What the 30-minute real-data run used:
 #   python -m deepcad_lit task=train_pc2cad +experiment=pc2cad_cpu ae_ckpt=... data=shared0001
 encoder:

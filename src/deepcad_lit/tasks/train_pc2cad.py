@@ -9,7 +9,8 @@ The structure of ``task=train``: seeds everything, builds the datamodule with po
 autoencoder frozen), the
 callbacks, loggers and trainer from their groups; fits (resuming from ``ckpt_path`` or the
 run folder's ``checkpoints/last.ckpt``), then tests the best checkpoint (by ``monitor``,
-val/mse) when ``test`` is true. ``batch_size``, ``epochs`` and ``monitor`` are the task's own
+val/mse) when ``test`` is true; ``checkpoints/final.ckpt`` keeps the weights as training left
+them. ``batch_size``, ``epochs`` and ``monitor`` are the task's own
 keys (module doc of the config). The final metrics go to ``<run dir>/metrics.json``
 (atomically): the autoencoder (path, hash), steps, the best checkpoint, every logged value.
 """
@@ -30,6 +31,8 @@ from .train import (METRICS_NAME, _progress, _scalar, instantiate_list, resume_c
                     write_json)
 
 log = logging.getLogger(__name__)
+
+FINAL_NAME = "final.ckpt"
 
 
 def point_options(cfg: DictConfig) -> dict:
@@ -91,10 +94,15 @@ def run(cfg: DictConfig) -> dict:
         logger.log_hyperparams(OmegaConf.to_container(cfg, resolve=True))
 
     metrics: dict[str, Any] = {}
+    final = None
     if cfg.get("train", True):
         trainer.fit(model=model, datamodule=datamodule, ckpt_path=resume_checkpoint(cfg))
         metrics.update({k: _scalar(v) for k, v in trainer.callback_metrics.items()})
         best = trainer.checkpoint_callback.best_model_path if trainer.checkpoint_callback else ""
+        # the weights as training left them: Lightning writes last.ckpt only when a best one
+        # is saved, so after the last improvement of the monitor it stops following the run
+        final = output_dir / "checkpoints" / FINAL_NAME
+        trainer.save_checkpoint(final)
     else:
         best = resume_checkpoint(cfg) or ""
     if cfg.get("test"):
@@ -114,6 +122,7 @@ def run(cfg: DictConfig) -> dict:
         "dropped_points": dict(datamodule.dropped_points),
         "seed": cfg.get("seed"),
         "best_checkpoint": best or None,
+        "final_checkpoint": str(final) if final is not None and final.is_file() else None,
         **_progress(trainer, best),
         "parameters": sum(p.numel() for p in model.net.parameters()),
         "metrics": metrics,
