@@ -236,8 +236,9 @@ def test_data_configs_compose_and_instantiate(shared0001, shared_data):
     dm.prepare_data()
     dm.setup("fit")
     assert len(next(iter(dm.train_dataloader()))["id"]) == 32
-    deepcad = _compose("data=deepcad", "data.root=/somewhere/data").data
-    assert deepcad.root == "/somewhere/data" and deepcad.batch_size == 512
+    deepcad = _compose("task=train", "data=deepcad", "data.root=/somewhere/data").data
+    assert deepcad.root == "/somewhere/data" and deepcad.batch_size == 512   # the paper's
+    assert _compose("data=deepcad").data.batch_size == 64    # the main job's, for its budget
     assert deepcad.convert_from is None and deepcad.generate is None
     procedural = _compose().data          # the root config's default
     assert Path(procedural.root) == ROOT / "data" / "procedural" and procedural.generate.n > 0

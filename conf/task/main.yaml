@@ -5,11 +5,12 @@
 #   python -m deepcad_lit [budget=MINUTES] [data=deepcad data.root=DIR] [+experiment=NAME]
 task_name: main
 entry: deepcad_lit.tasks.main.run
-budget: 8              # minutes for the whole job, split by `shares`; null: each stage's
+budget: 9              # minutes for the stages, split by `shares` (the job ends within ~10);
+                       # null: each stage's
                        # own schedule (the paper's 1000 epochs; 200,000 GAN iterations)
 shares:
-  autoencoder: 0.55    # the rest: evaluation, pictures, the GAN, generation
-  gan: 0.08
+  autoencoder: 0.6     # the rest: data on first use, evaluation, pictures, generation
+  gan: 0.15
 ckpt_path: null        # resume the autoencoder from this checkpoint (or `last`)
 test: true
 n_reconstruct: 16      # test models written as STEP and shown beside their ground truth

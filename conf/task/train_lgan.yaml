@@ -25,6 +25,9 @@ callbacks:
     save_top_k: 1
     every_n_epochs: null
     every_n_train_steps: 6000   # global steps: 5 critic + 1 generator per iteration
+  last_checkpoint:
+    every_n_epochs: null
+    every_n_train_steps: 6000
   learning_rate_monitor: null
   time_budget:
     shape_lr: false        # WGAN-gp trains at a constant rate; the budget only bounds it

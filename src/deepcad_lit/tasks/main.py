@@ -175,6 +175,9 @@ def train_and_generate(cfg: DictConfig, run_dir: Path, ae_ckpt: str) -> dict[str
         gan_cfg.callbacks.model_checkpoint.every_n_epochs = None
         gan_cfg.callbacks.model_checkpoint.every_n_train_steps = 6000
         gan_cfg.callbacks.learning_rate_monitor = None
+        if gan_cfg.callbacks.get("last_checkpoint"):
+            gan_cfg.callbacks.last_checkpoint.every_n_epochs = None
+            gan_cfg.callbacks.last_checkpoint.every_n_train_steps = 6000
         gan_cfg.callbacks.time_budget.shape_lr = False
         gan_cfg.ae_ckpt = ae_ckpt
         gan_cfg.ckpt_path = None
