@@ -6,8 +6,8 @@
 task_name: main
 entry: deepcad_lit.tasks.main.run
 budget: 9              # minutes for the stages, split by `shares` (the job ends within ~10);
-                       # null: each stage's
-                       # own schedule (the paper's 1000 epochs; 200,000 GAN iterations)
+                       # null: each stage's own schedule (the paper's 1000 epochs; 200,000
+                       # GAN iterations)
 shares:
   autoencoder: 0.6     # the rest: data on first use, evaluation, pictures, generation
   gan: 0.15

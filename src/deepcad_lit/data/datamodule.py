@@ -40,6 +40,7 @@ Point-cloud options (``points``, a mapping; every key optional):
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import os
@@ -96,6 +97,21 @@ def _id_list(ids: Sequence[str] | str | os.PathLike) -> list[str]:
             loaded = text.split()
         return [str(i) for i in loaded]
     return [str(i) for i in ids]
+
+
+@contextlib.contextmanager
+def _progress_bar(description: str):
+    """A Rich progress bar for a first-use step; yields ``advance(done, total)``."""
+    from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,
+                               TimeElapsedColumn, TimeRemainingColumn)
+    bar = Progress(TextColumn(f"[bold]{description}"), BarColumn(), MofNCompleteColumn(),
+                   TimeElapsedColumn(), TimeRemainingColumn())
+    task = bar.add_task(description, total=None)
+    bar.start()
+    try:
+        yield lambda done, total: bar.update(task, completed=done, total=total)
+    finally:
+        bar.stop()
 
 
 def _plain(value):
@@ -200,14 +216,15 @@ class CADDataModule(L.LightningDataModule):
     def prepare_data(self) -> None:
         if self.convert_from and not (self.root / REPORT_NAME).exists():
             log.info("converting %s into %s (first use)", self.convert_from, self.root)
-            convert_tree(self.convert_from, self.root, pack=True, progress=False)
+            convert_tree(self.convert_from, self.root, pack=True, progress=True)
         if self.generate:
             opts = dict(self.generate)
             made = _generated_n(self.root) if self.split_file.exists() else None
             if made != opts.get("n"):
                 from .procedural import generate_dataset
                 log.info("generating procedural data into %s: %s", self.root, opts)
-                generate_dataset(self.root, **opts)
+                with _progress_bar("procedural models") as advance:
+                    generate_dataset(self.root, progress=advance, **opts)
                 pack_tree(self.root)
             elif not (self.root / PACKED_NAME).exists():
                 pack_tree(self.root)
