@@ -28,7 +28,7 @@ TOTAL = EPOCHS * STEPS_PER_EPOCH
 def _args(data_root: Path, log_dir: Path) -> list[str]:
     return [*tiny_run(data_root), "data.max_train=16", "data.max_val=3",
             f"trainer.max_epochs={EPOCHS}", "trainer.log_every_n_steps=1", "test=false",
-            "logger=csv", "+logger.csv.flush_logs_every_n_steps=1",
+            "logger=csv", "logger.csv.flush_logs_every_n_steps=1",
             "+callbacks.model_checkpoint.every_n_train_steps=3",
             "callbacks.model_checkpoint.every_n_epochs=null", f"paths.log_dir={log_dir}"]
 
