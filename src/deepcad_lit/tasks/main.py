@@ -42,6 +42,8 @@ from deepcad_lit.cad.atomic import write_text
 
 log = logging.getLogger(__name__)
 
+# the config folder Hydra reads (``__main__``: config_path="../../conf"), wherever the job runs
+CONF_DIR = Path(__file__).resolve().parents[3] / "conf"
 PAPER_AE = {"acc_cmd": 99.36, "acc_param": 97.47, "cd_median_x1e3": 0.787, "invalid_pct": 3.30}
 
 
@@ -165,7 +167,7 @@ def train_and_generate(cfg: DictConfig, run_dir: Path, ae_ckpt: str) -> dict[str
     log.info("stage 3: the latent GAN%s", f" ({minutes:.1f} min)" if minutes else "")
     gan_cfg = copy.deepcopy(cfg)
     with open_dict(gan_cfg):
-        gan_model = OmegaConf.load(Path(cfg.paths.root_dir) / "conf" / "model" / "latent_gan.yaml")
+        gan_model = OmegaConf.load(CONF_DIR / "model" / "latent_gan.yaml")
         gan_model.generator.d_z = None
         gan_cfg.model = gan_model
         gan_cfg.trainer.gradient_clip_val = None
