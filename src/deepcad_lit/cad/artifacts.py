@@ -60,4 +60,16 @@ def export_model(payload: str, n_points: int, seed: int, step: bool = True, stl:
     return np.asarray(sample_points(solid, n_points, seed), dtype=np.float32)
 
 
-__all__ = ["export_model", "read_vector_file", "VECTOR_DATASETS"]
+def picture(vector_file: str | os.PathLike, reason: str | None = None) -> np.ndarray | str:
+    """The PNG :func:`export_model` wrote beside ``vector_file``, as (H, W, 3) uint8; or, for a
+    model that failed (``reason``) or has no picture, the reason itself, which the galleries of
+    :mod:`deepcad_lit.cad.render` draw as a placeholder tile."""
+    png = Path(vector_file).with_suffix(".png")
+    if reason is None and png.is_file():
+        from PIL import Image
+        with Image.open(png) as im:
+            return np.asarray(im.convert("RGB"))
+    return reason or "no picture"
+
+
+__all__ = ["export_model", "picture", "read_vector_file", "VECTOR_DATASETS"]

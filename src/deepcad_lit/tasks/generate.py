@@ -204,21 +204,15 @@ def _report(out: Path, status: dict[str, str], n: int, seed: int, valid_only: bo
 
 def write_gallery(out: Path, ids: list[str], status: dict[str, str], cols: int = 8) -> Path:
     """``out/gallery.png``: each model's picture (or its failure reason) with its id."""
-    from PIL import Image
-
-    from deepcad_lit.cad.render import gallery, placeholder, save_png
+    from deepcad_lit.cad.artifacts import picture
+    from deepcad_lit.cad.render import gallery, save_png
 
     tiles, captions = [], []
     for mid in ids:
         folder = out / "models" if (out / "models" / f"{mid}.h5").exists() else out / "rejected"
-        png = folder / f"{mid}.png"
-        reason = status.get(mid, "")
-        if reason == VALID and png.is_file():
-            tiles.append(np.asarray(Image.open(png).convert("RGB")))
-            captions.append(f"{mid} valid")
-        else:
-            tiles.append(placeholder(reason or "no picture"))
-            captions.append(f"{mid} invalid")
+        valid = status.get(mid) == VALID
+        tiles.append(picture(folder / f"{mid}.h5", None if valid else status.get(mid)))
+        captions.append(f"{mid} {'valid' if valid else 'invalid'}")
     title = f"{len(ids)} generated models ({sum(status.get(i) == VALID for i in ids)} valid)"
     return save_png(gallery(tiles, captions, cols=min(cols, max(len(tiles), 1)), title=title),
                     out / GALLERY_NAME)

@@ -16,10 +16,9 @@ import logging
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 from omegaconf import DictConfig
 
-from deepcad_lit.cad.artifacts import export_model
+from deepcad_lit.cad.artifacts import export_model, picture
 from deepcad_lit.cad.workers import sample_clouds, warm_up
 
 from .generate import write_generated
@@ -39,9 +38,7 @@ def interpolate_latents(z_a, z_b, k: int):
 def run(cfg: DictConfig) -> dict[str, Any]:
     import torch
     from hydra.utils import instantiate
-    from PIL import Image
-
-    from deepcad_lit.cad.render import gallery, placeholder, save_png
+    from deepcad_lit.cad.render import gallery, save_png
     from deepcad_lit.data.dataset import CADVectorDataset, CollateVectors
     from deepcad_lit.lit.frozen import load_frozen_autoencoder
 
@@ -82,9 +79,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
                             description="interpolate")
     tiles, captions = [], []
     for i, result in results.items():
-        png = Path(paths[i]).with_suffix(".png")
-        tiles.append(np.asarray(Image.open(png).convert("RGB")) if result.valid and
-                     png.is_file() else placeholder(result.reason or "invalid"))
+        tiles.append(picture(paths[i], None if result.valid else result.reason or "invalid"))
         captions.append(f"t={i / (k - 1):.2f}" + ("" if result.valid else " invalid"))
     strip = save_png(gallery(tiles, captions, cols=k, title=f"{ids[0]} -> {ids[1]}"),
                      out / "strip.png")

@@ -139,14 +139,9 @@ def reconstruct_and_score(cfg: DictConfig, run_dir: Path, ckpt: str) -> dict[str
                               if "_rec" in v)}
 
 
-def _tile(path: str, result) -> np.ndarray:
-    from PIL import Image
-
-    from deepcad_lit.cad.render import placeholder
-    png = Path(path).with_suffix(".png")
-    if result.valid and png.is_file():
-        return np.asarray(Image.open(png).convert("RGB"))
-    return placeholder(result.reason or "invalid")
+def _tile(path: str, result) -> np.ndarray | str:
+    from deepcad_lit.cad.artifacts import picture
+    return picture(path, None if result.valid else result.reason or "invalid")
 
 
 def _pair_gallery(out: Path, chosen, paths, results) -> Path:
@@ -159,33 +154,27 @@ def _pair_gallery(out: Path, chosen, paths, results) -> Path:
     return save_png(pair_gallery(left, right, captions), out)
 
 
+def gan_stage_cfg(cfg: DictConfig, ae_ckpt: str) -> DictConfig:
+    """``cfg`` as ``task=train_lgan`` composes it: the latent GAN's model config and the
+    task's own settings (``conf/task/train_lgan.yaml``: trainer, callbacks, split, batch),
+    read from their one definition, with ``ae_ckpt`` set."""
+    task = OmegaConf.load(CONF_DIR / "task" / "train_lgan.yaml")
+    for key in ("defaults", "task_name", "entry"):
+        task.pop(key, None)
+    gan_cfg = copy.deepcopy(cfg)
+    OmegaConf.set_struct(gan_cfg, False)
+    gan_cfg.model = OmegaConf.load(CONF_DIR / "model" / "latent_gan.yaml")
+    return OmegaConf.merge(gan_cfg, task, {"ae_ckpt": ae_ckpt})
+
+
 def train_and_generate(cfg: DictConfig, run_dir: Path, ae_ckpt: str) -> dict[str, Any]:
     from . import train_lgan
     from .generate import generate, load_generator
 
     minutes = _minutes(cfg, "gan")
     log.info("stage 3: the latent GAN%s", f" ({minutes:.1f} min)" if minutes else "")
-    gan_cfg = copy.deepcopy(cfg)
-    with open_dict(gan_cfg):
-        gan_model = OmegaConf.load(CONF_DIR / "model" / "latent_gan.yaml")
-        gan_model.generator.d_z = None
-        gan_cfg.model = gan_model
-        gan_cfg.trainer.gradient_clip_val = None
-        gan_cfg.trainer.max_epochs = 100_000_000
-        gan_cfg.callbacks.model_checkpoint.monitor = None
-        gan_cfg.callbacks.model_checkpoint.filename = "lgan_{step:07d}"
-        gan_cfg.callbacks.model_checkpoint.every_n_epochs = None
-        gan_cfg.callbacks.model_checkpoint.every_n_train_steps = 6000
-        gan_cfg.callbacks.learning_rate_monitor = None
-        if gan_cfg.callbacks.get("last_checkpoint"):
-            gan_cfg.callbacks.last_checkpoint.every_n_epochs = None
-            gan_cfg.callbacks.last_checkpoint.every_n_train_steps = 6000
-        gan_cfg.callbacks.time_budget.shape_lr = False
-        gan_cfg.ae_ckpt = ae_ckpt
-        gan_cfg.ckpt_path = None
-        gan_cfg.split = "train"
-        gan_cfg.lgan_batch_size = 256
-    trained = train_lgan.run(_stage_cfg(gan_cfg, run_dir / "gan", budget=minutes))
+    trained = train_lgan.run(_stage_cfg(gan_stage_cfg(cfg, ae_ckpt), run_dir / "gan",
+                                        budget=minutes))
     gan, ae = load_generator(trained["checkpoint"])
     report = generate(gan, ae, run_dir / "generated", int(cfg.n_generate),
                       seed=int(cfg.seed or 0), workers=cfg.get("workers"), stl=True,
@@ -196,14 +185,11 @@ def train_and_generate(cfg: DictConfig, run_dir: Path, ae_ckpt: str) -> dict[str
 def plot_curves(run_dir: Path) -> dict[str, str]:
     from .plots import plot_training_curves
     out = {}
-    for name, folder in (("autoencoder", run_dir), ("gan", run_dir / "gan")):
-        csvs = sorted(Path(folder, "csv").rglob("metrics.csv")) if Path(folder, "csv").is_dir() \
-            else []
-        if name == "autoencoder" and csvs:
-            png = plot_training_curves(csvs[-1], run_dir / "training_curves.png")
-            if png:
-                out[name] = str(png)
-    if (run_dir / "gan" / "lgan_curves.png").is_file():
+    csvs = sorted((run_dir / "csv").rglob("metrics.csv"))      # the autoencoder's CSV log
+    png = plot_training_curves(csvs[-1], run_dir / "training_curves.png") if csvs else None
+    if png:
+        out["autoencoder"] = str(png)
+    if (run_dir / "gan" / "lgan_curves.png").is_file():          # task=train_lgan drew it
         out["gan"] = str(run_dir / "gan" / "lgan_curves.png")
     return out
 
