@@ -2,14 +2,19 @@
 
     .venv/bin/python benchmarks/metrics.py [--threads 2] [--points 2000] [--seconds 5]
                                            [--n-ref 100] [--n-gen 300] [--protocol]
+                                           [--keep-path]
 
-Prints:
+First it takes every directory holding a C compiler (``$CC``, cc, gcc, clang, ...) off
+``PATH`` and unsets ``CC`` (``--keep-path``: leaves them), so the figures are those of a
+machine without one, and says which Chamfer path ran (``numba``: the compiled kernel of
+``deepcad_lit.metrics._kernel``, with how long it took to compile or load from numba's
+cache; ``torch`` where it does not load, with the reason). Then it prints:
 
-1. Chamfer pairs/s of ``--points``-point clouds: our ``pairwise_chamfer`` on ``--threads``
-   threads (the compiled kernel where it builds; the torch path on ``--threads`` and on 1
-   thread: its intra-op threads collapse when the cores are oversubscribed), and, timed in
-   the same run, the release's method -- per pair, a scipy cKDTree of each cloud and a
-   query both ways -- on one core (as the release ran it), with the ratio.
+1. Chamfer pairs/s of ``--points``-point clouds: our ``pairwise_chamfer`` on 1 thread and on
+   ``--threads`` threads, the numba kernel and the torch path (whose intra-op threads
+   collapse when the cores are oversubscribed), and, timed in the same run, the release's
+   method -- per pair, a scipy cKDTree of each cloud and a query both ways -- on one core (as
+   the release ran it), with the ratio.
 2. COV / MMD / JSD (:class:`GenerationMetrics`) of ``--n-ref`` reference and ``--n-gen``
    generated clouds: wall time and peak memory of ``compute()``, the peak resident set size
    (RSS, from the kernel's VmHWM after resetting it; torch's allocations are invisible to
@@ -19,22 +24,62 @@ Prints:
 
 The clouds are surface samples of random boxes, scaled into [-1, 1]^3 (brute force costs
 the same whatever the shapes; the KD-tree's cost depends a little on them).
+
+The last line is one JSON object of the figures: ``cpu`` (the model name in /proc/cpuinfo),
+``chamfer_path``, ``chamfer_pairs_per_s_1core`` (the path that ran, one thread), the other
+rates, the COV / MMD cost and the kernel's load time.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
+import platform
+import shutil
 import sys
 import time
 
 import torch
 
 from deepcad_lit.metrics import GenerationMetrics
-from deepcad_lit.metrics import _native
+from deepcad_lit.metrics import _kernel
 from deepcad_lit.metrics import functional as F
 
 PROTOCOL = dict(n_ref=1000, n_gen=3000, points=2000, repeats=3)
+#: Names of C compilers taken off PATH (with ``$CC``).
+COMPILERS = ("cc", "gcc", "clang", "c89", "c99", "tcc", "icc", "icx", "x86_64-linux-gnu-gcc",
+             "aarch64-linux-gnu-gcc")
+
+
+def cpu_name() -> str:
+    """The CPU's model name from /proc/cpuinfo (else what platform says)."""
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8", errors="replace") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def compilers_on_path() -> list[str]:
+    """The C compilers that ``PATH`` (and ``$CC``) lead to."""
+    names = [os.environ["CC"]] if os.environ.get("CC") else []
+    return [found for name in (*names, *COMPILERS) if (found := shutil.which(name))]
+
+
+def drop_compilers_from_path() -> list[str]:
+    """Take every directory holding a C compiler off ``PATH`` and unset ``CC``; returns the
+    directories dropped."""
+    os.environ.pop("CC", None)
+    kept, dropped = [], []
+    for d in os.environ.get("PATH", "").split(os.pathsep):
+        has = d and any(shutil.which(name, path=d) for name in COMPILERS)
+        (dropped if has else kept).append(d)
+    os.environ["PATH"] = os.pathsep.join(kept)
+    return dropped
 
 
 def box_surface_clouds(n: int, points: int, seed: int) -> torch.Tensor:
@@ -49,15 +94,23 @@ def box_surface_clouds(n: int, points: int, seed: int) -> torch.Tensor:
     return p * half + shift
 
 
+#: Pairs per second of process CPU time of the last :func:`timed_rate` (on one thread, the
+#: rate an idle core would give: it does not count the time other processes took the core).
+last_cpu_rate = float("nan")
+
+
 def timed_rate(run, pairs_per_call: int, seconds: float) -> float:
-    """Pairs/s of ``run`` over at least ``seconds`` (one call at least, after a warm-up)."""
+    """Pairs/s (wall clock) of ``run`` over at least ``seconds`` (one call at least, after a
+    warm-up); sets :data:`last_cpu_rate`."""
+    global last_cpu_rate
     run()
-    calls, t0 = 0, time.perf_counter()
+    calls, t0, c0 = 0, time.perf_counter(), time.process_time()
     while True:
         run()
         calls += 1
         elapsed = time.perf_counter() - t0
         if elapsed >= seconds:
+            last_cpu_rate = calls * pairs_per_call / max(time.process_time() - c0, 1e-9)
             return calls * pairs_per_call / elapsed
 
 
@@ -130,15 +183,27 @@ def main(argv: list[str] | None = None) -> None:
                         help="backend of the COV / MMD run")
     parser.add_argument("--protocol", action="store_true",
                         help="COV / MMD at the protocol's size (1000 x 3000 x 2000 points)")
+    parser.add_argument("--keep-path", action="store_true",
+                        help="leave C compilers on PATH (default: take them off first)")
     args = parser.parse_args(argv)
     if args.protocol:
         args.n_ref, args.n_gen, args.points = (PROTOCOL["n_ref"], PROTOCOL["n_gen"],
                                                PROTOCOL["points"])
+    dropped = [] if args.keep_path else drop_compilers_from_path()
+    compilers = compilers_on_path()
     torch.set_num_threads(args.threads)
-    native = _native.load()
-    print(f"torch {torch.__version__}, {args.threads} thread(s) of {os.cpu_count()} cores; "
-          f"native kernel: " + ("yes" + (" (AVX2)" if native.deepcad_simd() else " (scalar)")
-                                if native else f"no ({_native.unavailable_reason})"))
+    kernel = _kernel.describe()            # loads (compiles, or reads numba's cache) now
+    path = kernel["path"]
+    print(f"cpu: {cpu_name()}; torch {torch.__version__}, {args.threads} thread(s) of "
+          f"{os.cpu_count()} cores")
+    print("C compiler on PATH: " + (", ".join(compilers) if compilers else "none")
+          + (f" (took {', '.join(dropped)} off PATH)" if dropped else ""))
+    if path == "torch":
+        print(f"Chamfer path: torch (numba kernel unavailable: {kernel['reason']})")
+    else:
+        how = "loaded from numba's cache" if kernel["from_cache"] else "compiled"
+        print(f"Chamfer path: numba {kernel['numba']} kernel, {how} in {kernel['load_s']:.2f} s"
+              f" (cache: {kernel['cache_dir'] or 'none, compiled in every process'})")
     try:
         print(f"load average: {' '.join(f'{x:.1f}' for x in os.getloadavg())} "
               "(timings on a shared machine are rough)")
@@ -150,28 +215,32 @@ def main(argv: list[str] | None = None) -> None:
     b = box_surface_clouds(64, args.points, seed=4)
     print(f"\nChamfer distance, {args.points}-point clouds (pairs/s):")
     rates: dict[tuple[str, int], float] = {}
-    for threads in sorted({args.threads, 1}, reverse=True):
+    cpu_rates: dict[str, float] = {}
+    for threads in sorted({args.threads, 1}):
         torch.set_num_threads(threads)
-        if native:
-            rates["native", threads] = timed_rate(
-                lambda: F.pairwise_chamfer(a, b, backend="native"), 16 * 64, args.seconds)
-            print(f"  ours, pairwise_chamfer native kernel, {threads} thread(s): "
-                  f"{rates['native', threads]:9.0f}")
+        if path == "numba":
+            rates["numba", threads] = timed_rate(
+                lambda: F.pairwise_chamfer(a, b, backend="numba"), 16 * 64, args.seconds)
+            cpu_rates.setdefault("numba", last_cpu_rate)
+            print(f"  ours, pairwise_chamfer numba kernel, {threads} thread(s): "
+                  f"{rates['numba', threads]:9.0f}")
         rates["torch", threads] = timed_rate(
             lambda: F.pairwise_chamfer(a[:4], b[:8], backend="torch"), 32, args.seconds)
-        print(f"  ours, pairwise_chamfer torch path,    {threads} thread(s): "
+        cpu_rates.setdefault("torch", last_cpu_rate)
+        print(f"  ours, pairwise_chamfer torch path,   {threads} thread(s): "
               f"{rates['torch', threads]:9.0f}")
+    print("  per second of CPU time, 1 thread (what an idle core gives): "
+          + ", ".join(f"{name} {rate:.0f}" for name, rate in cpu_rates.items()))
     torch.set_num_threads(args.threads)
     rate_release = release_rate(a, b, args.seconds)
     if rate_release is None:
         print("  release (scipy cKDTree per pair): scipy not installed")
     else:
-        print(f"  release, scipy cKDTree per pair,       1 thread:   {rate_release:9.0f}")
-        best = "native" if native else "torch"
+        print(f"  release, scipy cKDTree per pair,      1 thread:   {rate_release:9.0f}")
         note = (" (the release's method does ~190 pairs/s on an idle core)"
                 if args.points == 2000 else "")
-        print(f"  ours ({best}) / release, one core each, this run: "
-              f"{rates[best, 1] / rate_release:.1f}x{note}")
+        print(f"  ours ({path}) / release, one core each, this run: "
+              f"{rates[path, 1] / rate_release:.1f}x{note}")
 
     # 2. COV / MMD / JSD.
     n_pairs = args.n_ref * args.n_gen
@@ -191,6 +260,26 @@ def main(argv: list[str] | None = None) -> None:
           f"{PROTOCOL['points']}-point clouds): {hours:.2f} h on {args.threads} threads "
           f"(target < 3 h); memory: the clouds ({inputs / 2 ** 20:.0f} MiB) plus the "
           f"tile buffers above, independent of the set sizes")
+
+    figures = {
+        "cpu": cpu_name(), "threads": args.threads, "points": args.points,
+        "c_compiler_on_path": bool(compilers), "chamfer_path": path,
+        "chamfer_pairs_per_s_1core": round(rates[path, 1], 1),
+        "chamfer_pairs_per_cpu_s_1core": round(cpu_rates[path], 1),
+        f"chamfer_pairs_per_s_{args.threads}threads": round(rates[path, args.threads], 1),
+        **{f"{name}_pairs_per_s_{t}thread{'s' if t > 1 else ''}": round(rate, 1)
+           for (name, t), rate in sorted(rates.items())},
+        "release_pairs_per_s_1core": None if rate_release is None else round(rate_release, 1),
+        "kernel_load_s": None if path == "torch" else round(kernel["load_s"], 3),
+        "kernel_from_cache": kernel.get("from_cache"),
+        "kernel_unavailable_reason": kernel.get("reason"),
+        "cov_mmd_backend": args.backend, "cov_mmd_pairs": n_pairs,
+        "cov_mmd_seconds": round(seconds, 2), "cov_mmd_pairs_per_s": round(n_pairs / seconds, 1),
+        "cov_mmd_peak_rss_mib": None if extra is None else round(extra / 2 ** 20, 1),
+        "protocol_hours_extrapolated": round(hours, 3),
+        **{f"value_{k}": v for k, v in values.items()},
+    }
+    print(json.dumps(figures))
     sys.stdout.flush()
 
 

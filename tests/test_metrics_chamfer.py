@@ -1,5 +1,6 @@
 """Chamfer distance (functional and ChamferDistance), the summaries, InvalidRatio: against
-a plain numpy brute force written here, on both backends.
+a plain numpy brute force written here, on both backends (torch and the numba kernel); the
+kernel without a C compiler on PATH, from numba's disk cache, and from a read-only install.
 
 Agreement is asserted as an *absolute* 1e-6 on clouds inside the [-1, 1] cube (the float32
 expansion |a|^2 + |b|^2 - 2 a.b; see deepcad_lit.metrics.functional), which is the last digit
@@ -9,6 +10,12 @@ the tables print (CD x 10^3 to 3 decimals).
 from __future__ import annotations
 
 import doctest
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,14 +23,15 @@ import scipy.stats
 import torch
 
 from deepcad_lit.metrics import ChamferDistance, InvalidRatio
-from deepcad_lit.metrics import _native
+from deepcad_lit.metrics import _kernel
 from deepcad_lit.metrics import chamfer as chamfer_module
 from deepcad_lit.metrics import functional as F
 from deepcad_lit.metrics import invalid as invalid_module
 
 ATOL = 1e-6
-BACKENDS = ["torch", pytest.param("native", marks=pytest.mark.skipif(
-    _native.load() is None, reason=f"native kernel unavailable: {_native.unavailable_reason}"))]
+BACKENDS = ["torch", pytest.param("numba", marks=pytest.mark.skipif(
+    _kernel.load() is None, reason=f"numba kernel unavailable: {_kernel.unavailable_reason}"))]
+KERNEL_SOURCE = Path(_kernel.__file__).with_name("_numba_chamfer.py")
 
 
 def np_nearest(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -50,12 +58,12 @@ def test_doctests():
 
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_chamfer_distance_against_brute_force(backend, monkeypatch):
-    a, b = clouds(0, 5, 300), clouds(1, 5, 170)          # N != M, M not a multiple of 24
+    a, b = clouds(0, 5, 301), clouds(1, 5, 170)          # N odd, M not a multiple of 8
     expected = [np_chamfer(x, y) for x, y in zip(a.numpy(), b.numpy())]
     got = F.chamfer_distance(a, b, backend=backend)
     assert got.shape == (5,) and got.dtype == torch.float32
     np.testing.assert_allclose(got.double().numpy(), expected, rtol=0, atol=ATOL)
-    monkeypatch.setattr(F, "_NATIVE_PAIRS", 2)           # the native path's pair chunks
+    monkeypatch.setattr(F, "_KERNEL_PAIRS", 2)           # the kernel path's pair chunks
     got = F.chamfer_distance(a, b, backend=backend)
     np.testing.assert_allclose(got.double().numpy(), expected, rtol=0, atol=ATOL)
 
@@ -105,12 +113,16 @@ def test_float64_clouds_are_computed_in_float64():
     np.testing.assert_allclose(got.numpy(), expected, rtol=1e-12, atol=0)
 
 
-@pytest.mark.skipif(_native.load() is None, reason="native kernel unavailable")
+@pytest.mark.skipif(_kernel.load() is None, reason="numba kernel unavailable")
 def test_backends_agree_on_larger_clouds():
     A, B = clouds(10, 1, 2000), clouds(11, 2, 2000)
-    native = F.pairwise_chamfer(A, B, backend="native").double()
+    kernel = F.pairwise_chamfer(A, B, backend="numba").double()
     torch_path = F.pairwise_chamfer(A, B, backend="torch").double()
-    torch.testing.assert_close(native, torch_path, rtol=0, atol=ATOL)
+    torch.testing.assert_close(kernel, torch_path, rtol=0, atol=ATOL)
+    # "native" is the former name of the same backend; "auto" takes it for float32 CPU clouds.
+    assert F.chamfer_backend() == "numba" and F.chamfer_backend("cpu", torch.float64) == "torch"
+    torch.testing.assert_close(F.pairwise_chamfer(A, B, backend="native").double(), kernel,
+                               rtol=0, atol=0)
 
 
 def test_identical_clouds_are_at_distance_zero():
@@ -137,40 +149,97 @@ def test_bad_clouds_are_a_clear_error():
     with pytest.raises(ValueError, match="B: cloud 1 has non-finite"):
         F.pairwise_chamfer(a, bad)
     with pytest.raises(RuntimeError, match="float32 CPU clouds only"):
-        F.pairwise_chamfer(a.double(), a.double(), backend="native")
+        F.pairwise_chamfer(a.double(), a.double(), backend="numba")
     with pytest.raises(ValueError, match="without points"):
         F.pairwise_chamfer(a, a[:, :0])
     with pytest.raises(ValueError, match="backend"):
         F.pairwise_chamfer(a, a, backend="fast")
 
 
-def test_native_backend_falls_back_when_unavailable(monkeypatch, tmp_path):
+def test_kernel_switched_off_falls_back_to_torch(monkeypatch):
     monkeypatch.setenv("DEEPCAD_LIT_NATIVE", "0")
-    monkeypatch.setattr(_native, "_tried", False)
-    monkeypatch.setattr(_native, "_loaded", None)
-    assert _native.load() is None and "DEEPCAD_LIT_NATIVE" in _native.unavailable_reason
+    monkeypatch.setattr(_kernel, "_tried", False)
+    monkeypatch.setattr(_kernel, "_loaded", None)
+    monkeypatch.setattr(_kernel, "unavailable_reason", None)
+    assert _kernel.load() is None and "DEEPCAD_LIT_NATIVE" in _kernel.unavailable_reason
+    assert F.chamfer_backend() == "torch" and _kernel.describe()["path"] == "torch"
     a, b = clouds(15, 2, 50), clouds(16, 3, 40)
     expected = np.array([[np_chamfer(x, y) for y in b.numpy()] for x in a.numpy()])
     np.testing.assert_allclose(F.pairwise_chamfer(a, b).double().numpy(), expected,
                                rtol=0, atol=ATOL)
-    with pytest.raises(RuntimeError, match="unavailable"):
-        F.pairwise_chamfer(a, b, backend="native")
+    for backend in ("numba", "native"):
+        with pytest.raises(RuntimeError, match="unavailable: disabled by DEEPCAD_LIT_NATIVE"):
+            F.pairwise_chamfer(a, b, backend=backend)
 
 
-def test_native_kernel_builds_into_a_fresh_cache(monkeypatch, tmp_path):
-    if _native._compiler() is None:
-        pytest.skip("no C compiler")
-    monkeypatch.setenv("DEEPCAD_LIT_CACHE", str(tmp_path))
-    monkeypatch.setattr(_native, "_tried", False)
-    monkeypatch.setattr(_native, "_loaded", None)
-    lib = _native.load()
-    assert lib is not None, _native.unavailable_reason
-    built = list((tmp_path / "kernels").iterdir())
-    assert len(built) == 1 and built[0].suffix == ".so"          # no temp files left over
-    a, b = clouds(17, 2, 64), clouds(18, 2, 30)
-    expected = [np_chamfer(x, y) for x, y in zip(a.numpy(), b.numpy())]
-    np.testing.assert_allclose(F.chamfer_distance(a, b, backend="native").double().numpy(),
-                               expected, rtol=0, atol=ATOL)
+COMPILERS = ("cc", "gcc", "clang", "c99", "tcc")
+
+
+def _run_kernel_copy(folder: Path, home: Path) -> dict:
+    """Import a copy of the kernel module from ``folder`` in a fresh process (numpy and numba
+    only) with HOME ``home`` and no C compiler on PATH (only the interpreter's folder), run it
+    on two pairs, check them against the brute force; returns what the process reports."""
+    bindir = os.path.dirname(sys.executable)
+    assert not any(shutil.which(c, path=bindir) for c in COMPILERS)
+    code = ("import json, shutil, sys\n"
+            "import numpy as np\n"
+            f"assert not any(shutil.which(c) for c in {COMPILERS!r})\n"
+            f"sys.path.insert(0, {str(folder)!r})\n"
+            "import _numba_chamfer as K\n"
+            "rng = np.random.default_rng(0)\n"
+            "a = rng.uniform(-1, 1, (2, 45, 3)).astype(np.float32)\n"
+            "b = rng.uniform(-1, 1, (2, 29, 3)).astype(np.float32)\n"
+            "X = np.ascontiguousarray(np.concatenate([a, (a * a).sum(-1, keepdims=True)], -1)"
+            ".transpose(0, 2, 1))\n"
+            "Y = np.ascontiguousarray(np.concatenate([-2 * b, (b * b).sum(-1, keepdims=True)],"
+            " -1).transpose(0, 2, 1))\n"
+            "out = np.empty(2)\n"
+            "K.cd_pairs(X, Y, out)\n"
+            "hits = sum(K.cd_pairs.stats.cache_hits.values())\n"
+            "print(json.dumps(dict(caching=K.CACHING, hits=hits, cd=out.tolist(),"
+            " a=a.tolist(), b=b.tolist())))\n")
+    env = {k: v for k, v in os.environ.items()
+           if not k.startswith("NUMBA_") and k not in ("XDG_CACHE_HOME", "CC")}
+    env["HOME"], env["PATH"] = str(home), bindir
+    run = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                         timeout=300, cwd=str(home))
+    assert run.returncode == 0, run.stderr[-2000:]
+    report = json.loads(run.stdout.strip().splitlines()[-1])
+    expected = [np_chamfer(x, y) for x, y in zip(report["a"], report["b"])]
+    np.testing.assert_allclose(report["cd"], expected, rtol=0, atol=ATOL)
+    return report
+
+
+def test_kernel_is_cached_and_works_from_a_read_only_install(tmp_path):
+    # Writable install: the first process compiles (with no C compiler on PATH) and caches
+    # next to the module, the second loads the machine code from there.
+    writable, home = tmp_path / "writable", tmp_path / "home-writable"
+    writable.mkdir()
+    home.mkdir()
+    shutil.copy(KERNEL_SOURCE, writable / "_numba_chamfer.py")
+    first = _run_kernel_copy(writable, home)
+    second = _run_kernel_copy(writable, home)
+    assert first["caching"] and second["caching"]
+    assert first["hits"] == 0 and second["hits"] == 1
+    assert list((writable / "__pycache__").glob("_numba_chamfer.cd_pairs-*.nbi"))
+    # Read-only install and home: numba finds no cache folder it can create and write (next
+    # to the module, or ~/.cache/numba). Read-only modes stop a normal user; plain files where
+    # those folders would go stop root too. The kernel is compiled in the process instead.
+    readonly, home = tmp_path / "readonly", tmp_path / "home-readonly"
+    readonly.mkdir()
+    home.mkdir()
+    shutil.copy(KERNEL_SOURCE, readonly / "_numba_chamfer.py")
+    (readonly / "__pycache__").write_text("")
+    (home / ".cache").write_text("")
+    readonly.chmod(0o555)
+    home.chmod(0o555)
+    try:
+        report = _run_kernel_copy(readonly, home)
+    finally:
+        readonly.chmod(0o755)
+        home.chmod(0o755)
+    assert report["caching"] is False and report["hits"] == 0
+    assert (readonly / "__pycache__").is_file() and (home / ".cache").is_file()
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device")

@@ -18,8 +18,9 @@ Numerics of the Chamfer distances: nearest neighbours come from the expansion
 float16/bfloat16 are computed in float32; float64 in float64), clamped at 0, and the per-point
 minima are averaged in float64. Two implementations (``backend``, :data:`BACKENDS`): torch
 (one small matrix product per block, then ``amin`` both ways; any device) and, for float32
-CPU clouds, a compiled kernel (:mod:`._native`, ~5x faster) that evaluates the same
-expansion in registers. Clouds far from the origin are first shifted to their common
+CPU clouds, loops compiled by numba (:mod:`._kernel`, ~5x faster, no C compiler needed) that
+evaluate the same expansion in registers; :func:`chamfer_backend` says which one ``"auto"``
+takes. Clouds far from the origin are first shifted to their common
 bounding-box centre (the expansion loses digits in proportion to |p|^2 / d^2).
 
 Accuracy, float32, against a float64 brute force, clouds in [-1, 1]^3 (2,000 points): the
@@ -42,12 +43,13 @@ from torch import Tensor
 
 from deepcad_lit.cad import macro
 
-from . import _native
+from . import _kernel
 
 __all__ = [
     "sequence_rows", "command_accuracy_per_model", "command_accuracy",
     "parameter_accuracy_counts", "parameter_accuracy_per_model", "parameter_accuracy",
-    "nearest_squared_distances", "chamfer_distance", "pairwise_chamfer", "trimmed_mean",
+    "nearest_squared_distances", "chamfer_distance", "pairwise_chamfer", "chamfer_backend",
+    "trimmed_mean",
     "median", "chamfer_summary", "invalid_ratio", "normalize_clouds", "coverage",
     "minimum_matching_distance", "coverage_and_mmd", "point_occupancy",
     "jensen_shannon_divergence", "jensen_shannon_divergence_from_counts",
@@ -239,10 +241,10 @@ def parameter_accuracy(pred_vectors: Tensor, gt_vectors: Tensor,
 # Chamfer distance
 # ======================================================================================
 
-#: ``backend`` of the Chamfer functions: ``"auto"`` uses the compiled CPU kernel
-#: (:mod:`._native`) for float32 CPU clouds where it can be built, else torch; ``"torch"``
-#: always torch; ``"native"`` the kernel or an error.
-BACKENDS = ("auto", "torch", "native")
+#: ``backend`` of the Chamfer functions: ``"auto"`` uses the numba kernel (:mod:`._kernel`)
+#: for float32 CPU clouds where it loads, else torch; ``"torch"`` always torch; ``"numba"``
+#: the kernel or an error (``"native"``: the same, its former name).
+BACKENDS = ("auto", "torch", "numba", "native")
 
 # Entries of one block of the distance matrix (torch path): on CPU ~1 MiB of float32, so
 # that the product, both minima and the running minimum run in cache; on a GPU enough to
@@ -252,9 +254,9 @@ _CUDA_BLOCK_ENTRIES = 1 << 26
 # Rows of one A cloud per CPU block: enough that the running column minimum (one pass over a
 # block's columns) costs little against the block itself.
 _CPU_BLOCK_ROWS = 64
-# Pairs packed at once by one thread of the native paired distance (~64 KiB a pair of
+# Pairs packed at once by one thread of the kernel's paired distance (~64 KiB a pair of
 # 2,000-point clouds).
-_NATIVE_PAIRS = 256
+_KERNEL_PAIRS = 256
 
 
 def _as_clouds(clouds: Tensor, name: str) -> Tensor:
@@ -285,20 +287,36 @@ def _check_pair(a: Tensor, b: Tensor, names: tuple[str, str]) -> tuple[Tensor, T
     return a, b
 
 
-def _native_kernel(x: Tensor, backend: str):
-    """The compiled kernel if ``backend`` and the clouds allow it, else None."""
+def _numba_kernel(x: Tensor, backend: str):
+    """The numba kernel if ``backend`` and the clouds allow it, else None (torch path)."""
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
     if backend == "torch":
         return None
     fits = x.device.type == "cpu" and x.dtype == torch.float32
-    lib = _native.load() if fits else None
-    if backend == "native" and lib is None:
+    lib = _kernel.load() if fits else None
+    if backend != "auto" and lib is None:
         if not fits:
-            raise RuntimeError(f"native Chamfer kernel: float32 CPU clouds only, got "
+            raise RuntimeError(f"{_kernel.NAME} Chamfer kernel: float32 CPU clouds only, got "
                                f"{x.dtype} on {x.device}")
-        raise RuntimeError(f"native Chamfer kernel unavailable: {_native.unavailable_reason}")
+        raise RuntimeError(f"{_kernel.NAME} Chamfer kernel unavailable: "
+                           f"{_kernel.unavailable_reason}")
     return lib
+
+
+def chamfer_backend(device: torch.device | str = "cpu", dtype: torch.dtype = torch.float32,
+                    ) -> str:
+    """The path ``backend="auto"`` takes for clouds of this device and dtype: ``"numba"``
+    (the compiled CPU kernel; float32 CPU clouds where it loads) or ``"torch"``. Loads the
+    kernel on first use; where it does not load, ``deepcad_lit.metrics._kernel.
+    unavailable_reason`` says why.
+
+    >>> chamfer_backend("cpu", torch.float64)
+    'torch'
+    """
+    if torch.device(device).type == "cpu" and dtype == torch.float32 and _kernel.load():
+        return _kernel.NAME
+    return "torch"
 
 
 def _block_entries(device: torch.device, block_entries: int | None) -> int:
@@ -405,20 +423,20 @@ def chamfer_distance(a: Tensor, b: Tensor, block_entries: int | None = None,
     a, b = _check_pair(a, b, ("a", "b"))
     if a.shape[0] != b.shape[0]:
         raise ValueError(f"a and b hold {a.shape[0]} and {b.shape[0]} clouds")
-    lib = _native_kernel(a, backend)
+    lib = _numba_kernel(a, backend)
     if lib is None or a.shape[0] == 0:
         d_ab, d_ba = nearest_squared_distances(a, b, block_entries)
         return (d_ab.mean(dim=1, dtype=torch.float64)
                 + d_ba.mean(dim=1, dtype=torch.float64)).to(d_ab.dtype)
-    m, threads = b.shape[1], _threads()
+    threads = _threads()
     # Each task packs only its own pairs, so memory stays bounded whatever B is.
-    step = min(_NATIVE_PAIRS, -(-a.shape[0] // threads))
+    step = min(_KERNEL_PAIRS, -(-a.shape[0] // threads))
 
     def run(start: int) -> Tensor:
         pa, pb = a[start:start + step], b[start:start + step]
         shift = _pair_shift(pa, pb)
-        return _native.cd_pairs(lib, _native.pack_rows(pa - shift),
-                                _native.pack_cols(pb - shift), m)
+        return _kernel.cd_pairs(lib, _kernel.pack_rows(pa - shift),
+                                _kernel.pack_cols(pb - shift))
 
     starts = list(range(0, a.shape[0], step))
     with ThreadPoolExecutor(min(threads, len(starts))) as pool:
@@ -460,11 +478,10 @@ def _pairwise_tile(a: Tensor, b: Tensor, entries: int, rows_per_block: int) -> T
     return out
 
 
-def _native_tile(lib, a: Tensor, b: Tensor) -> Tensor:
-    """Native path: CD of every pair of a tile: (ca, N, 3), (cb, M, 3) -> (ca, cb) float64."""
+def _numba_tile(lib, a: Tensor, b: Tensor) -> Tensor:
+    """Kernel path: CD of every pair of a tile: (ca, N, 3), (cb, M, 3) -> (ca, cb) float64."""
     shift = _tile_shift(a, b)
-    return _native.cd_tile(lib, _native.pack_rows(a - shift), _native.pack_cols(b - shift),
-                           b.shape[1])
+    return _kernel.cd_tile(lib, _kernel.pack_rows(a - shift), _kernel.pack_cols(b - shift))
 
 
 def pairwise_chamfer(A: Tensor, B: Tensor, chunk: int = 64,
@@ -472,7 +489,7 @@ def pairwise_chamfer(A: Tensor, B: Tensor, chunk: int = 64,
     """Chamfer distance of every cloud of ``A`` to every cloud of ``B``.
 
     The sets are processed in tiles of ``chunk`` x ``chunk`` clouds; on CPU the tiles run on
-    ``torch.get_num_threads()`` threads (native kernel) or torch's intra-op threads.
+    ``torch.get_num_threads()`` threads (numba kernel) or torch's intra-op threads.
 
     Args:
         A: (n_a, N, 3) clouds; B: (n_b, M, 3) clouds (same device; CPU or CUDA).
@@ -498,7 +515,7 @@ def pairwise_chamfer(A: Tensor, B: Tensor, chunk: int = 64,
     if n_a == 0 or n_b == 0:
         return out
     chunk = max(1, int(chunk))
-    lib = _native_kernel(A, backend)
+    lib = _numba_kernel(A, backend)
     if lib is None:
         entries = _block_entries(A.device, block_entries)
         rows = A.shape[1] if A.device.type == "cuda" else _CPU_BLOCK_ROWS
@@ -515,7 +532,7 @@ def pairwise_chamfer(A: Tensor, B: Tensor, chunk: int = 64,
 
     def run(tile: tuple[int, int]) -> None:
         i0, j0 = tile
-        out[i0:i0 + chunk, j0:j0 + chunk] = _native_tile(lib, A[i0:i0 + chunk],
+        out[i0:i0 + chunk, j0:j0 + chunk] = _numba_tile(lib, A[i0:i0 + chunk],
                                                          B[j0:j0 + chunk])
 
     with ThreadPoolExecutor(min(threads, len(tiles))) as pool:
