@@ -85,7 +85,8 @@ def pair_cd(x, y, colmin):
             colmin[j] = _fmin(colmin[j], _fmin(da, db))
             ra = _fmin(ra, da)
             rb = _fmin(rb, db)
-        s_row += max(ra, zero) + max(rb, zero)
+        s_row += max(ra, zero)          # float64 sums, one minimum at a time
+        s_row += max(rb, zero)
     for i in range(n2, n):
         ax, ay, az, an = x0[i], x1[i], x2[i], x3[i]
         ra = inf
