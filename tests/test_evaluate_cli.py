@@ -103,9 +103,16 @@ def test_evaluate_ae_gt_as_prediction(models, json_run):
     assert metrics["acc_cmd"] == 1.0
     assert metrics["cd_models"] == N_MODELS - 1
     assert 0 < metrics["cd_median_x1e3"] < 3.0
-    line = (run_dir / "table.md").read_text().splitlines()[-1]
-    assert line.startswith("| GT | 100.00 | ") and line.endswith(f"| {100 / N_MODELS:.2f} |")
+    table = (run_dir / "table.md").read_text().splitlines()
+    line = table[2]                                    # the headline: the release's protocol
+    assert metrics["protocol"] == "release"
+    assert line.startswith("| GT (release protocol) | 100.00 | ")
+    assert line.endswith(f"| {100 / N_MODELS:.2f} |")
     assert line in proc.stdout
+    # the strict reading beside it, labelled: the same figures for predictions that end in
+    # their EOS with nothing after it
+    assert table[3] == line.replace("(release protocol)", "(strict)") and table[3] in proc.stdout
+    assert metrics["protocols"]["strict"]["invalid"] == 1
     assert "models/s" in proc.stdout + proc.stderr
 
 
@@ -163,10 +170,11 @@ def test_reconstruct_writes_one_result_file_per_test_model(models, data_root, tm
         pred = read_prediction(out / f"{mid.replace('/', '_')}.h5")
         assert pred.id == mid
         np.testing.assert_array_equal(pred.gt_vec, vec)        # the stored vector, unpadded
-        assert pred.out_vec.shape[1] == M.N_COLS and 1 <= len(pred.out_vec) <= M.MAX_TOTAL_LEN
-        # unpadded: nothing after the first EOS row
-        eos = np.flatnonzero(pred.out_vec[:, 0] == M.EOS_IDX)
-        assert len(eos) <= 1 and (not len(eos) or eos[0] == len(pred.out_vec) - 1)
+        # the decoder's raw rows, all of them (the release's test.py keeps the rows after
+        # the prediction's own EOS: the release protocol scores them)
+        assert pred.out_vec.shape == (M.MAX_TOTAL_LEN, M.N_COLS)
+        assert pred.attrs["out_rows"] == "raw" and pred.decode == "argmax"
+        assert not pred.cut_at_own_eos
     again = reconstruct(model, dm, out, progress=False)
     assert (again["written"], again["skipped"]) == (0, N_MODELS)
 

@@ -92,7 +92,8 @@ def test_ground_truth_as_prediction_scores_at_the_floor(fusion_data, tmp_path):
     with open(run_dir / "per_model.csv", newline="") as f:
         assert all(0 < float(r["cd_x1e3"]) < 10 for r in csv.DictReader(f))
     table = (run_dir / "table.md").read_text().splitlines()
-    assert table[2].startswith("| Ours | 100.00 | 100.00 | ") and table[3] == PAPER
+    assert table[2].startswith("| Ours (release protocol) | 100.00 | 100.00 | ")
+    assert table[3].startswith("| Ours (strict) | 100.00 | 100.00 | ") and table[4] == PAPER
     assert PAPER in proc.stdout
     assert metrics["paper"]["cd_median_x1e3"] == 0.796
 
@@ -123,4 +124,5 @@ def test_evaluate_ae_from_a_checkpoint(fusion_data, tmp_path):
     metrics = json.loads((run_dir / "metrics.json").read_text())
     assert metrics["models"] == len(test_ids) and metrics["gt_points"] == {"json": len(test_ids)}
     lines = [line for line in proc.stdout.splitlines() if line.startswith("| ")]
-    assert lines[1].startswith("| Ours | ") and lines[2] == PAPER
+    assert lines[1].startswith("| Ours (release protocol) | ")
+    assert lines[2].startswith("| Ours (strict) | ") and lines[3] == PAPER

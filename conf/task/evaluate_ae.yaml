@@ -5,6 +5,8 @@
 #   python -m deepcad_lit task=evaluate_ae ckpt=PATH [data=...]   (reconstructs first)
 #   python -m deepcad_lit task=evaluate_ae ckpt=PATH data=fusion360  (Table 4: the cross-dataset
 #     test, the paper's line printed beside ours)
+#   python -m deepcad_lit task=evaluate_ae ckpt=PATH decode.mode=valid  (the validity-aware
+#     decode, labelled; not the paper's)
 task_name: evaluate_ae
 entry: deepcad_lit.tasks.evaluate_ae.run
 predictions: null   # folder of result files (out_vec, gt_vec); null: reconstruct with ckpt
@@ -15,6 +17,13 @@ overwrite: false
 method: Ours        # the table line's name
 paper_row: null     # the paper's line printed beside ours; null: by the data config
                     # (data=fusion360: Table 4), none for other data
+protocol: release   # the headline: release (its test.py: the prediction cut at the ground
+                    # truth's length, sketch rows after the last Ext ignored) | strict (the
+                    # prediction up to its own EOS, a dangling sketch invalid)
+protocols_beside: [strict]   # scored and printed beside it, each line labelled; [] for none
+decode:             # of the reconstruction (with ckpt); see conf/task/reconstruct.yaml
+  mode: argmax      # argmax (the paper's) | valid (the first of the candidates that builds)
+  candidates: 8     # candidates per model for mode=valid, the argmax first
 gt_json: null       # unquantised JSON tree (XXXX/ID.json or flat); null: the data config's source
 gt_points: auto     # auto: JSON where found, else gt_vec | json: JSON only | vec: gt_vec only
 n_points: 2000      # points per surface

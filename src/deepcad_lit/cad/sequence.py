@@ -265,3 +265,57 @@ def _decode_extrude(loop_rows: list[list[np.ndarray]], ext_row: np.ndarray, i: i
     return Extrude(Profile(loops), SketchPlane.from_angles(origin, theta, phi, gamma), s,
                    float(dequantize_unit(a[g["e1"]])), float(dequantize_unit(a[g["e2"]])), b, u,
                    anchor=np.zeros(2))
+
+
+# --- the release's segment rules (format.md section 5, "What is scored") -----------------
+
+def release_rows(vec: np.ndarray, name: str | None = None) -> np.ndarray:
+    """The rows the release's ``CADSequence.from_vector`` builds, as a well-formed vector.
+
+    ``vec`` (N, 17): the rows the release scores (the raw prediction cut at the ground
+    truth's length; EOS rows anywhere). Its segment rules, at the vector level:
+
+    - the rows are split after every Ext row; rows after the last Ext are ignored (a
+      dangling sketch is no error); no Ext at all leaves no extrusion;
+    - a segment must start with SOL, else the model is invalid (CADFormatError naming the
+      segment's rows: "row i: a segment that does not start with SOL: ...");
+    - within a segment the profile stops at its first EOS row (rows from it up to the Ext
+      row are ignored); loops start at its SOL rows, and a loop with no curve (SOL followed
+      by SOL or by the profile's end) is dropped.
+
+    Returns (M, 17) int64: the kept SOL / curve / Ext rows, ending in one EOS row; a segment
+    whose loops were all dropped keeps its SOL and Ext rows (an empty profile, which the
+    decoder rejects as the release's builder fails on it). Curve rows are not checked here
+    (the decoder does: e.g. a circle inside a loop of lines).
+    """
+    vec = np.asarray(vec)
+    if vec.ndim != 2 or vec.shape[1] != M.N_COLS:
+        raise CADFormatError(f"vector of shape {vec.shape}, expected (N, {M.N_COLS})", name)
+    vec = vec.astype(np.int64)
+    cmd = vec[:, 0]
+    bad = np.flatnonzero((cmd < 0) | (cmd >= M.N_COMMANDS))
+    if bad.size:
+        raise CADFormatError(f"row {bad[0]}: unknown command {cmd[bad[0]]}", name)
+    rows: list[np.ndarray] = []
+    start = 0
+    for end in np.flatnonzero(cmd == M.EXT_IDX):
+        if cmd[start] != M.SOL_IDX:
+            raise CADFormatError(f"row {start}: a segment that does not start with SOL: "
+                                 f"{M.COMMANDS[cmd[start]]}, its rows {start}..{end}", name)
+        stop = start + next((k for k, c in enumerate(cmd[start:end]) if c == M.EOS_IDX),
+                            end - start)
+        kept: list[np.ndarray] = []
+        i = start
+        while i < stop:                       # cmd[i] is SOL here
+            j = i + 1
+            while j < stop and cmd[j] != M.SOL_IDX:
+                j += 1
+            if j > i + 1:                     # a loop with at least one curve
+                kept.extend(vec[i:j])
+            i = j
+        rows.extend(kept if kept else [vec[start]])
+        rows.append(vec[end])
+        start = end + 1
+    rows.append(M.eos_row())
+    return np.stack(rows).astype(np.int64)
+

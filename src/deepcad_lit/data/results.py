@@ -1,22 +1,40 @@
-"""The release's result layout: one h5 file per model with ``out_vec`` and ``gt_vec``.
+"""The release's result layout (one h5 file per model with ``out_vec`` and ``gt_vec``), and
+the two protocols that score it.
 
 Written by ``task=reconstruct``, read by the evaluation tasks. Files are flat:
 ``out/XXXX_ID.h5`` for the id ``XXXX/ID`` ("/" replaced by "_"), each with
 
-- ``out_vec``: the decoded prediction, (N, 17) int64, unpadded: up to and including its first
-  EOS row (the whole prediction, so its solid is the one the model made);
+- ``out_vec``: the decoder's rows as it wrote them, (N, 17) int64: the raw argmax of every
+  row (all 60, unused parameters -1), rows after its own first EOS included, so that either
+  protocol can read it;
 - ``gt_vec``: the input, (N, 17) int64, unpadded, ending in its EOS row;
-- attribute ``id``: the model's id as the split spells it.
+- attributes ``id`` (the model's id as the split spells it), ``out_rows`` (``"raw"``: all
+  the decoder's rows) and ``decode`` (``"argmax"``, or the validity-aware decode's
+  ``"valid"`` with ``candidates``, ``candidate`` and ``protocol``).
 
-The release wrote its vectors cut before the ground truth's EOS; :func:`read_prediction`
-reads both (its files are named ``ID_vec.h5``).
+The release wrote both vectors cut before the ground truth's EOS (its files are named
+``ID_vec.h5``); :func:`read_prediction` reads those too. Files of an older
+``task=reconstruct`` hold the prediction cut at its own EOS (``out_rows`` absent).
+
+The protocols (format.md section 5, "What is scored"; :data:`PROTOCOLS`):
+
+``release`` (the tables' protocol, the release's ``test.py`` and ``evaluation/``)
+    ACC scores ``out_vec`` cut at the ground truth's length (its rows before its EOS), rows
+    after the prediction's own EOS included; the solid is built from those same rows by the
+    release's segment rules (:func:`deepcad_lit.cad.sequence.release_rows`: sketch rows
+    after the last extrusion ignored, each profile stopped at its first EOS, a segment that
+    does not start with SOL invalid).
+``strict``
+    The prediction up to and including its own first EOS, padded with EOS: ACC counts the
+    rows after it as EOS, and the solid is built from it as it is (a dangling sketch, rows
+    that do not form sketch-extrude pairs: invalid).
 """
 
 from __future__ import annotations
 
 import os
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import h5py
@@ -24,15 +42,48 @@ import numpy as np
 
 from ..cad import CADFormatError, macro as M
 from ..cad.atomic import atomic_path
+from ..cad.sequence import release_rows
+
+#: The scoring protocols; the first is the tables' (the release's).
+PROTOCOLS: tuple[str, ...] = ("release", "strict")
+#: How tables and reports name them.
+PROTOCOL_LABELS = {"release": "release protocol", "strict": "strict"}
+#: ``out_rows`` of a file that holds all the decoder's rows.
+RAW_ROWS = "raw"
+
+
+def check_protocol(protocol: str) -> str:
+    """``protocol`` itself if it is one of :data:`PROTOCOLS`, else ValueError."""
+    if protocol not in PROTOCOLS:
+        raise ValueError(f"protocol={protocol!r}: expected one of {', '.join(PROTOCOLS)}")
+    return protocol
+
 
 @dataclass
 class Prediction:
-    """One model's result file: ``out_vec`` and ``gt_vec`` (N, 17) int64, unpadded."""
+    """One model's result file: ``out_vec`` (the decoder's rows) and ``gt_vec`` (N, 17)
+    int64; ``attrs``: the file's other attributes (``out_rows``, ``decode``, ...)."""
 
     id: str
     out_vec: np.ndarray
     gt_vec: np.ndarray
     path: Path
+    attrs: dict = field(default_factory=dict)
+
+    @property
+    def decode(self) -> str:
+        """How the prediction was decoded: ``argmax`` (also for files that do not say)."""
+        return str(self.attrs.get("decode", "argmax"))
+
+    @property
+    def cut_at_own_eos(self) -> bool:
+        """True for a file of an older ``task=reconstruct``: its prediction ends at its own
+        EOS before the ground truth's length, so the rows the release protocol scores after
+        it are unknown (counted as EOS)."""
+        if self.attrs.get("out_rows") == RAW_ROWS or not len(self.out_vec):
+            return False
+        return (int(self.out_vec[-1, 0]) == M.EOS_IDX
+                and len(self.out_vec) < gt_length(self.gt_vec))
 
 
 def prediction_filename(mid: str) -> str:
@@ -63,14 +114,61 @@ def cut_at_eos(vec: np.ndarray) -> np.ndarray:
     return vec[: eos[0] + 1] if len(eos) else vec
 
 
+def gt_length(gt_vec: np.ndarray) -> int:
+    """The ground truth's rows before its first EOS (all of them if it has none)."""
+    gt_vec = np.asarray(gt_vec)
+    eos = np.flatnonzero(gt_vec[:, 0] == M.EOS_IDX) if gt_vec.ndim == 2 and len(gt_vec) else []
+    return int(eos[0]) if len(eos) else len(gt_vec)
+
+
+def scored_rows(out_vec: np.ndarray, gt_len: int | None, protocol: str = "release"
+                ) -> np.ndarray:
+    """The rows of a prediction that ``protocol`` scores by ACC (unpadded; the metrics pad
+    them with EOS to the ground truth's length).
+
+    ``release``: ``out_vec`` cut at ``gt_len`` rows (None: all), rows after its own EOS kept;
+    ``strict``: ``out_vec`` up to and including its own first EOS."""
+    out_vec = np.asarray(out_vec)
+    if check_protocol(protocol) == "release":
+        return out_vec if gt_len is None else out_vec[:gt_len]
+    return cut_at_eos(out_vec)
+
+
+def solid_rows(out_vec: np.ndarray, gt_len: int | None, protocol: str = "release",
+               name: str | None = None) -> np.ndarray:
+    """The vector whose solid ``protocol`` scores: ``release``:
+    :func:`~deepcad_lit.cad.sequence.release_rows` of the scored rows (CADFormatError, naming
+    ``name``, where a segment does not start with SOL); ``strict``: the scored rows as they
+    are (the solid builder rejects what does not form sketch-extrude pairs)."""
+    rows = scored_rows(out_vec, gt_len, protocol)
+    return release_rows(rows, name) if protocol == "release" else rows
+
+
+def prediction_rows(pred: Prediction, protocol: str = "release") -> tuple[np.ndarray,
+                                                                          np.ndarray | str]:
+    """(scored rows, solid rows or the reason there is no solid) of one result file."""
+    n = gt_length(pred.gt_vec) if len(pred.gt_vec) else None
+    scored = scored_rows(pred.out_vec, n, protocol)
+    try:
+        return scored, solid_rows(pred.out_vec, n, protocol, str(pred.path))
+    except CADFormatError as e:
+        return scored, e.reason
+
+
 def write_prediction(folder: str | os.PathLike, mid: str, out_vec: np.ndarray,
-                     gt_vec: np.ndarray) -> Path:
-    """Write ``folder/<id>.h5``: ``out_vec``, ``gt_vec`` (cut after their EOS), atomically."""
+                     gt_vec: np.ndarray, attrs: dict | None = None) -> Path:
+    """Write ``folder/<id>.h5`` atomically: ``out_vec`` as given (the decoder's raw rows),
+    ``gt_vec`` cut after its EOS, the attributes ``id``, ``out_rows="raw"``, ``decode``
+    (default ``argmax``) and ``attrs``."""
     path = Path(folder) / prediction_filename(mid)
     with atomic_path(path) as tmp, h5py.File(tmp, "w") as f:
-        f.create_dataset("out_vec", data=cut_at_eos(out_vec).astype(np.int64))
+        f.create_dataset("out_vec", data=np.asarray(out_vec).astype(np.int64))
         f.create_dataset("gt_vec", data=cut_at_eos(gt_vec).astype(np.int64))
         f.attrs["id"] = mid
+        f.attrs["out_rows"] = RAW_ROWS
+        f.attrs["decode"] = "argmax"
+        for key, value in (attrs or {}).items():
+            f.attrs[key] = value
     return path
 
 
@@ -81,6 +179,9 @@ def read_prediction(path: str | os.PathLike, datasets: tuple[str, ...] = ("out_v
     path = Path(path)
     try:
         with h5py.File(path, "r") as f:
+            attrs = {k: (v.decode() if isinstance(v, bytes) else
+                         v.item() if isinstance(v, np.generic) else v)
+                     for k, v in f.attrs.items() if k != "id"}
             mid = f.attrs.get("id")
             arrays = {}
             for name in datasets:
@@ -99,7 +200,7 @@ def read_prediction(path: str | os.PathLike, datasets: tuple[str, ...] = ("out_v
     empty = np.zeros((0, M.N_COLS), np.int64)
     return Prediction(str(mid) if mid else id_from_filename(path),
                       arrays["out_vec"].astype(np.int64),
-                      arrays.get("gt_vec", empty).astype(np.int64), path)
+                      arrays.get("gt_vec", empty).astype(np.int64), path, attrs)
 
 
 def prediction_files(folder: str | os.PathLike) -> list[Path]:

@@ -9,6 +9,14 @@ representation (``ours``, ``rel``, ``trans``, ``arcmid``, ``regr``), mapped back
 Logged (per epoch, synchronised across processes): ``train/loss`` (also per step),
 ``train/loss_cmd``, ``train/loss_args``, ``train/acc_cmd``; ``val/loss``, ``val/acc_cmd``,
 ``val/acc_param``; the same under ``test/``. Accuracies are fractions in [0, 1].
+
+The accuracies are the release protocol's (``deepcad_lit.data.results``: the raw argmax of
+every row against the ground truth's rows, rows after the prediction's own EOS counted). The
+test stage decodes as ``task=reconstruct`` does (:meth:`CADAutoencoder.reconstruct`, fp32 with
+autocast off), so its ACC is the one ``task=evaluate_ae`` reports for the same checkpoint
+whatever ``trainer.precision``; it also logs the strict
+reading beside them (``test/acc_cmd_strict``, ``test/acc_param_strict``: the prediction cut at
+its own first EOS, the rows after it counted as EOS).
 """
 
 from __future__ import annotations
@@ -76,6 +84,8 @@ class CADAutoencoder(L.LightningModule):
         self.train_acc_cmd = CommandAccuracy()
         self.val_acc_cmd, self.val_acc_param = CommandAccuracy(), ParameterAccuracy(tolerance)
         self.test_acc_cmd, self.test_acc_param = CommandAccuracy(), ParameterAccuracy(tolerance)
+        self.test_acc_cmd_strict = CommandAccuracy()
+        self.test_acc_param_strict = ParameterAccuracy(tolerance)
 
     # --- the network -----------------------------------------------------------------
     def forward(self, command: torch.Tensor, args: torch.Tensor):
@@ -168,8 +178,14 @@ class CADAutoencoder(L.LightningModule):
             return
         out = self.model_step(batch)
         self._log_losses(stage, out.losses, n, on_step=False)
-        pred = self._to_release(*self.net.predict_from_hidden(out.hidden,
-                                                              self.loss.cmd_args_mask))
+        if stage == "test":
+            # the tables' ACC: the argmax as task=reconstruct decodes it (fp32, autocast off),
+            # so one checkpoint has one ACC whatever trainer.precision
+            with torch.autocast(self.device.type, enabled=False):
+                pred = self.reconstruct(batch["command"], batch["args"])
+        else:
+            pred = self._to_release(*self.net.predict_from_hidden(out.hidden,
+                                                                  self.loss.cmd_args_mask))
         gt = self._release_gt(batch)
         acc_cmd, acc_param = getattr(self, f"{stage}_acc_cmd"), getattr(self, f"{stage}_acc_param")
         acc_cmd.update(pred, gt)
@@ -178,6 +194,14 @@ class CADAutoencoder(L.LightningModule):
                  batch_size=n)
         self.log(f"{stage}/acc_param", acc_param, on_epoch=True, prog_bar=True,
                  sync_dist=True, batch_size=n)
+        if stage == "test":                    # the strict reading, beside the release's
+            strict = _cut_at_own_eos(pred)
+            self.test_acc_cmd_strict.update(strict, gt)
+            self.test_acc_param_strict.update(strict, gt)
+            self.log("test/acc_cmd_strict", self.test_acc_cmd_strict, on_epoch=True,
+                     sync_dist=True, batch_size=n)
+            self.log("test/acc_param_strict", self.test_acc_param_strict, on_epoch=True,
+                     sync_dist=True, batch_size=n)
 
     def validation_step(self, batch: Mapping, batch_idx: int) -> None:
         self._eval_step("val", batch)
@@ -200,6 +224,17 @@ class CADAutoencoder(L.LightningModule):
         scheduler = self.scheduler_factory(optimizer=optimizer)
         return {"optimizer": optimizer,
                 "lr_scheduler": {"scheduler": scheduler, "interval": "step", "frequency": 1}}
+
+
+def _cut_at_own_eos(vectors: torch.Tensor) -> torch.Tensor:
+    """(B, L, C) release vectors with every row after each one's first EOS made an EOS row
+    (the strict protocol's reading of a prediction)."""
+    is_eos = (vectors[..., 0] == macro.EOS_IDX).long()
+    after = (is_eos.cumsum(dim=1) - is_eos) > 0
+    out = vectors.clone()
+    out[after] = macro.PAD_VAL
+    out[..., 0][after] = macro.EOS_IDX
+    return out
 
 
 __all__ = ["CADAutoencoder"]

@@ -3,7 +3,13 @@
     python -m deepcad_lit task=evaluate_ae predictions=DIR [gt_json=DIR] [method=Ours]
     python -m deepcad_lit task=evaluate_ae ckpt=PATH [data=...]   # reconstructs first
 
-Scored as format.md section 5 says:
+Scored as format.md section 5 says, by the release's protocol (``protocol=release``, the
+default and the tables'; :mod:`deepcad_lit.data.results`): the prediction's rows cut at the
+ground truth's length, rows after its own EOS included, for ACC; its solid built from those
+rows by the release's segment rules (sketch rows after the last extrusion ignored, each
+profile stopped at its first EOS, a segment that does not start with SOL invalid). The
+stricter reading (``strict``: the prediction up to its own EOS, a dangling sketch invalid)
+is scored beside it (``protocols_beside=[strict]``), each line labelled:
 
 - ACC_cmd, ACC_param (eta = 3 levels, discrete parameters exactly) per model over the ground
   truth's rows before its first EOS, then the mean over models (a model with nothing to score
@@ -19,8 +25,11 @@ from the ``gt_vec`` of the result file; ``gt_points=json|vec`` forces one. ``met
 says how many came from each. The JSON may be DeepCAD's or Fusion 360 Gallery's (each file
 read by the reader its content asks for, :func:`deepcad_lit.cad.fusion360.load_cad_json`):
 ``data=fusion360`` is the paper's cross-dataset test, and its table gets the paper's Table 4
-line beside ours (:data:`PAPER_ROWS`). Outputs in the run dir: ``per_model.csv``,
-``metrics.json``, ``table.md`` (the paper's layout), and the table on stdout. A result file
+line beside ours (:data:`PAPER_ROWS`). Outputs in the run dir: ``per_model.csv`` (the
+headline protocol's), ``per_model_strict.csv``, ``metrics.json`` (every protocol's summary
+under ``protocols``), ``table.md`` (the paper's layout), and the table on stdout.
+``decode.mode=valid`` (with ``ckpt``): the validity-aware decode of ``task=reconstruct``,
+labelled ``valid decode`` in the table. A result file
 that cannot be read is named in the log and counted invalid; the run goes on.
 """
 
@@ -45,7 +54,8 @@ from deepcad_lit.cad.fusion360 import build_and_sample_json, is_fusion360_file
 from deepcad_lit.cad.workers import (build_and_sample, default_workers, failure_class,
                                      sample_clouds, summarize, warm_up)
 
-from deepcad_lit.data.results import Prediction, find_gt_json, load_predictions
+from deepcad_lit.data.results import (PROTOCOL_LABELS, PROTOCOLS, Prediction, check_protocol,
+                                      find_gt_json, load_predictions, prediction_rows)
 
 log = logging.getLogger(__name__)
 
@@ -71,13 +81,37 @@ def _padded(vecs: Sequence[np.ndarray]):
 
 # --- the evaluation ----------------------------------------------------------------------
 
+def _protocol_list(protocols: str | Sequence[str]) -> list[str]:
+    names = [protocols] if isinstance(protocols, str) else list(protocols)
+    out: list[str] = []
+    for name in names:
+        if check_protocol(str(name)) not in out:
+            out.append(str(name))
+    if not out:
+        raise ValueError("protocols: at least one of " + ", ".join(PROTOCOLS))
+    return out
+
+
+def _decode_name(preds: Sequence[Prediction]) -> str | None:
+    names = sorted({p.decode for p in preds})
+    return None if not names else names[0] if len(names) == 1 else "mixed (" + ", ".join(
+        names) + ")"
+
+
 def evaluate_predictions(preds: Sequence[Prediction], gt_json: str | os.PathLike | None = None,
                          gt_points: str = "auto", n_points: int = 2000, seed: int = 0,
                          workers: int | None = None, timeout: float | None = 30.0,
                          cache_dir: str | os.PathLike | None = None, progress: bool = False,
                          eta: int = 3, trim: float = 0.1, batch_size: int = 64,
-                         unreadable: Sequence[tuple[str, str]] = ()) -> dict[str, Any]:
-    """Score result files; returns ``{"summary": {...}, "rows": [per-model dicts]}``.
+                         unreadable: Sequence[tuple[str, str]] = (),
+                         protocols: str | Sequence[str] = ("release",)) -> dict[str, Any]:
+    """Score result files by each of ``protocols`` (:data:`PROTOCOLS`; the first is the
+    headline, the release's by default).
+
+    Returns ``{"summary": {...}, "rows": [per-model dicts], "protocols": {name: {"summary",
+    "rows"}}}``: ``summary`` / ``rows`` are the first protocol's, every summary names its
+    ``protocol``. The ground truth's clouds are made once for all protocols, and a
+    prediction whose solid rows are the same under both is built once.
 
     ``unreadable``: result files that could not be read ([(file, reason)]); each counts as an
     invalid prediction with no ACC.
@@ -90,28 +124,24 @@ def evaluate_predictions(preds: Sequence[Prediction], gt_json: str | os.PathLike
 
     if gt_points not in ("auto", "json", "vec"):
         raise ValueError(f"gt_points={gt_points!r}: expected auto, json or vec")
-    rows: list[dict[str, Any]] = []
+    names = _protocol_list(protocols)
 
-    # 1. ACC_cmd / ACC_param on the vectors (per model, then the mean over models)
-    acc_cmd_metric, acc_param_metric = CommandAccuracy(), ParameterAccuracy(tolerance=eta)
-    for start in range(0, len(preds), batch_size):
-        chunk = preds[start:start + batch_size]
-        out = _padded([p.out_vec for p in chunk])
-        gt = _padded([p.gt_vec for p in chunk])
-        acc_cmd_metric.update(out, gt)
-        acc_param_metric.update(out, gt)
-        cmd = F.command_accuracy_per_model(out, gt)
-        param = F.parameter_accuracy_per_model(out, gt, tolerance=eta)
-        for p, c, a in zip(chunk, cmd.tolist(), param.tolist()):
-            rows.append({"id": p.id, "file": str(p.path),
-                         "acc_cmd": c if math.isfinite(c) else None,
-                         "acc_param": a if math.isfinite(a) else None})
+    # 1. the rows each protocol scores, and the vectors whose solids it scores
+    scored: dict[str, list[np.ndarray]] = {name: [] for name in names}
+    built: dict[str, list[np.ndarray | str]] = {name: [] for name in names}
+    for p in preds:
+        for name in names:
+            rows, solid = prediction_rows(p, name)
+            scored[name].append(rows)
+            built[name].append(solid)
 
-    # 2. clouds of every prediction and ground truth, in one pool
-    items: dict[tuple[str, int], Any] = {}
+    # 2. clouds of every prediction (per protocol) and ground truth, in one pool
+    items: dict[tuple, Any] = {}
     gt_source: list[str] = []
     for k, p in enumerate(preds):
-        items[("pred", k)] = p.out_vec
+        for name in names:
+            if not isinstance(built[name][k], str):     # a str: no solid by the protocol
+                items[("pred", name, k)] = built[name][k]
         json_file = find_gt_json(gt_json, p.id) if gt_points != "vec" else None
         if json_file is not None:
             items[("gt", k)], source = json_file, "json"
@@ -130,68 +160,99 @@ def evaluate_predictions(preds: Sequence[Prediction], gt_json: str | os.PathLike
                            timeout=timeout, cache_dir=cache_dir, progress=progress,
                            description="solids + points", job=job)
     cloud_seconds = time.perf_counter() - t0
-
-    # 3. Chamfer distance where both clouds exist
-    t0 = time.perf_counter()
-    cd_metric, invalid_metric = ChamferDistance(trim_proportion=trim), InvalidRatio()
-    pairs = []
-    for k, row in enumerate(rows):
-        pred_cloud = clouds[("pred", k)]
-        gt_cloud = clouds.get(("gt", k))
-        row["valid"] = pred_cloud.valid
-        row["reason"] = pred_cloud.reason or ""
-        row["gt_source"] = gt_source[k]
-        row["gt_reason"] = "" if gt_cloud is None else (gt_cloud.reason or "")
-        if gt_cloud is None:
-            row["gt_reason"] = "no ground-truth JSON"
-        row["cd_x1e3"] = None
-        if pred_cloud.valid and gt_cloud is not None and gt_cloud.valid:
-            pairs.append(k)
-    invalid_metric.update(torch.tensor([rows[k]["valid"] for k in range(len(rows))]
-                                       + [False] * len(unreadable), dtype=torch.bool))
-    for start in range(0, len(pairs), batch_size):
-        ks = pairs[start:start + batch_size]
-        a = torch.as_tensor(np.stack([clouds[("pred", k)].points for k in ks]))
-        b = torch.as_tensor(np.stack([clouds[("gt", k)].points for k in ks]))
-        cd_metric.update(a, b)
-    if pairs:      # the metric keeps the per-model values, in update order
-        for k, cd in zip(pairs, torch.cat(cd_metric.values).tolist()):
-            rows[k]["cd_x1e3"] = cd * CD_SCALE
-    cd_seconds = time.perf_counter() - t0
-    for path, reason in unreadable:
-        rows.append({"id": "", "file": path, "acc_cmd": None, "acc_param": None,
-                     "valid": False, "reason": f"unreadable result file: {reason}",
-                     "gt_source": "", "gt_reason": "", "cd_x1e3": None})
-
-    # 4. the summary
-    n = len(rows)
-    cd = cd_metric.compute() if pairs else None
-    pred_summary = summarize([clouds[("pred", k)] for k in range(len(preds))])
     gt_summary = summarize([clouds[key] for key in clouds if key[0] == "gt"])
+    pred_summary = summarize([clouds[key] for key in clouds if key[0] == "pred"])
+    decode = _decode_name(preds)
+    own_eos = sum(p.cut_at_own_eos for p in preds)
+
+    reports: dict[str, dict[str, Any]] = {}
+    cd_seconds = 0.0
+    for name in names:
+        # 3. ACC_cmd / ACC_param on the vectors (per model, then the mean over models)
+        rows: list[dict[str, Any]] = []
+        acc_cmd_metric, acc_param_metric = CommandAccuracy(), ParameterAccuracy(tolerance=eta)
+        for start in range(0, len(preds), batch_size):
+            chunk = preds[start:start + batch_size]
+            out = _padded(scored[name][start:start + batch_size])
+            gt = _padded([p.gt_vec for p in chunk])
+            acc_cmd_metric.update(out, gt)
+            acc_param_metric.update(out, gt)
+            cmd = F.command_accuracy_per_model(out, gt)
+            param = F.parameter_accuracy_per_model(out, gt, tolerance=eta)
+            for p, c, a in zip(chunk, cmd.tolist(), param.tolist()):
+                rows.append({"id": p.id, "file": str(p.path), "protocol": name,
+                             "decode": p.decode,
+                             "acc_cmd": c if math.isfinite(c) else None,
+                             "acc_param": a if math.isfinite(a) else None})
+
+        # 4. Chamfer distance where both clouds exist
+        t0 = time.perf_counter()
+        cd_metric, invalid_metric = ChamferDistance(trim_proportion=trim), InvalidRatio()
+        pairs = []
+        for k, row in enumerate(rows):
+            pred_cloud = clouds.get(("pred", name, k))
+            gt_cloud = clouds.get(("gt", k))
+            row["valid"] = pred_cloud is not None and pred_cloud.valid
+            row["reason"] = built[name][k] if pred_cloud is None else (pred_cloud.reason or "")
+            row["gt_source"] = gt_source[k]
+            row["gt_reason"] = "" if gt_cloud is None else (gt_cloud.reason or "")
+            if gt_cloud is None:
+                row["gt_reason"] = "no ground-truth JSON"
+            row["cd_x1e3"] = None
+            if row["valid"] and gt_cloud is not None and gt_cloud.valid:
+                pairs.append(k)
+        invalid_metric.update(torch.tensor([r["valid"] for r in rows]
+                                           + [False] * len(unreadable), dtype=torch.bool))
+        for start in range(0, len(pairs), batch_size):
+            ks = pairs[start:start + batch_size]
+            a = torch.as_tensor(np.stack([clouds[("pred", name, k)].points for k in ks]))
+            b = torch.as_tensor(np.stack([clouds[("gt", k)].points for k in ks]))
+            cd_metric.update(a, b)
+        if pairs:      # the metric keeps the per-model values, in update order
+            for k, cd in zip(pairs, torch.cat(cd_metric.values).tolist()):
+                rows[k]["cd_x1e3"] = cd * CD_SCALE
+        cd_seconds += time.perf_counter() - t0
+        for path, reason in unreadable:
+            rows.append({"id": "", "file": path, "protocol": name, "decode": "",
+                         "acc_cmd": None, "acc_param": None,
+                         "valid": False, "reason": f"unreadable result file: {reason}",
+                         "gt_source": "", "gt_reason": "", "cd_x1e3": None})
+
+        # 5. the summary
+        n = len(rows)
+        cd = cd_metric.compute() if pairs else None
+        reports[name] = {"rows": rows, "summary": {
+            "protocol": name,
+            "protocol_label": PROTOCOL_LABELS[name],
+            "decode": decode,
+            "models": n,
+            "acc_cmd": float(acc_cmd_metric.compute()) if preds else None,
+            "acc_param": float(acc_param_metric.compute()) if preds else None,
+            "cd_median_x1e3": float(cd["median"]) * CD_SCALE if cd else None,
+            "cd_mean_x1e3": float(cd["mean"]) * CD_SCALE if cd else None,
+            "cd_trimmed_mean_x1e3": float(cd["trimmed_mean"]) * CD_SCALE if cd else None,
+            "cd_trim": trim,
+            "cd_models": len(pairs),
+            "invalid_ratio": float(invalid_metric.compute()) if n else None,
+            "invalid": sum(not r["valid"] for r in rows),
+            "invalid_by_reason": dict(Counter(failure_class(r["reason"]) for r in rows
+                                              if not r["valid"]).most_common()),
+            "gt_points": dict(Counter(gt_source)),
+            "gt_invalid": gt_summary["invalid"] + gt_source.count("missing"),
+            "gt_invalid_by_reason": gt_summary["failures"],
+            "unreadable_files": len(unreadable),
+            "files_cut_at_own_eos": own_eos,
+            "n_points": n_points, "seed": seed, "eta": eta,
+        }}
     total_seconds = cloud_seconds + cd_seconds
-    summary = {
-        "models": n,
-        "acc_cmd": float(acc_cmd_metric.compute()) if preds else None,
-        "acc_param": float(acc_param_metric.compute()) if preds else None,
-        "cd_median_x1e3": float(cd["median"]) * CD_SCALE if cd else None,
-        "cd_mean_x1e3": float(cd["mean"]) * CD_SCALE if cd else None,
-        "cd_trimmed_mean_x1e3": float(cd["trimmed_mean"]) * CD_SCALE if cd else None,
-        "cd_trim": trim,
-        "cd_models": len(pairs),
-        "invalid_ratio": float(invalid_metric.compute()) if n else None,
-        "invalid": sum(not r["valid"] for r in rows),
-        "invalid_by_reason": dict(Counter(failure_class(r["reason"]) for r in rows
-                                          if not r["valid"]).most_common()),
-        "gt_points": dict(Counter(gt_source)),
-        "gt_invalid": gt_summary["invalid"] + gt_source.count("missing"),
-        "gt_invalid_by_reason": gt_summary["failures"],
-        "unreadable_files": len(unreadable),
-        "n_points": n_points, "seed": seed, "eta": eta,
-        "clouds": len(clouds), "clouds_cached": pred_summary["cached"] + gt_summary["cached"],
-        "seconds_clouds": cloud_seconds, "seconds_cd": cd_seconds,
-        "models_per_s": len(preds) / total_seconds if total_seconds > 0 else None,
-    }
-    return {"summary": summary, "rows": rows}
+    for report in reports.values():
+        report["summary"].update({
+            "clouds": len(clouds),
+            "clouds_cached": pred_summary["cached"] + gt_summary["cached"],
+            "seconds_clouds": cloud_seconds, "seconds_cd": cd_seconds,
+            "models_per_s": len(preds) / total_seconds if total_seconds > 0 else None})
+    head = reports[names[0]]
+    return {"summary": head["summary"], "rows": head["rows"], "protocols": reports}
 
 
 # --- reporting ---------------------------------------------------------------------------
@@ -213,21 +274,43 @@ def paper_row(cfg: DictConfig) -> dict[str, Any] | None:
     return PAPER_ROWS.get(str(name)) if name else None
 
 
+def method_label(method: str, summary: dict[str, Any]) -> str:
+    """The table's name of a line: ``method`` with its protocol and, where it is not the
+    argmax, its decode, e.g. ``Ours (release protocol)``, ``Ours (strict, valid decode)``.
+    A summary that names neither (the paper's lines, older metrics.json) keeps ``method``."""
+    tags = []
+    if summary.get("protocol"):
+        tags.append(PROTOCOL_LABELS.get(summary["protocol"], str(summary["protocol"])))
+    if summary.get("decode") not in (None, "argmax"):
+        tags.append(f"{summary['decode']} decode")
+    return f"{method} ({', '.join(tags)})" if tags else method
+
+
 def table_line(method: str, summary: dict[str, Any]) -> str:
-    """The row of Table 2: method, ACC_cmd %, ACC_param %, median CD x 10^3, invalid %."""
+    """The row of Table 2: method (labelled by :func:`method_label`), ACC_cmd %, ACC_param %,
+    median CD x 10^3, invalid %."""
     cd = summary["cd_median_x1e3"]
-    return (f"| {method} | {_pct(summary['acc_cmd'])} | {_pct(summary['acc_param'])} | "
-            f"{'-' if cd is None else f'{cd:.3f}'} | {_pct(summary['invalid_ratio'])} |")
+    return (f"| {method_label(method, summary)} | {_pct(summary['acc_cmd'])} | "
+            f"{_pct(summary['acc_param'])} | {'-' if cd is None else f'{cd:.3f}'} | "
+            f"{_pct(summary['invalid_ratio'])} |")
 
 
 CSV_FIELDS = ("id", "acc_cmd", "acc_param", "cd_x1e3", "valid", "reason", "gt_source",
-              "gt_reason", "file")
+              "gt_reason", "protocol", "decode", "file")
 
 
-def table_lines(method: str, summary: dict[str, Any],
-                paper: dict[str, Any] | None = None) -> list[str]:
-    """The Markdown table: header, rule, our line, and the paper's line if given."""
+def _beside(report: dict[str, Any]) -> list[dict[str, Any]]:
+    """The summaries of a report's other protocols (after its headline one)."""
+    head = report["summary"].get("protocol")
+    return [r["summary"] for name, r in (report.get("protocols") or {}).items() if name != head]
+
+
+def table_lines(method: str, summary: dict[str, Any], paper: dict[str, Any] | None = None,
+                beside: Sequence[dict[str, Any]] = ()) -> list[str]:
+    """The Markdown table: header, rule, our line, the lines of the other protocols
+    (``beside``, each labelled), and the paper's line if given."""
     lines = [TABLE_HEADER, TABLE_RULE, table_line(method, summary)]
+    lines += [table_line(method, other) for other in beside]
     if paper is not None:
         lines.append(table_line(paper["method"], paper))
     return lines
@@ -235,11 +318,17 @@ def table_lines(method: str, summary: dict[str, Any],
 
 def write_report(out_dir: str | os.PathLike, method: str, report: dict[str, Any],
                  paper: dict[str, Any] | None = None) -> dict[str, Path]:
-    """``per_model.csv``, ``metrics.json`` and ``table.md`` in ``out_dir`` (each atomically);
-    ``paper``: the paper's line, written under ours in the table and kept in metrics.json."""
+    """``per_model.csv`` (the headline protocol's), ``per_model_<protocol>.csv`` (each
+    other protocol's), ``metrics.json`` (the headline summary, and every protocol's under
+    ``protocols``) and ``table.md`` in ``out_dir``, each atomically; ``paper``: the paper's
+    line, written under ours in the table and kept in metrics.json."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = {name: out_dir / name for name in ("per_model.csv", "metrics.json", "table.md")}
+    head = report["summary"].get("protocol")
+    others = {name: r for name, r in (report.get("protocols") or {}).items() if name != head}
+    for name in others:
+        paths[f"per_model_{name}.csv"] = out_dir / f"per_model_{name}.csv"
 
     def atomic(path: Path, write) -> None:
         tmp = path.with_name(f".tmp-{path.name}")
@@ -247,18 +336,24 @@ def write_report(out_dir: str | os.PathLike, method: str, report: dict[str, Any]
             write(f)
         os.replace(tmp, path)
 
-    def write_csv(f) -> None:
-        w = csv.DictWriter(f, fieldnames=CSV_FIELDS, extrasaction="ignore")
-        w.writeheader()
-        for row in report["rows"]:
-            w.writerow({k: ("" if row.get(k) is None else row.get(k)) for k in CSV_FIELDS})
+    def write_csv(rows):
+        def write(f) -> None:
+            w = csv.DictWriter(f, fieldnames=CSV_FIELDS, extrasaction="ignore")
+            w.writeheader()
+            for row in rows:
+                w.writerow({k: ("" if row.get(k) is None else row.get(k)) for k in CSV_FIELDS})
+        return write
 
-    atomic(paths["per_model.csv"], write_csv)
+    atomic(paths["per_model.csv"], write_csv(report["rows"]))
+    for name, other in others.items():
+        atomic(paths[f"per_model_{name}.csv"], write_csv(other["rows"]))
     extra = {"paper": paper} if paper is not None else {}
+    if report.get("protocols"):
+        extra["protocols"] = {name: r["summary"] for name, r in report["protocols"].items()}
     atomic(paths["metrics.json"], lambda f: json.dump(
         {"method": method, **report["summary"], **extra}, f, indent=2))
     atomic(paths["table.md"], lambda f: f.write(
-        "\n".join(table_lines(method, report["summary"], paper)) + "\n"))
+        "\n".join(table_lines(method, report["summary"], paper, _beside(report))) + "\n"))
     return paths
 
 
@@ -280,7 +375,29 @@ def default_gt_json(cfg: DictConfig) -> str | None:
     return None
 
 
+def config_protocols(cfg: DictConfig) -> list[str]:
+    """The protocols a task's config asks for: ``protocol`` (the headline, default
+    ``release``), then ``protocols_beside`` (default ``[strict]``), each once. A name that is
+    no protocol is a UsageError."""
+    from omegaconf import OmegaConf
+    head = str(cfg.get("protocol") or PROTOCOLS[0])
+    beside = cfg.get("protocols_beside", ["strict"])
+    if beside is None:
+        beside = []
+    elif OmegaConf.is_list(beside) or isinstance(beside, (list, tuple)):
+        beside = [str(x) for x in beside]
+    else:
+        beside = [str(beside)]
+    for name in [head, *beside]:
+        if name not in PROTOCOLS:
+            raise UsageError(f"protocol {name!r} is not a scoring protocol",
+                             "protocol=release (the release's test.py, the tables') or "
+                             "protocol=strict; protocols_beside=[strict] or []")
+    return _protocol_list([head, *beside])
+
+
 def run(cfg: DictConfig) -> dict[str, Any]:
+    protocols = config_protocols(cfg)
     gt_json = default_gt_json(cfg) if cfg.get("gt_points", "auto") != "vec" else None
     if cfg.get("workers") != 0:
         warm_up()                  # the workers' kernel imports while torch imports here
@@ -300,6 +417,11 @@ def run(cfg: DictConfig) -> dict[str, Any]:
                          "predictions=DIR of task=reconstruct's output, or ckpt=PATH")
     for path, reason in unreadable:
         log.warning("unreadable result file %s: %s (counted invalid)", path, reason)
+    old = sum(p.cut_at_own_eos for p in preds)
+    if old:
+        log.warning("%d result files hold the prediction cut at its own EOS (an older "
+                    "task=reconstruct): the release protocol counts their rows after it as "
+                    "EOS; rerun task=reconstruct (it writes all the decoder's rows)", old)
     log.info("%d result files in %s; ground truth points from %s", len(preds) + len(unreadable),
              predictions, f"JSON under {gt_json} where found, else gt_vec" if gt_json
              else "gt_vec")
@@ -308,7 +430,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         n_points=int(cfg.n_points), seed=int(cfg.seed), workers=cfg.get("workers"),
         timeout=cfg.get("timeout"), cache_dir=cfg.get("cache_dir"),
         progress=bool(cfg.get("progress", True)), eta=int(cfg.get("eta", 3)),
-        trim=float(cfg.get("trim", 0.1)), unreadable=unreadable)
+        trim=float(cfg.get("trim", 0.1)), unreadable=unreadable, protocols=protocols)
     s = report["summary"]
     paper = paper_row(cfg)
     paths = write_report(out_dir, cfg.method, report, paper)
@@ -318,15 +440,18 @@ def run(cfg: DictConfig) -> dict[str, Any]:
              s["clouds_cached"], s["clouds"])
     log.info("ground truth points: %s; %d ground truths invalid %s", s["gt_points"],
              s["gt_invalid"], s["gt_invalid_by_reason"] or "")
-    if s["cd_median_x1e3"] is not None:
-        log.info("CD x 10^3 over %d models: median %.3f, mean %.3f, trimmed mean (%.0f%%) %.3f",
-                 s["cd_models"], s["cd_median_x1e3"], s["cd_mean_x1e3"], 100 * s["cd_trim"],
-                 s["cd_trimmed_mean_x1e3"])
-    log.info("invalid %d of %d: %s", s["invalid"], s["models"], s["invalid_by_reason"])
+    for name in protocols:
+        t = report["protocols"][name]["summary"]
+        if t["cd_median_x1e3"] is not None:
+            log.info("[%s] CD x 10^3 over %d models: median %.3f, mean %.3f, trimmed mean "
+                     "(%.0f%%) %.3f", t["protocol_label"], t["cd_models"], t["cd_median_x1e3"],
+                     t["cd_mean_x1e3"], 100 * t["cd_trim"], t["cd_trimmed_mean_x1e3"])
+        log.info("[%s] invalid %d of %d: %s", t["protocol_label"], t["invalid"], t["models"],
+                 t["invalid_by_reason"])
     if unreadable:
         log.info("%d unreadable result files among them: %s", len(unreadable),
                  ", ".join(Path(p).name for p, _ in unreadable))
-    for line in table_lines(cfg.method, s, paper):
+    for line in table_lines(cfg.method, s, paper, _beside(report)):
         print(line)
     log.info("wrote %s", ", ".join(str(p) for p in paths.values()))
     return s

@@ -97,8 +97,9 @@ def reconstruct_and_score(cfg: DictConfig, run_dir: Path, ckpt: str) -> dict[str
     from hydra.utils import instantiate
 
     from deepcad_lit.cad.artifacts import export_model
-    from deepcad_lit.cad.workers import sample_clouds
-    from deepcad_lit.data.results import load_predictions
+    from deepcad_lit.cad import macro as M
+    from deepcad_lit.cad.workers import CloudResult, sample_clouds
+    from deepcad_lit.data.results import load_predictions, prediction_rows
 
     from .evaluate_ae import default_gt_json, evaluate_predictions, write_report
     from .generate import write_generated
@@ -115,25 +116,30 @@ def reconstruct_and_score(cfg: DictConfig, run_dir: Path, ckpt: str) -> dict[str
                                   seed=int(cfg.seed or 0), workers=cfg.get("workers"),
                                   timeout=30.0, cache_dir=cfg.get("cache_dir"),
                                   progress=bool(cfg.get("progress", True)),
-                                  unreadable=unreadable)
+                                  unreadable=unreadable, protocols=("release", "strict"))
     eval_dir = run_dir / "evaluate_ae"
     write_report(eval_dir, cfg.get("method") or "Ours", report)
 
     # pictures and STEP files of the first n_reconstruct test models
     chosen = preds[: int(cfg.n_reconstruct)]
     folder = run_dir / "reconstructions"
-    paths = {}
+    paths, no_solid = {}, {}
     for p in chosen:
         stem = p.id.replace("/", "_")
         paths[("gt", p.id)] = str(write_generated(folder / f"{stem}_gt.h5", p.id, p.gt_vec))
-        paths[("rec", p.id)] = str(write_generated(folder / f"{stem}_rec.h5", p.id, p.out_vec))
+        rows = prediction_rows(p, "release")[1]      # the rows the release protocol builds
+        if isinstance(rows, str):                    # none: the reason, and nothing to build
+            no_solid[("rec", p.id)], rows = rows, M.eos_row()[None]
+        paths[("rec", p.id)] = str(write_generated(folder / f"{stem}_rec.h5", p.id, rows))
     results = sample_clouds(paths, n_points=64, workers=cfg.get("workers"), timeout=30.0,
                             job=functools.partial(export_model, stl=False),
                             progress=bool(cfg.get("progress", True)),
                             description="reconstructions -> STEP + PNG")
+    results.update({key: CloudResult(None, reason) for key, reason in no_solid.items()})
     gallery = _pair_gallery(run_dir / "reconstruction_gallery.png", chosen, paths, results)
     s = report["summary"]
-    return {"summary": s, "eval_dir": str(eval_dir), "predictions": str(predictions),
+    return {"summary": s, "strict": report["protocols"]["strict"]["summary"],
+            "eval_dir": str(eval_dir), "predictions": str(predictions),
             "reconstructions": str(folder), "gallery": str(gallery),
             "step_files": sum(Path(v).with_suffix(".step").is_file() for v in paths.values()
                               if "_rec" in v)}
@@ -217,17 +223,18 @@ def write_markdown(run_dir: Path, cfg: DictConfig, result: dict[str, Any]) -> Pa
              "", "## Autoencoder (test split)", "",
              "| | ACC_cmd % | ACC_param % | median CD x10^3 | invalid % |",
              "|---|---|---|---|---|"]
-    if rec:
-        s = rec["summary"]
-        cd = s.get("cd_median_x1e3")
-        lines.append(f"| this run ({ae.get('global_step')} steps, {s['models']} test models) | "
-                     f"{_pct(s['acc_cmd'])} | {_pct(s['acc_param'])} | "
-                     f"{'-' if cd is None else f'{cd:.3f}'} | {_pct(s['invalid_ratio'])} |")
+    for s in [rec["summary"], rec.get("strict")] if rec else []:     # the release protocol,
+        if s:                                                         # the strict beside it
+            cd = s.get("cd_median_x1e3")
+            lines.append(f"| this run ({ae.get('global_step')} steps, {s['models']} test "
+                         f"models, {s.get('protocol_label', 'release protocol')}) | "
+                         f"{_pct(s['acc_cmd'])} | {_pct(s['acc_param'])} | "
+                         f"{'-' if cd is None else f'{cd:.3f}'} | {_pct(s['invalid_ratio'])} |")
     lines.append(f"| the paper (full DeepCAD data, 1000 epochs) | {PAPER_AE['acc_cmd']} | "
                  f"{PAPER_AE['acc_param']} | {PAPER_AE['cd_median_x1e3']} | "
                  f"{PAPER_AE['invalid_pct']} |")
-    lines += ["", f"Best checkpoint: `{ae.get('best_checkpoint')}`; Lightning's test: ACC_cmd "
-              f"{_pct(ae['metrics'].get('test/acc_cmd'))}, ACC_param "
+    lines += ["", f"Best checkpoint: `{ae.get('best_checkpoint')}`; Lightning's test (release "
+              f"protocol): ACC_cmd {_pct(ae['metrics'].get('test/acc_cmd'))}, ACC_param "
               f"{_pct(ae['metrics'].get('test/acc_param'))}.", ""]
     if rec:
         lines += ["### Ground truth beside reconstruction", "",
@@ -265,10 +272,15 @@ def summary_lines(run_dir: Path, result: dict[str, Any]) -> list[str]:
     if rec:
         s = rec["summary"]
         cd = s.get("cd_median_x1e3")
-        lines.append(f"  autoencoder, {s['models']} test models: ACC_cmd {_pct(s['acc_cmd'])}%, "
-                     f"ACC_param {_pct(s['acc_param'])}%, median CD x10^3 "
-                     f"{'-' if cd is None else f'{cd:.3f}'}, invalid {_pct(s['invalid_ratio'])}% "
-                     f"({ae.get('global_step')} steps)")
+        lines.append(f"  autoencoder, {s['models']} test models (release protocol): ACC_cmd "
+                     f"{_pct(s['acc_cmd'])}%, ACC_param {_pct(s['acc_param'])}%, median CD "
+                     f"x10^3 {'-' if cd is None else f'{cd:.3f}'}, invalid "
+                     f"{_pct(s['invalid_ratio'])}% ({ae.get('global_step')} steps)")
+        if rec.get("strict"):
+            t = rec["strict"]
+            lines.append(f"    strict (the prediction up to its own EOS): ACC_cmd "
+                         f"{_pct(t['acc_cmd'])}%, ACC_param {_pct(t['acc_param'])}%, invalid "
+                         f"{_pct(t['invalid_ratio'])}%")
     if gen:
         g = gen["generate"]
         lines.append(f"  latent GAN: {gen['train']['iterations']} iterations; {g['valid']} of "

@@ -1,18 +1,33 @@
 """``task=reconstruct``: encode and decode the test split with a trained autoencoder.
 
     python -m deepcad_lit task=reconstruct ckpt=PATH [data=...] [out=DIR]
+    python -m deepcad_lit task=reconstruct ckpt=PATH decode.mode=valid [decode.candidates=8]
 
 Writes one h5 file per model in the release's result layout, flat: ``out/XXXX_ID.h5`` for the
-id ``XXXX/ID`` ("/" replaced by "_"), each with
+id ``XXXX/ID`` ("/" replaced by "_"), each with (:mod:`deepcad_lit.data.results`)
 
-- ``out_vec``: the decoded prediction, (N, 17) int64, unpadded: up to and including its first
-  EOS row (the whole prediction, so its solid is the one the model made);
+- ``out_vec``: the decoder's rows as it made them, (60, 17) int64: the raw argmax of every
+  row, unused parameters -1, rows after its own first EOS included -- what the release's
+  ``test.py`` keeps (it cuts them at the ground truth's length when it scores), so either
+  scoring protocol (``release``, ``strict``) can be applied to the file;
 - ``gt_vec``: the input, (N, 17) int64, unpadded, ending in its EOS row;
-- attribute ``id``: the model's id as the split spells it.
+- attributes ``id``, ``out_rows`` (``raw``), ``decode`` and, for ``decode.mode=valid``,
+  ``candidates``, ``candidate`` (the one kept, 0 = the argmax; -1: none built, the argmax
+  kept) and ``protocol``.
 
-The release wrote its vectors cut before the ground truth's EOS; :func:`read_prediction`
-reads both (its files are named ``ID_vec.h5``). Every file is written atomically; a rerun
-skips models whose file exists (``overwrite=true`` redoes them).
+Decoding (``decode.mode``): ``argmax`` (the paper's; the default, and what every table that
+compares with the paper uses) or ``valid``: the argmax and ``decode.candidates - 1`` next most
+probable vectors (:func:`deepcad_lit.lit.decoding.decode_candidates`) are built in turn, in
+the fault-isolated workers, and the first whose solid and point cloud can be made is kept
+(the argmax first, so where it builds nothing changes). "Can be made" is judged by the
+scoring ``protocol`` (default ``release``: the rows cut at the ground truth's length, by the
+release's segment rules -- a decode that reads the ground truth's length, as that protocol's
+scoring does; ``strict``: the prediction up to its own EOS). Its figures are reported apart
+from the paper's comparison, labelled ``valid decode``.
+
+Every file is written atomically; a rerun skips models whose file exists and was written the
+same way (``overwrite=true`` redoes them all; files of another decode, or of an older
+``task=reconstruct`` that cut the prediction at its own EOS, are redone).
 """
 
 from __future__ import annotations
@@ -20,30 +35,119 @@ from __future__ import annotations
 import logging
 import os
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 from omegaconf import DictConfig
 
-from deepcad_lit.cad.errors import UsageError
-from deepcad_lit.data.results import prediction_filename, write_prediction
+from deepcad_lit.cad.errors import CADFormatError, UsageError
+from deepcad_lit.data.results import (PROTOCOLS, RAW_ROWS, gt_length, prediction_filename,
+                                      read_prediction, solid_rows, write_prediction)
 
 
 log = logging.getLogger(__name__)
 
 
+DECODE_MODES = ("argmax", "valid")
+
+
+@dataclass
+class Decode:
+    """How ``reconstruct`` decodes: ``mode`` (:data:`DECODE_MODES`), and for ``valid`` the
+    number of ``candidates`` (the argmax included), the ``protocol`` that judges a solid,
+    and the build settings (those of the evaluation, so its cloud cache serves both)."""
+
+    mode: str = "argmax"
+    candidates: int = 8
+    protocol: str = "release"
+    n_points: int = 2000
+    seed: int = 0
+    workers: int | None = None
+    timeout: float | None = 30.0
+    cache_dir: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.mode not in DECODE_MODES:
+            raise UsageError(f"decode.mode={self.mode!r} is not a decode",
+                             "decode.mode=argmax (the paper's) or decode.mode=valid")
+        if self.protocol not in PROTOCOLS:
+            raise UsageError(f"protocol={self.protocol!r} is not a scoring protocol",
+                             "protocol=release or protocol=strict")
+        if int(self.candidates) < 1:
+            raise UsageError(f"decode.candidates={self.candidates}: at least 1 (the argmax)",
+                             "decode.candidates=8")
+
+    def attrs(self) -> dict:
+        """The attributes a result file of this decode carries (and a resume compares)."""
+        if self.mode == "argmax":
+            return {"decode": "argmax"}
+        return {"decode": self.mode, "candidates": int(self.candidates),
+                "protocol": self.protocol}
+
+    def matches(self, attrs: dict) -> bool:
+        """Whether a file with ``attrs`` was written by this decode (and holds raw rows)."""
+        return attrs.get("out_rows") == RAW_ROWS and all(
+            attrs.get(k, "argmax" if k == "decode" else None) == v
+            for k, v in self.attrs().items())
+
+
+def first_valid(candidates: np.ndarray, counts: np.ndarray, gt_lens: list[int],
+                decode: Decode, names: list[str] | None = None) -> tuple[np.ndarray, list[str]]:
+    """The index of the first candidate of each model whose solid and cloud can be made,
+    judged by ``decode.protocol`` (-1 where none can), and the last reason of each model
+    that has none ("" otherwise).
+
+    ``candidates`` (B, k, L, 17), ``counts`` (B,): how many of each model's are real;
+    ``gt_lens``: the ground truths' rows before their EOS. Round r builds candidate r of
+    every model still without a solid, in the fault-isolated workers (a crash or a hang is
+    that candidate's failure)."""
+    from deepcad_lit.cad.workers import sample_clouds
+
+    n = len(candidates)
+    chosen = np.full(n, -1, dtype=np.int64)
+    reasons = [""] * n
+    for r in range(candidates.shape[1]):
+        items = {}
+        for b in range(n):
+            if chosen[b] >= 0 or r >= counts[b]:
+                continue
+            try:
+                items[b] = solid_rows(candidates[b, r], gt_lens[b], decode.protocol,
+                                      names[b] if names else None)
+            except CADFormatError as e:
+                reasons[b] = e.reason
+        if not items:
+            continue
+        clouds = sample_clouds(items, n_points=decode.n_points, seed=decode.seed,
+                               workers=decode.workers, timeout=decode.timeout,
+                               cache_dir=decode.cache_dir)
+        for b, result in clouds.items():
+            if result.valid:
+                chosen[b] = r
+                reasons[b] = ""
+            else:
+                reasons[b] = result.reason or "invalid"
+    return chosen, reasons
+
+
 # --- the job ---------------------------------------------------------------------------
 
 def reconstruct(model, datamodule, out: str | os.PathLike, device: str = "cpu",
-                overwrite: bool = False, progress: bool = True) -> dict:
+                overwrite: bool = False, progress: bool = True,
+                decode: Decode | None = None) -> dict:
     """Encode and decode every model of the test split; write their result files.
 
     ``model``: a CADAutoencoder (``reconstruct(command, args)`` -> release vectors
     (B, 60, 17), argmax decoding mapped back from its representation); ``datamodule``: a
     CADDataModule of the same representation (its test loader and its ``store``, whose
-    vectors are written as ``gt_vec``). Returns counts and timing.
+    vectors are written as ``gt_vec``); ``decode``: :class:`Decode` (default: the argmax).
+    Returns counts and timing (for ``decode.mode=valid`` also how many models kept the
+    argmax, another candidate, or none that builds).
     """
     import torch
 
+    decode = decode or Decode()
     out = Path(out)
     datamodule.setup("test")
     if datamodule.representation.name != model.representation.name:
@@ -51,9 +155,14 @@ def reconstruct(model, datamodule, out: str | os.PathLike, device: str = "cpu",
                          f"not the data's {datamodule.representation.name!r}",
                          f"data.representation={model.representation.name} (the "
                          "checkpoint's), or a checkpoint trained on this representation")
+    if decode.mode == "valid" and not model.net.quantized:
+        raise UsageError(f"decode.mode=valid needs a quantised representation, not "
+                         f"{model.representation.name!r} (it regresses its parameters)",
+                         "decode.mode=argmax for this checkpoint")
     model = model.to(device).eval()
-    done = {p.name for p in out.glob("*.h5")} if out.is_dir() and not overwrite else set()
+    done = _done(out, decode) if out.is_dir() and not overwrite else set()
     written = skipped = 0
+    kept = {"argmax": 0, "other": 0, "none": 0}
     t0 = time.perf_counter()
     loader = datamodule.test_dataloader()
     bar = None
@@ -69,13 +178,22 @@ def reconstruct(model, datamodule, out: str | os.PathLike, device: str = "cpu",
                         if prediction_filename(mid) not in done]
                 skipped += len(batch["id"]) - len(keep)
                 if keep:
-                    preds = model.reconstruct(batch["command"][keep].to(device),
-                                              batch["args"][keep].to(device)).cpu().numpy()
-                    for k, pred in zip(keep, preds):
-                        mid = batch["id"][k]
-                        # the ground truth as stored: the release vector, not a round trip
-                        # through the representation
-                        write_prediction(out, mid, pred, datamodule.store.get(mid))
+                    command = batch["command"][keep].to(device)
+                    args = batch["args"][keep].to(device)
+                    mids = [batch["id"][k] for k in keep]
+                    # the ground truth as stored: the release vector, not a round trip
+                    # through the representation
+                    gts = [datamodule.store.get(mid) for mid in mids]
+                    if decode.mode == "argmax":
+                        preds = model.reconstruct(command, args).cpu().numpy()
+                        attrs = [decode.attrs()] * len(mids)
+                    else:
+                        preds, attrs = _decode_valid(model, command, args, gts, mids, decode)
+                        for a in attrs:
+                            kept["argmax" if a["candidate"] == 0 else
+                                 "none" if a["candidate"] < 0 else "other"] += 1
+                    for mid, pred, gt, a in zip(mids, preds, gts, attrs):
+                        write_prediction(out, mid, pred, gt, a)
                         written += 1
                 if bar is not None:
                     bar.update(task, advance=1)
@@ -83,7 +201,50 @@ def reconstruct(model, datamodule, out: str | os.PathLike, device: str = "cpu",
         if bar is not None:
             bar.stop()
     seconds = time.perf_counter() - t0
-    return {"written": written, "skipped": skipped, "seconds": seconds, "out": str(out)}
+    report = {"written": written, "skipped": skipped, "seconds": seconds, "out": str(out),
+              "decode": decode.mode}
+    if decode.mode == "valid":
+        report.update(kept_argmax=kept["argmax"], kept_other=kept["other"],
+                      kept_none=kept["none"], candidates=int(decode.candidates),
+                      protocol=decode.protocol)
+    return report
+
+
+def _done(out: Path, decode: Decode) -> set[str]:
+    """Names of the result files in ``out`` this decode wrote (a resume skips them)."""
+    names = set()
+    for path in out.glob("*.h5"):
+        try:
+            if decode.matches(read_prediction(path).attrs):
+                names.add(path.name)
+        except CADFormatError:
+            pass                           # unreadable: written again
+    return names
+
+
+def _decode_valid(model, command, args, gts: list[np.ndarray], mids: list[str],
+                  decode: Decode) -> tuple[np.ndarray, list[dict]]:
+    """The validity-aware decode of one batch: (vectors (B, L, 17), attributes per model)."""
+    import torch
+
+    from deepcad_lit.cad import macro as M
+    from deepcad_lit.lit.decoding import decode_candidates
+
+    z = model.encode(command, args)
+    gt_lens = [gt_length(g) for g in gts]
+    length = model.net.max_len
+    index = torch.arange(length)
+    if decode.protocol == "release":          # the rows it scores: the ground truth's length
+        rows = torch.stack([index < n for n in gt_lens])
+    else:                                      # the prediction up to its own EOS
+        first = model.decode_vectors(z)[..., 0].cpu() == M.EOS_IDX
+        rows = (first.long().cumsum(1) - first.long()) == 0
+    cands, counts = decode_candidates(model, z, int(decode.candidates), rows.to(z.device))
+    cands, counts = cands.numpy(), counts.numpy()
+    chosen, _ = first_valid(cands, counts, gt_lens, decode, mids)
+    out = cands[np.arange(len(cands)), np.maximum(chosen, 0)]
+    attrs = [{**decode.attrs(), "candidate": int(c)} for c in chosen]
+    return out, attrs
 
 
 def load_model(ckpt: str | os.PathLike, device: str = "cpu"):
@@ -117,13 +278,36 @@ def run(cfg: DictConfig, out: str | os.PathLike | None = None) -> dict:
                          "ckpt=PATH (a trained autoencoder: <run dir>/checkpoints/*.ckpt)")
     out = out or cfg.get("out") or os.path.join(cfg.paths.output_dir, "predictions")
     device = cfg.get("device") or "cpu"
+    decode = decode_options(cfg)
+    if decode.mode == "valid" and cfg.get("workers") != 0:
+        from deepcad_lit.cad.workers import warm_up
+        warm_up()                  # the workers' kernel imports while the model loads
     check_data(cfg.data)
     model = load_model(cfg.ckpt, device)
     datamodule = instantiate(cfg.data)
     datamodule.prepare_data()
     report = reconstruct(model, datamodule, out, device=device,
                          overwrite=bool(cfg.get("overwrite", False)),
-                         progress=bool(cfg.get("progress", True)))
-    log.info("reconstructed %d test models into %s (%d already there) in %.1fs",
-             report["written"], out, report["skipped"], report["seconds"])
+                         progress=bool(cfg.get("progress", True)), decode=decode)
+    log.info("reconstructed %d test models into %s (%d already there) in %.1fs, %s decode",
+             report["written"], out, report["skipped"], report["seconds"], decode.mode)
+    if decode.mode == "valid":
+        log.info("valid decode (%d candidates, %s protocol): %d kept the argmax, %d another "
+                 "candidate, %d none that builds (the argmax kept)", decode.candidates,
+                 decode.protocol, report["kept_argmax"], report["kept_other"],
+                 report["kept_none"])
     return report
+
+
+def decode_options(cfg: DictConfig) -> Decode:
+    """:class:`Decode` of a task's config: ``decode.mode``, ``decode.candidates``,
+    ``protocol`` and the evaluation's ``n_points``, ``seed``, ``workers``, ``timeout``,
+    ``cache_dir``."""
+    d = cfg.get("decode") or {}
+    if isinstance(d, str):                    # decode=valid
+        d = {"mode": d}
+    return Decode(mode=str(d.get("mode", "argmax")), candidates=int(d.get("candidates", 8)),
+                  protocol=str(cfg.get("protocol") or "release"),
+                  n_points=int(cfg.get("n_points", 2000)), seed=int(cfg.get("seed") or 0),
+                  workers=cfg.get("workers"), timeout=cfg.get("timeout", 30.0),
+                  cache_dir=cfg.get("cache_dir"))
