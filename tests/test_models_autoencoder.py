@@ -303,3 +303,79 @@ def test_bf16_autocast_trains(batch):
     with torch.no_grad():
         full = loss(*net(command, args), command, args)["loss"]
     assert out["loss"].item() == pytest.approx(full.item(), rel=0.05)
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16, torch.float16])
+def test_keep_mask_is_bernoulli_with_the_stated_probability(dtype):
+    """The integer-built dropout mask: only 0.0 / 1.0 of the asked dtype, the keep share
+    within 5 standard errors of the returned probability (itself p to 3e-5), independent
+    draws."""
+    from deepcad_lit.models.autoencoder import keep_mask
+    n = 400_000
+    a, prob = keep_mask((n,), 0.1, dtype, torch.device("cpu"))
+    b, _ = keep_mask((n,), 0.1, dtype, torch.device("cpu"))
+    assert a.dtype == dtype and set(torch.unique(a.float()).tolist()) == {0.0, 1.0}
+    assert abs(prob - 0.9) < 3e-5
+    se = (prob * (1 - prob) / n) ** 0.5
+    assert abs(a.float().mean().item() - prob) < 5 * se
+    both = (a.float() * b.float()).mean().item()          # independent: prob^2
+    assert abs(both - prob ** 2) < 5 * se
+    odd = keep_mask((3, 7, 5), 0.25, dtype, torch.device("cpu"))[0]   # n not a lane multiple
+    assert odd.shape == (3, 7, 5)
+
+
+def test_dropout_keeps_the_expectation_and_masks_the_gradient():
+    from deepcad_lit.models.autoencoder import Dropout
+    torch.manual_seed(0)
+    drop = Dropout(0.1)
+    x = torch.ones(1000, 500, requires_grad=True)
+    y = drop(x)
+    assert y.mean().item() == pytest.approx(1.0, abs=5e-3)
+    y.sum().backward()
+    assert torch.equal(x.grad, y.detach())            # d(x * m / q)/dx = m / q = y at x = 1
+    drop.eval()
+    assert torch.equal(drop(x), x)
+
+
+@pytest.mark.parametrize("masked", [False, True])
+def test_math_attention_is_the_fused_kernel(masked):
+    """The bf16 training path's two matmuls compute what scaled_dot_product_attention does
+    (checked in fp32, with and without a key mask), and a bf16 step stays near fp32."""
+    from deepcad_lit.models.autoencoder import SelfAttention
+    torch.manual_seed(0)
+    attn = SelfAttention(64, 4)
+    q, k, v = (torch.randn(3, 4, 9, 16) for _ in range(3))
+    mask = torch.ones(3, 9, dtype=torch.bool)
+    if masked:
+        mask[0, 4:] = False
+        mask[2, 1:] = False
+    key_mask = mask[:, None, None, :] if masked else None
+    ref = F.scaled_dot_product_attention(q, k, v, attn_mask=key_mask)
+    assert torch.allclose(attn._math_attention(q, k, v, key_mask), ref, atol=1e-6)
+    x = torch.randn(3, 9, 64)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        y16 = attn(x)                                   # grad enabled: the matmul path
+    assert torch.allclose(y16.float(), attn(x), atol=0.05)
+
+
+@pytest.mark.parametrize("n_groups", [2, 5])
+def test_length_groups_encode_what_one_padded_layout_does(batch, n_groups):
+    """Attention per group of similar length (LengthGroups) gives the z of one layout
+    padded to the longest model (n_groups=1), in any order of the batch."""
+    from deepcad_lit.models import autoencoder as ae
+    command, args = batch
+    net = small_net().eval()
+    mask = valid_rows(command)
+
+    def z_with(groups: int) -> torch.Tensor:
+        packing = ae.LengthGroups(mask, n_groups=groups)
+        x = net.embedding(command.flatten()[packing.index],
+                          args.reshape(-1, args.shape[-1])[packing.index],
+                          packing.index % command.shape[1])
+        for block in net.encoder:
+            x = block(x, packing)
+        return torch.tanh(net.bottleneck(packing.mean(x)))
+
+    with torch.no_grad():
+        assert torch.allclose(z_with(n_groups), z_with(1), atol=1e-5)
+        assert torch.allclose(net.encode(command, args), z_with(1), atol=1e-5)

@@ -81,20 +81,97 @@ class Packing:
         return total / self.counts.unsqueeze(1).to(x.dtype)
 
 
+class LengthGroups:
+    """The valid rows of a padded (B, L) batch, packed into T rows, for the encoder.
+
+    Like :class:`Packing`, but attention pads each group of models of similar length to its
+    own longest model, not the batch's: the models are sorted by length and split into
+    ``n_groups`` groups, and the packed rows are ordered group by group. Attention costs
+    ~B L^2; the real models average ~15 rows of up to 60, so padding everything to the
+    longest one did ~4x the work. Results are the same: padding keys are masked either way.
+    """
+
+    def __init__(self, mask: torch.Tensor, n_groups: int = 1):
+        batch, length = mask.shape
+        self.counts = mask.sum(dim=1)                             # (B,) rows per model
+        order = torch.argsort(self.counts, stable=True)
+        self.groups: list[tuple[int, int, torch.Tensor, torch.Tensor]] = []
+        index, batch_index, start = [], [], 0
+        for models in torch.tensor_split(order, max(1, min(n_groups, batch))):
+            longest = int(self.counts[models].max())
+            sub = mask[models, :longest].contiguous()             # (b, l) bool
+            local = sub.flatten().nonzero().squeeze(1)            # (t,) in the (b * l) layout
+            owner = models[local // longest]
+            index.append(owner * length + local % longest)
+            batch_index.append(owner)
+            self.groups.append((start, start + len(local), sub, local))
+            start += len(local)
+        self.index = torch.cat(index)            # (T,) flat positions in (B, L), group order
+        self.batch_index = torch.cat(batch_index)  # (T,) the model of each packed row
+        self.shape = mask.shape
+
+    def attend(self, qkv: torch.Tensor, attention) -> torch.Tensor:
+        """qkv (T, c) -> ``attention(padded (b, l, c), mask (b, l))`` per group -> (T, c')."""
+        out = []
+        for start, end, sub, local in self.groups:
+            b, l = sub.shape
+            padded = qkv.new_zeros(b * l, qkv.shape[-1]).index_copy(0, local, qkv[start:end])
+            y = attention(padded.view(b, l, -1), sub)
+            out.append(y.reshape(b * l, -1).index_select(0, local))
+        return torch.cat(out)
+
+    def mean(self, x: torch.Tensor) -> torch.Tensor:
+        """(T, c) -> (B, c): the mean over each model's rows."""
+        total = x.new_zeros(self.shape[0], x.shape[-1]).index_add(0, self.batch_index, x)
+        return total / self.counts.unsqueeze(1).to(x.dtype)
+
+
+# dtype -> (the integer lane of its size, the bit pattern of 1.0)
+_LANES = {torch.float32: (torch.int32, 0x3F800000), torch.bfloat16: (torch.int16, 0x3F80),
+          torch.float16: (torch.int16, 0x3C00)}
+
+
+def keep_mask(shape: torch.Size | tuple[int, ...], p: float, dtype: torch.dtype,
+              device: torch.device) -> tuple[torch.Tensor, float]:
+    """A dropout keep-mask of ``dtype`` (1.0 kept, 0.0 dropped) and its keep probability.
+
+    Built with integer ops from 64-bit random words, each giving 2 (float32) or 4 (16-bit
+    floats) lanes of 31 / 15 random bits: lane >= threshold (the sign of lane - threshold,
+    by an arithmetic shift) selects the bit pattern of 1.0, so no float draw, comparison or
+    conversion runs. On the CPU this is ~2x cheaper than ``rand_like(x) >= p`` (dropout's
+    draws were ~13% of a CPU training step). Each element keeps with probability
+    ``1 - round(p * 2^b) / 2^b`` (b = 31 or 15 bits: p to 3e-5 or better), returned exactly.
+    """
+    lane, one = _LANES[dtype]
+    bits = 31 if lane == torch.int32 else 15
+    n = 1
+    for s in shape:
+        n *= int(s)
+    per_word = 8 // torch.tensor([], dtype=lane).element_size()
+    threshold = int(round(p * (1 << bits)))
+    words = torch.empty((n + per_word - 1) // per_word, dtype=torch.int64,
+                        device=device).random_()
+    lanes = words.view(lane)[:n].bitwise_and_((1 << bits) - 1)   # uniform in [0, 2^bits)
+    lanes.sub_(threshold).bitwise_right_shift_(bits).bitwise_not_().bitwise_and_(one)
+    return lanes.view(dtype).view(shape), 1.0 - threshold / (1 << bits)
+
+
 class Dropout(nn.Dropout):
-    """``nn.Dropout`` whose mask on the CPU is drawn as ``uniform >= p``: the same Bernoulli
-    distribution, but ``uniform_`` is several times faster there than the ``bernoulli_`` that
-    ``F.dropout`` draws with (dropout was ~9% of a CPU training step). Elsewhere: F.dropout."""
+    """``nn.Dropout`` with a cheaper mask on the CPU (:func:`keep_mask`): the same Bernoulli
+    distribution up to p's resolution, the kept values scaled by 1 / keep probability.
+    Elsewhere, and for dtypes without a mask recipe: F.dropout."""
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        if not self.training or self.p == 0 or x.device.type != "cpu":
+        if (not self.training or self.p == 0 or x.device.type != "cpu"
+                or x.dtype not in _LANES):
             return super().forward(x)
-        keep = torch.rand_like(x).ge_(self.p).mul_(1.0 / (1.0 - self.p))
-        return x * keep
+        keep, prob = keep_mask(x.shape, self.p, x.dtype, x.device)
+        return (x * keep).mul_(1.0 / prob)
 
 
 class SelfAttention(nn.Module):
-    """Multi-head self-attention on torch's fused ``scaled_dot_product_attention``.
+    """Multi-head self-attention: torch's fused ``scaled_dot_product_attention``, or for bf16
+    on the CPU two batched matmuls (:meth:`_math_attention`, the same function).
 
     ``attn_dropout`` (dropout on the attention weights) is 0 by default: on CPU it forces the
     unfused math kernel, ~10x slower with a key mask, while the blocks' residual and
@@ -109,21 +186,50 @@ class SelfAttention(nn.Module):
         self.qkv = nn.Linear(d_model, 3 * d_model)
         self.out = nn.Linear(d_model, d_model)
 
-    def forward(self, x: torch.Tensor, packing: Packing | None = None) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, packing: Packing | LengthGroups | None = None
+                ) -> torch.Tensor:
         """x (B, L, d), or packed rows (T, d) with their ``packing`` (keys limited to the
         model's own valid rows) -> the same shape."""
         qkv = self.qkv(x)
-        if packing is not None:
-            qkv = packing.pad(qkv)
+        if isinstance(packing, LengthGroups):
+            y = packing.attend(qkv, self._attend)
+        elif packing is not None:
+            y = packing.unpad(self._attend(packing.pad(qkv), packing.mask))
+        else:
+            y = self._attend(qkv, None)
+        return self.out(y)
+
+    def _attend(self, qkv: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
+        """(B, L, 3d) and the valid keys (B, L) bool or None -> (B, L, d)."""
         batch, length, d3 = qkv.shape
         d = d3 // 3
         q, k, v = (qkv.view(batch, length, 3, self.n_heads, d // self.n_heads)
                    .permute(2, 0, 3, 1, 4))
-        mask = None if packing is None else packing.mask[:, None, None, :]
-        y = F.scaled_dot_product_attention(
-            q, k, v, attn_mask=mask, dropout_p=self.attn_dropout if self.training else 0.0)
-        y = y.transpose(1, 2).reshape(batch, length, d)
-        return self.out(y if packing is None else packing.unpad(y))
+        key_mask = None if mask is None else mask[:, None, None, :]
+        if q.dtype == torch.bfloat16 and q.device.type == "cpu" and torch.is_grad_enabled():
+            y = self._math_attention(q, k, v, key_mask)
+        else:
+            y = F.scaled_dot_product_attention(
+                q, k, v, attn_mask=key_mask,
+                dropout_p=self.attn_dropout if self.training else 0.0)
+        return y.transpose(1, 2).reshape(batch, length, d)
+
+    def _math_attention(self, q: torch.Tensor, k: torch.Tensor, v: torch.Tensor,
+                        key_mask: torch.Tensor | None) -> torch.Tensor:
+        """softmax(q k^T / sqrt(d_head)) v with two batched matmuls, the softmax in float32.
+
+        For training in bf16 on the CPU: there torch's fused kernel computes its backward ~5x
+        slower than these matmuls (60 rows are too few for its tiling), while the matmuls run
+        on the CPU's bf16 units. fp32, and inference in any precision, keep the fused kernel
+        (faster there).
+        """
+        scores = (q @ k.transpose(-1, -2)) * (q.shape[-1] ** -0.5)
+        if key_mask is not None:
+            scores = scores.masked_fill(~key_mask, float("-inf"))
+        weights = torch.softmax(scores, dim=-1, dtype=torch.float32).to(v.dtype)
+        if self.training and self.attn_dropout:
+            weights = F.dropout(weights, self.attn_dropout)
+        return weights @ v
 
 
 class TransformerBlock(nn.Module):
@@ -142,7 +248,7 @@ class TransformerBlock(nn.Module):
         self.norm_ff = nn.LayerNorm(d_model)
         self.drop = Dropout(dropout)
 
-    def forward(self, x: torch.Tensor, packing: Packing | None = None,
+    def forward(self, x: torch.Tensor, packing: Packing | LengthGroups | None = None,
                 cond: torch.Tensor | None = None, keep: Packing | None = None) -> torch.Tensor:
         """x (B, L, d) or packed (T, d); cond (B, d_cond) -> the shape of x.
 
@@ -229,20 +335,19 @@ class CADTransformer(nn.Module):
     def encode(self, command: torch.Tensor, args: torch.Tensor) -> torch.Tensor:
         """command (B, L) int, args (B, L, n) (int levels, or float for regression) -> z (B, d_z).
 
-        Only the non-padding rows are embedded and encoded (packed, see ``Packing``): padding
-        rows are masked out of attention and of the mean, so they would change nothing.
-        Columns past the longest model of the batch are cut first (a shorter padded layout
-        for attention).
+        Only the non-padding rows are embedded and encoded (packed, see ``LengthGroups``):
+        padding rows are masked out of attention and of the mean, so they would change
+        nothing. Attention pads each group of models of similar length (16 models a group,
+        at most 8 groups) to that group's longest model.
         """
         mask = valid_rows(command)
-        length = int(mask.sum(dim=1).max())
-        mask = mask[:, :length].contiguous()
-        packing = Packing(mask)
-        positions = torch.arange(length, device=command.device).expand_as(mask)[mask]
-        x = self.embedding(command[:, :length][mask], args[:, :length][mask], positions)
+        groups = LengthGroups(mask, n_groups=min(8, max(1, len(command) // 16)))
+        positions = groups.index % command.shape[1]
+        x = self.embedding(command.flatten()[groups.index],
+                           args.reshape(-1, args.shape[-1])[groups.index], positions)
         for block in self.encoder:
-            x = block(x, packing)
-        return torch.tanh(self.bottleneck(packing.mean(x)))
+            x = block(x, groups)
+        return torch.tanh(self.bottleneck(groups.mean(x)))
 
     # --- decoder ---------------------------------------------------------------------
     def decode_hidden(self, z: torch.Tensor, rows: torch.Tensor | None = None) -> torch.Tensor:
@@ -272,16 +377,30 @@ class CADTransformer(nn.Module):
         """
         if arg_mask is None:
             return self.args_head(hidden).unflatten(-1, (self.n_args, self.n_out))
-        # unbind, not weight[j]: its backward stacks the 16 gradients once instead of
-        # accumulating 16 full-size zero-padded copies
-        weights = self.args_head.weight.view(self.n_args, self.n_out, -1).unbind(0)
-        biases = self.args_head.bias.view(self.n_args, self.n_out).unbind(0)
+        # Rows of one command use the same parameters: one matmul per distinct mask pattern
+        # (<= 6, one per command type) with those parameters' head weights, instead of one
+        # gather + matmul per parameter (16).
+        rows_mask = arg_mask.reshape(-1, self.n_args)
+        flat_hidden = hidden.reshape(-1, hidden.shape[-1])
+        bits = torch.tensor([1 << j for j in range(self.n_args)], device=hidden.device)
+        codes = (rows_mask.long() * bits).sum(-1)
+        weight = self.args_head.weight.view(self.n_args, self.n_out, -1)
+        bias = self.args_head.bias.view(self.n_args, self.n_out)
+        positions = torch.arange(rows_mask.numel(), device=hidden.device).view(rows_mask.shape)
         parts, flat_index = [], []
-        positions = torch.arange(arg_mask.numel(), device=hidden.device).view(arg_mask.shape)
-        for j in range(self.n_args):
-            rows = arg_mask[..., j]
-            parts.append(F.linear(hidden[rows], weights[j], biases[j]))
-            flat_index.append(positions[..., j][rows])
+        for code in torch.unique(codes).tolist():
+            if code == 0:
+                continue
+            rows = (codes == code).nonzero().squeeze(1)
+            params = torch.tensor([j for j in range(self.n_args) if code >> j & 1],
+                                  device=hidden.device)
+            w = weight.index_select(0, params).flatten(0, 1)          # (k * n_out, d)
+            b = bias.index_select(0, params).flatten()
+            out = F.linear(flat_hidden.index_select(0, rows), w, b)    # (R, k * n_out)
+            parts.append(out.reshape(-1, self.n_out))
+            flat_index.append(positions.index_select(0, rows).index_select(1, params).flatten())
+        if not parts:
+            return hidden.new_zeros(0, self.n_out)
         order = torch.argsort(torch.cat(flat_index))
         return torch.cat(parts)[order]
 
