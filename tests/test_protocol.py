@@ -199,14 +199,13 @@ def test_release_protocol_reproduces_the_releases_figures(release_protocol):
 N_TEST = 24
 
 
-@pytest.fixture(scope="session")
-def trained_ae(procedural_root, tmp_path_factory):  # noqa: F811 (the fixture imported above)
-    """A tiny autoencoder trained a few real steps on procedural models: (data root, data
-    overrides, its best checkpoint). The data: the 60 procedural models with a test split of
-    ``N_TEST`` of them (train and test overlap: it is the plumbing that is compared)."""
+def train_tiny(procedural_root: Path, base: Path, epochs: int):
+    """A tiny autoencoder trained ``epochs`` epochs (8 steps each) on procedural models:
+    (data root, data overrides, its best checkpoint). The data: the 60 procedural models with
+    a test split of ``N_TEST`` of them (train and test overlap: it is the plumbing that is
+    compared)."""
     from deepcad_lit.tasks import train
 
-    base = tmp_path_factory.mktemp("protocol")
     root = base / "data"
     root.mkdir()
     shutil.copy(procedural_root / "vectors.h5", root / "vectors.h5")
@@ -216,10 +215,22 @@ def trained_ae(procedural_root, tmp_path_factory):  # noqa: F811 (the fixture im
         {"train": ids, "validation": ids[:8], "test": ids[-N_TEST:]}))
     data = ["data=deepcad", f"data.root={root}", "data.batch_size=8", "data.num_workers=0"]
     cfg = compose_run(["task=train", *data, "model=autoencoder_tiny", "logger=none",
-                       "callbacks=model_checkpoint", "trainer.max_epochs=2", "test=false",
-                       "trainer.precision=32-true", "seed=0"], base / "train")
+                       "callbacks=model_checkpoint", f"trainer.max_epochs={epochs}",
+                       "test=false", "trainer.precision=32-true", "seed=0"], base / "train")
     result = train.run(cfg)
     return root, data, Path(result["best_checkpoint"])
+
+
+@pytest.fixture(scope="session")
+def trained_ae(procedural_root, tmp_path_factory):  # noqa: F811 (the fixture imported above)
+    """The tiny autoencoder after 16 steps (its commands barely depend on z yet)."""
+    return train_tiny(procedural_root, tmp_path_factory.mktemp("protocol"), 2)
+
+
+@pytest.fixture(scope="session")
+def trained_ae_longer(procedural_root, tmp_path_factory):  # noqa: F811
+    """The tiny autoencoder after 48 steps: a few of its reconstructions nearly build."""
+    return train_tiny(procedural_root, tmp_path_factory.mktemp("protocol_longer"), 6)
 
 
 def ending_early(ckpt: Path, root: Path, out: Path, flips: int = 5) -> Path:
