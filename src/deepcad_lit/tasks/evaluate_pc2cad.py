@@ -9,7 +9,9 @@ autoencoder decodes it, and the predictions (``predictions_<row>/``, the release
 layout) are scored by :func:`deepcad_lit.tasks.evaluate_ae.evaluate_predictions` exactly as
 the autoencoder is: ACC_cmd, ACC_param (eta 3), median CD x 10^3 against the unquantised
 JSON shape, invalid ratio. With ``ae_reference`` the autoencoder's own reconstruction of the
-same ids is scored beside them (what the point-cloud encoder loses is the gap).
+same ids is scored beside them (what the point-cloud encoder loses is the gap). Every row is
+scored by the release's protocol (``protocol``, default ``release``) and by the strict reading
+beside it (``protocols_beside``, default ``[strict]``), each line labelled.
 
 Outputs in the run dir: one folder per row (``per_model.csv``, ``metrics.json``,
 ``table.md``), and ``table.md`` / ``metrics.json`` of all rows with the paper's two lines
@@ -28,8 +30,8 @@ from omegaconf import DictConfig, OmegaConf
 from deepcad_lit.cad.atomic import write_text
 from deepcad_lit.data.results import load_predictions, write_prediction
 
-from .evaluate_ae import (TABLE_HEADER, TABLE_RULE, default_gt_json, evaluate_predictions,
-                          table_line, write_report)
+from .evaluate_ae import (TABLE_HEADER, TABLE_RULE, config_protocols, default_gt_json,
+                          evaluate_predictions, table_line, write_report)
 from .train import write_json
 from .train_pc2cad import build_datamodule
 
@@ -110,6 +112,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     settings: list[tuple[str, float, bool]] = [(row_name(x), x, False) for x in noises]
     if cfg.get("ae_reference", True):
         settings.append(("Autoencoder (same ids)", 0.0, True))
+    protocols = config_protocols(cfg)
     rows, details = [], {}
     ids: list[str] | None = None
     for name, noise, use_ae in settings:
@@ -130,12 +133,14 @@ def run(cfg: DictConfig) -> dict[str, Any]:
             preds, gt_json=gt_json, n_points=int(cfg.n_points), seed=int(cfg.seed),
             workers=cfg.get("workers"), timeout=cfg.get("timeout"),
             cache_dir=cfg.get("cache_dir"), progress=bool(cfg.get("progress", True)),
-            eta=int(cfg.get("eta", 3)), unreadable=unreadable)
+            eta=int(cfg.get("eta", 3)), unreadable=unreadable, protocols=protocols)
         write_report(out_dir / _slug(name), name, report)
-        summary = {"method": name, "noise": noise, **report["summary"]}
-        rows.append(summary)
-        details[name] = summary
-        log.info("%s", table_line(name, summary))
+        for protocol in protocols:          # the headline protocol first, each line labelled
+            summary = {"method": name, "noise": noise,
+                       **report["protocols"][protocol]["summary"]}
+            rows.append(summary)
+            log.info("%s", table_line(name, summary))
+        details[name] = rows[-len(protocols)]
     text = table(rows + PAPER_ROWS)
     write_text(out_dir / "table.md", text + "\n")
     result = {"ckpt": str(cfg.ckpt), "ae_ckpt": model.hparams["ae_ckpt"],
