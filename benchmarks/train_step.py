@@ -1,32 +1,36 @@
 """Training and inference throughput of the autoencoder on CPU, against a textbook baseline.
 
     .venv/bin/python benchmarks/train_step.py [--threads 2] [--batches 64 256] [--steps 4]
-                                              [--precision fp32 bf16] [--no-baseline]
+                                              [--precision auto|fp32|bf16] [--loss-steps 200]
 
 Prints, for the paper's configuration: the parameter count; training sequences/s (forward +
-eq. 3 + backward + clipping + Adam step) per batch size and precision; inference sequences/s
-(encode + argmax decode) at batch 256. The same figures for ``baseline``: the same
+eq. 3 + backward + clipping + Adam step) per batch size; inference sequences/s (encode +
+argmax decode) at batch 256 -- ours in the precision that ``trainer.precision=auto`` picks on
+this machine (bf16-mixed where the CPU has AMX / AVX512-BF16 and a probe finds it faster, see
+``deepcad_lit.lit.precision``; also ours in fp32 then), and ``baseline`` in fp32: the same
 architecture written the direct way with torch's stock layers, as the release does -- the
 16-parameter embedding applied row by row (W_a flat(W_b delta), 64-wide as the release's, 5.9M
 parameters like it), ``nn.TransformerEncoder`` over all 60 rows with a key padding mask and
 attention dropout, ``nn.TransformerDecoder`` with z as a one-token memory, the full 60 x 16 x
-257 parameter head scored through a mask, a for-loop Adam. The ratio of the two on the same
-machine is the speed-up; absolute figures depend on the machine and its load.
-
-bf16 runs under ``torch.autocast("cpu", dtype=torch.bfloat16)`` (what
-``trainer.precision=bf16-mixed`` does); it is skipped, with a note, on CPUs without native
-bf16 matrix units (AMX or AVX512-BF16), where bf16 matmuls are emulated and far slower.
+257 parameter head scored through a mask, a for-loop Adam. All variants take turns on the same
+batches; the ratio ours / baseline is the speed-up (absolute figures depend on the machine and
+its load). ``--loss-steps N`` trains N steps from the same weights in fp32 (two seeds: the
+noise) and in ours' precision, and prints the losses: bf16 must learn what fp32 learns.
 
 Batches are real models of ../shared/data (folder 0001: the real length distribution matters,
 the encoder packs the rows and the loss reads only used parameters) or, where it is absent,
-random sequences of random lengths.
+random sequences of random lengths. The last line is one JSON object of the figures
+(``train_ratio_b64``, ``train_ratio_b256``, ``infer_ratio``, ``cpu``, ``native_bf16``,
+``precision``, ...).
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import json
 import os
+import platform
 import time
 from functools import partial
 from pathlib import Path
@@ -37,6 +41,7 @@ from torch import nn
 
 from deepcad_lit.cad import CADError, load_json, macro
 from deepcad_lit.lit import CADAutoencoder
+from deepcad_lit.lit.precision import cpu_bf16_units, inference_copy, resolve
 from deepcad_lit.models import CADLoss, CADTransformer, valid_rows
 
 SHARED = Path(os.environ.get("DEEPCAD_SHARED",
@@ -123,11 +128,14 @@ def batches(vecs: np.ndarray, batch: int, n: int, rng: np.random.Generator):
 
 def native_bf16() -> bool:
     """Whether this CPU has bf16 matrix units (AMX or AVX512-BF16)."""
-    try:
-        flags = Path("/proc/cpuinfo").read_text()
-    except OSError:
-        return False
-    return any(f in flags.split() for f in ("amx_bf16", "avx512_bf16"))
+    return cpu_bf16_units() is not None
+
+
+def cpu_name() -> str:
+    for line in Path("/proc/cpuinfo").read_text().splitlines():
+        if line.startswith("model name"):
+            return line.split(":", 1)[1].strip()
+    return platform.processor() or "unknown"
 
 
 def autocast(precision: str):
@@ -171,18 +179,37 @@ def infer_step(net: nn.Module, cmd: torch.Tensor, args: torch.Tensor, precision:
             net.predict(net.encode(cmd, args), torch.as_tensor(macro.CMD_ARGS_MASK))
 
 
-def interleaved_rates(steps: dict, vecs, batch: int, n: int, precision: str, rng) -> dict:
-    """Sequences/s of each ``name -> step(cmd, args, precision)``: the steps take turns on the
-    same batches, after one warm-up each, and the median step time counts (a shared machine's
-    load spikes then hit both alike)."""
+def interleaved_rates(steps: dict, vecs, batch: int, n: int, rng) -> dict:
+    """Sequences/s of each ``name -> step(cmd, args)``: the steps take turns on the same
+    batches, after one warm-up each, and the median step time counts (a shared machine's load
+    spikes then hit all alike)."""
     times: dict[str, list[float]] = {name: [] for name in steps}
     for i, (cmd, args) in enumerate(batches(vecs, batch, n + 1, rng)):
         for name, step in steps.items():
             t0 = time.perf_counter()
-            step(cmd, args, precision)
+            step(cmd, args)
             if i:
                 times[name].append(time.perf_counter() - t0)
     return {name: batch / float(np.median(t)) for name, t in times.items()}
+
+
+def loss_after(vecs, precision: str, steps: int, batch: int, seed: int) -> float:
+    """Our network trained ``steps`` steps from seed 0's weights on seed ``seed``'s batches
+    and dropout; the mean loss of the last 20 steps (fp32 evaluation of the same batches)."""
+    torch.manual_seed(0)
+    net = CADTransformer()
+    step = TrainStep(net, CADLoss(macro.CMD_ARGS_MASK, beta=2.0))
+    torch.manual_seed(seed)
+    rng = np.random.default_rng(seed)
+    tail = []
+    for i, (cmd, args) in enumerate(batches(vecs, batch, steps, rng)):
+        step(cmd, args, precision)
+        if i >= steps - 20:
+            net.eval()
+            with torch.no_grad():
+                out = step.module.model_step({"command": cmd, "args": args}, rows_only=True)
+            tail.append(float(out.losses["loss"]))
+    return float(np.mean(tail))
 
 
 def main() -> None:
@@ -190,11 +217,11 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--batches", type=int, nargs="+", default=[64, 256])
     parser.add_argument("--steps", type=int, default=4)
-    parser.add_argument("--precision", nargs="+", default=["fp32", "bf16"],
-                        choices=["fp32", "bf16"])
-    parser.add_argument("--no-baseline", action="store_true")
-    parser.add_argument("--force-bf16", action="store_true",
-                        help="time bf16 even without native bf16 units")
+    parser.add_argument("--loss-steps", type=int, default=0,
+                        help="also train N steps in fp32 (twice, two seeds: the noise) and in "
+                             "the chosen precision, and compare the losses")
+    parser.add_argument("--precision", default="auto", choices=["auto", "fp32", "bf16"],
+                        help="ours: auto = what trainer.precision=auto picks on this machine")
     ns = parser.parse_args()
     torch.set_num_threads(ns.threads)
     rng = np.random.default_rng(0)
@@ -203,35 +230,68 @@ def main() -> None:
     if vecs is None:
         vecs = random_vectors(512, rng)
     lengths = valid_rows(torch.from_numpy(vecs[..., 0])).sum(1).float()
-    print(f"torch {torch.__version__}, {ns.threads} threads, "
-          f"cpu {torch.backends.cpu.get_cpu_capability()}, native bf16: {native_bf16()}; "
+    if ns.precision == "auto":
+        chosen, why = resolve("auto", "cpu")
+        precision = "bf16" if chosen.startswith("bf16") else "fp32"
+    else:
+        precision, why = ns.precision, "as asked"
+    cpu = cpu_name()
+    print(f"cpu: {cpu}; torch {torch.__version__}, {ns.threads} threads, "
+          f"capability {torch.backends.cpu.get_cpu_capability()}, native bf16: {native_bf16()}; "
           f"data: {source}, mean length {lengths.mean():.1f} rows")
+    print(f"ours runs {precision} ({why}); the baseline runs fp32, as the release trains")
     torch.manual_seed(0)
-    nets = {"ours": CADTransformer()}
-    if not ns.no_baseline:
-        nets["baseline"] = TextbookAutoencoder()
+    ours, base = CADTransformer(), TextbookAutoencoder()
     loss_fn = CADLoss(macro.CMD_ARGS_MASK, beta=2.0)
-    for name, net in nets.items():
+    for name, net in (("ours", ours), ("baseline", base)):
         print(f"{name}: {sum(p.numel() for p in net.parameters()):,} parameters")
-    train_steps = {name: TrainStep(net, loss_fn) for name, net in nets.items()}
-    infer_steps = {name: partial(infer_step, net) for name, net in nets.items()}
-    for precision in ns.precision:
-        if precision == "bf16" and not (native_bf16() or ns.force_bf16):
-            print("bf16: skipped (no AMX / AVX512-BF16 on this CPU: bf16 matmuls are emulated "
-                  "here; --force-bf16 times them anyway)")
-            continue
-        for batch in ns.batches:
-            rates = interleaved_rates(train_steps, vecs, batch, ns.steps, precision, rng)
-            _print("train", precision, batch, rates)
-        rates = interleaved_rates(infer_steps, vecs, 256, ns.steps, precision, rng)
-        _print("infer", precision, 256, rates)
+    train = {"ours": TrainStep(ours, loss_fn), "baseline": TrainStep(base, loss_fn)}
+    figures: dict = {"cpu": cpu, "native_bf16": native_bf16(), "precision": precision,
+                     "threads": ns.threads}
+
+    def variants(kind: str) -> dict:
+        run = train if kind == "train" else {n: partial(infer_step, net)
+                                             for n, net in (("ours", ours), ("baseline", base))}
+        out = {f"ours {precision}": partial(run["ours"], precision=precision),
+               "baseline fp32": partial(run["baseline"], precision="fp32")}
+        if precision != "fp32":
+            out["ours fp32"] = partial(run["ours"], precision="fp32")
+            if kind == "infer":   # bf16 weights, no autocast (lit.precision.inference_copy)
+                out["ours bf16 weights"] = partial(infer_step, inference_copy(ours, "bf16"),
+                                                   precision="fp32")
+        return out
+
+    for batch in ns.batches:
+        rates = interleaved_rates(variants("train"), vecs, batch, ns.steps, rng)
+        figures[f"train_ratio_b{batch}"] = _print("train", batch, rates, precision)
+        figures[f"train_seq_per_s_b{batch}"] = round(rates[f"ours {precision}"], 1)
+    rates = interleaved_rates(variants("infer"), vecs, 256, ns.steps, rng)
+    figures["infer_ratio_autocast"] = _print("infer", 256, rates, precision)
+    best = "ours bf16 weights" if "ours bf16 weights" in rates else f"ours {precision}"
+    figures["infer_mode"] = best
+    figures["infer_ratio"] = round(rates[best] / rates["baseline fp32"], 2)
+    figures["infer_seq_per_s"] = round(rates[best], 1)
+    print(f"infer: {best} / baseline fp32: x{figures['infer_ratio']:.2f}")
+    if ns.loss_steps:
+        n = ns.loss_steps
+        losses = {"loss_fp32": loss_after(vecs, "fp32", n, 64, 1),
+                  "loss_fp32_other_seed": loss_after(vecs, "fp32", n, 64, 2),
+                  f"loss_{precision}": loss_after(vecs, precision, n, 64, 1)}
+        print(f"loss after {n} steps at batch 64 (mean of the last 20, in fp32): "
+              + ", ".join(f"{k[5:]} {v:.4f}" for k, v in losses.items())
+              + f"; seed-to-seed noise {abs(losses['loss_fp32'] - losses['loss_fp32_other_seed']):.4f},"
+              f" {precision} - fp32 {losses[f'loss_{precision}'] - losses['loss_fp32']:+.4f}")
+        figures.update({k: round(v, 4) for k, v in losses.items()}, loss_steps=n)
+    print(json.dumps(figures))
 
 
-def _print(what: str, precision: str, batch: int, rates: dict[str, float]) -> None:
+def _print(what: str, batch: int, rates: dict[str, float], precision: str) -> float:
+    """Print one line of rates; return ours (in ``precision``) over the fp32 baseline."""
+    ratio = rates[f"ours {precision}"] / rates["baseline fp32"]
     line = ", ".join(f"{name} {r:7.1f} seq/s" for name, r in rates.items())
-    if "baseline" in rates:
-        line += f"  (x{rates['ours'] / rates['baseline']:.2f})"
-    print(f"{what} {precision} batch {batch:4d}: {line}", flush=True)
+    print(f"{what} batch {batch:4d}: {line}  (ours {precision} / baseline fp32: x{ratio:.2f})",
+          flush=True)
+    return round(ratio, 2)
 
 
 if __name__ == "__main__":

@@ -168,3 +168,31 @@ def test_network_must_fit_the_representation():
         CADAutoencoder(net, representation="trans")
     with pytest.raises(ValueError, match="regr"):
         CADAutoencoder(net, representation="regr")
+
+
+def test_bf16_mixed_trains_with_clipping_and_a_fused_optimizer(real64, tmp_path):
+    """trainer.precision=auto picks bf16-mixed on CPUs with AMX: Lightning alone refuses to
+    clip gradients for the fused Adam there; the module clips them itself (to the norm)."""
+    L.seed_everything(0)
+    dm = CADDataModule(root=str(real64), batch_size=16, num_workers=0, seed=0)
+    model = make_module()
+    norms = []
+
+    class Record(L.Callback):
+        def on_before_optimizer_step(self, trainer, pl_module, optimizer):
+            grads = [p.grad for p in pl_module.parameters() if p.grad is not None]
+            norms.append(float(torch.linalg.vector_norm(torch.stack(
+                [torch.linalg.vector_norm(g) for g in grads]))))
+
+    trainer = make_trainer(tmp_path, precision="bf16-mixed", max_steps=3,
+                           gradient_clip_val=1e-3, num_sanity_val_steps=0,
+                           limit_val_batches=0, callbacks=[Record()])
+    trainer.fit(model, datamodule=dm)
+    assert trainer.global_step == 3
+    # on_before_optimizer_step runs before the clipping: the raw norms exceed the limit;
+    # the gradients left after the last step are the clipped ones
+    assert norms and all(n > 1e-3 for n in norms)
+    grads = [q.grad for q in model.parameters() if q.grad is not None]
+    total = float(torch.linalg.vector_norm(torch.stack([torch.linalg.vector_norm(g)
+                                                        for g in grads])))
+    assert total <= 1e-3 * 1.01

@@ -379,3 +379,18 @@ def test_length_groups_encode_what_one_padded_layout_does(batch, n_groups):
     with torch.no_grad():
         assert torch.allclose(z_with(n_groups), z_with(1), atol=1e-5)
         assert torch.allclose(net.encode(command, args), z_with(1), atol=1e-5)
+
+
+def test_first_decoder_block_shortcut_is_the_general_path(batch):
+    """Without dropout the first decoder block normalises its (shared) rows once and
+    broadcasts z; keeping every row forces the general path: the same hidden states."""
+    from deepcad_lit.models.autoencoder import Packing
+    command, args = batch
+    net = CADTransformer(n_layers_dec=1, d_model=64, n_heads=4, dim_ff=128, d_z=64,
+                         arg_embed_dim=16).eval()
+    with torch.no_grad():
+        z = net.encode(command, args)
+        fast = net.decode_hidden(z)                               # (B, L, d)
+        rows = torch.ones(fast.shape[:2], dtype=torch.bool)
+        general = net.decode_hidden(z, rows)                      # (B * L, d), via keep
+    assert torch.allclose(fast.reshape(-1, fast.shape[-1]), general, atol=1e-5)

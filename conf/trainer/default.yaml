@@ -7,7 +7,8 @@ max_epochs: 1000
 accelerator: cpu
 devices: 1
 num_nodes: 1
-precision: 32-true          # bf16-mixed: torch.autocast bf16 (fast with AMX / on GPUs)
+precision: auto             # bf16-mixed where the CPU (AMX / AVX512-BF16) or GPU runs bf16 faster,
+                            # else 32-true: deepcad_lit/lit/precision.py; or any Lightning value
 gradient_clip_val: 1.0
 check_val_every_n_epoch: 1
 log_every_n_steps: 50

@@ -226,6 +226,25 @@ class CADAutoencoder(L.LightningModule):
                 "lr_scheduler": {"scheduler": scheduler, "interval": "step", "frequency": 1}}
 
 
+    def configure_gradient_clipping(self, optimizer, gradient_clip_val=None,
+                                    gradient_clip_algorithm=None) -> None:
+        """The trainer's clipping (``gradient_clip_val``), done here for bf16-mixed too.
+
+        Lightning's mixed-precision plugin refuses to clip for a fused optimizer (it assumes
+        a gradient scaler that the fused step unscales). bf16 autocast has no scaler, so the
+        gradients are already true and clipping them is the same as in fp32; 16-mixed (with a
+        scaler) keeps Lightning's check.
+        """
+        precision = str(getattr(self.trainer, "precision", ""))
+        if not gradient_clip_val or not precision.startswith("bf16"):
+            return super().configure_gradient_clipping(optimizer, gradient_clip_val,
+                                                       gradient_clip_algorithm)
+        if gradient_clip_algorithm in (None, "norm"):
+            torch.nn.utils.clip_grad_norm_(self.parameters(), float(gradient_clip_val))
+        else:
+            torch.nn.utils.clip_grad_value_(self.parameters(), float(gradient_clip_val))
+
+
 def _cut_at_own_eos(vectors: torch.Tensor) -> torch.Tensor:
     """(B, L, C) release vectors with every row after each one's first EOS made an EOS row
     (the strict protocol's reading of a prediction)."""

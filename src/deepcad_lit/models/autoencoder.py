@@ -258,7 +258,14 @@ class TransformerBlock(nn.Module):
         row by row, so the rows nobody reads need not go through it.
         """
         a = self.attn(x, packing)
-        if cond is not None and x.shape[0] != cond.shape[0]:
+        shared = cond is not None and x.shape[0] != cond.shape[0]
+        if shared and keep is None and not (self.training and self.drop.p):
+            # without dropout the rows stay the same for every model until z is added:
+            # one norm of (1, L, d), broadcast by the conditioning
+            x = self.norm_attn(x + a)
+            x = self.norm_cond(x + self.drop(self.cond(cond))[:, None, :])
+            return self.norm_ff(x + self.drop(self.ff(x)))
+        if shared:
             x, a = (t.expand(cond.shape[0], -1, -1) for t in (x, a))
         if keep is not None:
             x, a = keep.unpad(x), keep.unpad(a)
@@ -366,14 +373,16 @@ class CADTransformer(nn.Module):
         """(..., d) -> (..., n_commands)."""
         return self.command_head(hidden)
 
-    def args_logits(self, hidden: torch.Tensor, arg_mask: torch.Tensor | None = None
-                    ) -> torch.Tensor:
+    def args_logits(self, hidden: torch.Tensor, arg_mask: torch.Tensor | None = None,
+                    reduce=None) -> torch.Tensor:
         """The parameter head.
 
         hidden (..., d) -> (..., n, n_out); or, given arg_mask (..., n) bool, only the masked
         entries in row-major order (``out[arg_mask]`` of the full result) as (K, n_out).
         The masked form computes K rows of logits instead of B*L*n -- about 20x less work for
-        the loss, which only reads used parameters.
+        the loss, which only reads used parameters. ``reduce`` (masked form only): a function
+        of the (k, n_out) logits applied before they are put in order (the argmax of a
+        prediction: K indices are reordered instead of K x 257 logits).
         """
         if arg_mask is None:
             return self.args_head(hidden).unflatten(-1, (self.n_args, self.n_out))
@@ -397,10 +406,12 @@ class CADTransformer(nn.Module):
             w = weight.index_select(0, params).flatten(0, 1)          # (k * n_out, d)
             b = bias.index_select(0, params).flatten()
             out = F.linear(flat_hidden.index_select(0, rows), w, b)    # (R, k * n_out)
-            parts.append(out.reshape(-1, self.n_out))
+            out = out.reshape(-1, self.n_out)
+            parts.append(out if reduce is None else reduce(out))
             flat_index.append(positions.index_select(0, rows).index_select(1, params).flatten())
         if not parts:
-            return hidden.new_zeros(0, self.n_out)
+            empty = hidden.new_zeros(0, self.n_out)
+            return empty if reduce is None else reduce(empty)
         order = torch.argsort(torch.cat(flat_index))
         return torch.cat(parts)[order]
 
@@ -434,11 +445,12 @@ class CADTransformer(nn.Module):
         predicted commands use are computed."""
         command = self.command_logits(hidden).argmax(-1)
         used = cmd_args_mask.to(hidden.device)[command]
-        out = self.args_logits(hidden, used)
-        if self.quantized:
+        if self.quantized:     # max(-1).indices: argmax's first maximum, ~2x faster on CPU
+            best = self.args_logits(hidden, used, reduce=lambda t: t.max(-1).indices)
             args = torch.full(used.shape, macro.PAD_VAL, dtype=torch.long, device=hidden.device)
-            args[used] = out.argmax(-1) - 1
+            args[used] = best - 1
             return command, args
+        out = self.args_logits(hidden, used)
         values = out[:, 0].float()
         discrete = torch.zeros(self.n_args, dtype=torch.bool, device=hidden.device)
         discrete[list(self.discrete_args)] = True

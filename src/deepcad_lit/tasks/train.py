@@ -40,6 +40,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from deepcad_lit.cad.atomic import write_text
 from deepcad_lit.cad.errors import UsageError
+from deepcad_lit.lit import precision
 
 log = logging.getLogger(__name__)
 
@@ -301,6 +302,7 @@ def run(cfg: DictConfig) -> dict:
                                                       r"is not empty")
             warnings.filterwarnings("ignore", message=r"The dirpath has changed from")
     log.info("trainer <%s>", cfg.trainer._target_)
+    precision.apply(cfg.trainer)
     trainer: L.Trainer = hydra.utils.instantiate(cfg.trainer, callbacks=callbacks,
                                                  logger=loggers or False)
     for logger in loggers:

@@ -22,6 +22,7 @@ import lightning as L
 from omegaconf import DictConfig, open_dict
 
 from deepcad_lit.data.latents import LatentDataModule
+from deepcad_lit.lit import precision
 
 from .encode import ensure_latents
 from .train import _scalar, instantiate_list, resume_checkpoint, write_json
@@ -54,6 +55,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
                          f"{latents.d_z}-d (model.generator.d_z)")
     callbacks = instantiate_list(cfg.get("callbacks"))
     loggers = instantiate_list(cfg.get("logger"))
+    precision.apply(cfg.trainer, allow_bf16=False)
     trainer: L.Trainer = hydra.utils.instantiate(cfg.trainer, callbacks=callbacks,
                                                  logger=loggers or False)
     log.info("latent GAN on %d %s latents of %s (autoencoder %s, sha256 %s...)",

@@ -27,6 +27,8 @@ import torch
 from lightning.pytorch.callbacks import LearningRateMonitor
 from omegaconf import DictConfig, OmegaConf, open_dict
 
+from deepcad_lit.lit import precision
+
 from .train import (METRICS_NAME, _progress, _scalar, instantiate_list, resume_checkpoint,
                     write_json)
 
@@ -88,6 +90,7 @@ def run(cfg: DictConfig) -> dict:
     trainer_kwargs: dict[str, Any] = {}
     if cfg.get("epochs") is not None:
         trainer_kwargs["max_epochs"] = int(cfg.epochs)
+    precision.apply(cfg.trainer, allow_bf16=False)
     trainer: L.Trainer = hydra.utils.instantiate(cfg.trainer, callbacks=callbacks,
                                                  logger=loggers or False, **trainer_kwargs)
     for logger in loggers:
