@@ -1,0 +1,142 @@
+"""``task=equal_budget``: train the autoencoder for a wall-clock budget, then score it the
+way the tables do -- one row that compares configurations at equal cost.
+
+    python -m deepcad_lit task=equal_budget budget=30 data=shared0001 [+experiment=...] [...]
+    python -m deepcad_lit -m task=equal_budget budget=10 data=shared0001 \\
+        +experiment=ours,ours_aug,ablation_rel,ablation_trans,ablation_arcmid,ablation_regr
+
+(``benchmarks/equal_budget.py`` wraps this and prints the rows.) Stages, in the run folder:
+
+1. ``task=train`` within ``budget`` minutes (:class:`~deepcad_lit.lit.callbacks.TimeBudget`;
+   the model's own learning-rate schedule, or, with ``model.scheduler=null``, a warm-up and
+   cosine decay sized to the budget), its best checkpoint (the checkpoint callback's monitor)
+   tested by Lightning on the test split;
+2. ``task=evaluate_ae``'s code on that checkpoint (``evaluate_ae/``): ACC_cmd, ACC_param,
+   median / mean CD, invalid ratio by the release's protocol, the strict one beside it;
+3. the same ACC on ``n_train_scored`` training models (no augmentation): the gap between the
+   train and test ACC says how much the model memorises.
+
+Writes ``equal_budget.json``: the row (fractions; CD unscaled, as ``median_cd``), the strict
+row, the steps, the minutes, the machine, the overrides of the run.
+"""
+
+from __future__ import annotations
+
+import copy
+import logging
+import time
+from pathlib import Path
+from typing import Any
+
+from omegaconf import DictConfig, OmegaConf, open_dict
+
+from .main import CONF_DIR, _stage_cfg, machine
+from .train import write_json
+
+log = logging.getLogger(__name__)
+
+RESULT_NAME = "equal_budget.json"
+
+
+def evaluate_cfg(cfg: DictConfig, out_dir: Path, ckpt: str) -> DictConfig:
+    """``cfg`` as ``task=evaluate_ae`` composes it (its settings read from
+    ``conf/task/evaluate_ae.yaml``), scoring ``ckpt`` into ``out_dir``."""
+    task = OmegaConf.load(CONF_DIR / "task" / "evaluate_ae.yaml")
+    for key in ("defaults", "task_name", "entry"):
+        task.pop(key, None)
+    sub = copy.deepcopy(cfg)
+    OmegaConf.set_struct(sub, False)
+    merged = OmegaConf.merge(sub, task, {"ckpt": ckpt, "method": cfg.get("method") or "Ours"})
+    with open_dict(merged):
+        merged.paths.output_dir = str(out_dir)
+        if cfg.get("eval_workers") is not None:
+            merged.workers = cfg.eval_workers
+    return merged
+
+
+def train_accuracy(ckpt: str, cfg: DictConfig, n: int) -> dict[str, float]:
+    """ACC_cmd / ACC_param (the release's protocol, as Lightning's test) of ``ckpt`` on the
+    first ``n`` training models, without augmentation."""
+    import hydra
+    import lightning as L
+    import torch
+    from torch.utils.data import Subset
+
+    from deepcad_lit.lit import CADAutoencoder
+
+    datamodule = hydra.utils.instantiate(cfg.data)
+    datamodule.prepare_data()
+    datamodule.setup("fit")
+    train = datamodule.datasets["train"]
+    if getattr(train, "augmenter", None) is not None:
+        train.augmenter = None
+    loader = datamodule.dataloader("train", shuffle=False)
+    loader = torch.utils.data.DataLoader(Subset(train, range(min(n, len(train)))),
+                                         batch_size=loader.batch_size,
+                                         collate_fn=loader.collate_fn)
+    model = CADAutoencoder.load_from_checkpoint(ckpt, map_location="cpu")
+    trainer = L.Trainer(accelerator="cpu", devices=1, logger=False, enable_progress_bar=False,
+                        enable_model_summary=False, enable_checkpointing=False)
+    (result,) = trainer.test(model, dataloaders=loader, verbose=False)
+    return {"acc_cmd": float(result["test/acc_cmd"]), "acc_param": float(result["test/acc_param"])}
+
+
+def _row(summary: dict[str, Any]) -> dict[str, Any]:
+    def frac(v):           # evaluate_ae's summaries hold fractions
+        return None if v is None else float(v)
+
+    def cd(v):
+        return None if v is None else float(v) / 1000.0
+
+    return {"acc_cmd": frac(summary.get("acc_cmd")), "acc_param": frac(summary.get("acc_param")),
+            "median_cd": cd(summary.get("cd_median_x1e3")),
+            "mean_cd": cd(summary.get("cd_mean_x1e3")),
+            "invalid_ratio": frac(summary.get("invalid_ratio")),
+            "protocol": summary.get("protocol")}
+
+
+def run(cfg: DictConfig) -> dict[str, Any]:
+    from . import evaluate_ae, train
+
+    if cfg.get("budget") is None:
+        raise ValueError("task=equal_budget needs budget=MINUTES")
+    run_dir = Path(cfg.paths.output_dir)
+    t0 = time.perf_counter()
+    trained = train.run(_stage_cfg(cfg, run_dir, test=True))
+    minutes = (time.perf_counter() - t0) / 60.0
+    best = trained.get("best_checkpoint")
+    if not best:
+        raise RuntimeError(f"the training in {run_dir} left no best checkpoint")
+    report = evaluate_ae.run(evaluate_cfg(cfg, run_dir / "evaluate_ae", best))
+    metrics_path = run_dir / "evaluate_ae" / "metrics.json"
+    import json
+    with open(metrics_path, encoding="utf-8") as f:
+        protocols = json.load(f).get("protocols", {})
+    result: dict[str, Any] = {
+        **_row(report),
+        "strict": _row(protocols["strict"]) if "strict" in protocols else None,
+        "lightning_test": {"acc_cmd": trained["metrics"].get("test/acc_cmd"),
+                           "acc_param": trained["metrics"].get("test/acc_param")},
+        "steps": trained.get("global_step"), "epochs": trained.get("epochs"),
+        "minutes": round(minutes, 2), "budget": float(cfg.budget),
+        "method": trained.get("method"), "experiment": trained.get("experiment"),
+        "best_checkpoint": best, "machine": machine(),
+        "overrides": _overrides(),
+    }
+    if int(cfg.get("n_train_scored") or 0) > 0:
+        result["train"] = train_accuracy(best, cfg, int(cfg.n_train_scored))
+        result["train_test_gap_acc_cmd"] = result["train"]["acc_cmd"] - (result["acc_cmd"] or 0)
+        result["train_test_gap_acc_param"] = (result["train"]["acc_param"]
+                                              - (result["acc_param"] or 0))
+    write_json(run_dir / RESULT_NAME, result)
+    log.info("equal budget: %s", {k: result[k] for k in ("acc_cmd", "acc_param", "median_cd",
+                                                         "invalid_ratio", "steps", "minutes")})
+    return result
+
+
+def _overrides() -> list[str]:
+    try:
+        from hydra.core.hydra_config import HydraConfig
+        return list(HydraConfig.get().overrides.task)
+    except (ImportError, ValueError):
+        return []
