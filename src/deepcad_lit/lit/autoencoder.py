@@ -53,13 +53,15 @@ class CADAutoencoder(L.LightningModule):
         representation: the data's representation name; must match the network's size.
         beta: weight of the parameter term of eq. 3.
         tolerance: eta of ACC_param, in levels.
+        label_smoothing: of the parameter term's cross-entropy (0: eq. 3 as the paper).
         net_config: the network's constructor arguments (filled in from ``net``).
     """
 
     def __init__(self, net: CADTransformer | None = None,
                  optimizer: Callable[..., torch.optim.Optimizer] | None = None,
                  scheduler: Callable[..., Any] | None = None, representation: str = "ours",
-                 beta: float = 2.0, tolerance: float = 3, net_config: Mapping | None = None):
+                 beta: float = 2.0, tolerance: float = 3, net_config: Mapping | None = None,
+                 label_smoothing: float = 0.0):
         super().__init__()
         # plain values only, so a checkpoint loads with torch.load(weights_only=True); the
         # optimizer and scheduler factories stay attributes (the run's config records them)
@@ -79,7 +81,7 @@ class CADAutoencoder(L.LightningModule):
                 f"representation {rep.name!r} (n_args={rep.n_args}, quantized={rep.quantized}); "
                 "build it with CADTransformer.from_representation")
         self.loss = CADLoss(rep.cmd_args_mask, beta=beta, quantized=rep.quantized,
-                            discrete_args=rep.discrete_args)
+                            discrete_args=rep.discrete_args, label_smoothing=label_smoothing)
         # one metric object per stage and quantity (torchmetrics keeps their states apart)
         self.train_acc_cmd = CommandAccuracy()
         self.val_acc_cmd, self.val_acc_param = CommandAccuracy(), ParameterAccuracy(tolerance)

@@ -38,10 +38,12 @@ class CADLoss(nn.Module):
         beta: weight of the parameter term.
         quantized: False for the regression representation.
         discrete_args: the discrete parameters' indices (regression only).
+        label_smoothing: of the quantised parameters' 257-way cross-entropy (0: the paper's
+            eq. 3); a regulariser for small data, the commands' term is left as it is.
     """
 
     def __init__(self, cmd_args_mask, beta: float = 2.0, quantized: bool = True,
-                 discrete_args: tuple[int, ...] | list[int] = ()):
+                 discrete_args: tuple[int, ...] | list[int] = (), label_smoothing: float = 0.0):
         super().__init__()
         mask = torch.as_tensor(cmd_args_mask, dtype=torch.bool)
         self.register_buffer("cmd_args_mask", mask, persistent=False)
@@ -49,6 +51,7 @@ class CADLoss(nn.Module):
         discrete[list(discrete_args)] = True
         self.register_buffer("discrete", discrete, persistent=False)
         self.beta, self.quantized = beta, quantized
+        self.label_smoothing = float(label_smoothing)
 
     def masks(self, command: torch.Tensor) -> LossMasks:
         """command (B, L) int -> the rows and parameters that the loss scores."""
@@ -79,7 +82,8 @@ class CADLoss(nn.Module):
             args_out = args_out[masks.args]
         target = args[masks.args]
         if self.quantized:   # sum / count rather than mean: a batch of no parameters gives 0
-            loss_args = (F.cross_entropy(args_out.float(), target.long() + 1, reduction="sum")
+            loss_args = (F.cross_entropy(args_out.float(), target.long() + 1, reduction="sum",
+                                         label_smoothing=self.label_smoothing)
                          / max(int(target.numel()), 1))
         else:
             is_discrete = self.discrete.expand_as(masks.args)[masks.args]
