@@ -140,8 +140,13 @@ def test_collect_builds_table_2(data_root, tmp_path_factory, tmp_path):
     result = collect.collect(runs, tmp_path)
     lines = (tmp_path / "table.md").read_text().splitlines()
     assert lines[0].startswith("| method | ACC_cmd | ACC_param | median CD")
-    methods = [line.split("|")[1].strip() for line in lines[2:]]
-    assert methods == ["Ours+Aug", "Ours", "Alt-ArcMid", "Alt-Trans", "Alt-Rel", "Alt-Regr"]
+    names = [line.split("|")[1].strip() for line in lines[2:]]
+    # each method's line, then the paper's Table 2 line of that method
+    assert names == [n for m in ["Ours+Aug", "Ours", "Alt-ArcMid", "Alt-Trans", "Alt-Rel",
+                                 "Alt-Regr"] for n in (m, f"{m} (paper)")]
+    assert "| Ours (paper) | 99.36 | 97.47 | 0.787 | 3.30 |" in lines
+    assert "| Alt-Regr (paper) | - | - | 2.142 | 4.32 |" in lines
+    methods = names
     rows = {r["method"]: r for r in result["rows"]}
     for experiment, method in METHODS.items():
         written = json.loads((runs / experiment / train.METRICS_NAME).read_text())
@@ -191,7 +196,8 @@ def test_joblib_sweep_through_the_cli_then_collect(data_root, tmp_path):
     assert {json.loads(p.read_text())["method"] for p in written} == {"Ours", "Alt-Rel"}
     collect.collect(sweep)
     table = (sweep / "table.md").read_text().splitlines()
-    assert [line.split("|")[1].strip() for line in table[2:]] == ["Ours", "Alt-Rel"]
+    assert [line.split("|")[1].strip() for line in table[2:]] == ["Ours", "Ours (paper)",
+                                                                   "Alt-Rel", "Alt-Rel (paper)"]
 
 
 def test_ddp_on_two_cpu_processes_agrees_with_one(data_root, tmp_path):

@@ -8,7 +8,9 @@ Reads every ``metrics.json`` under ``runs``: a training run's (``task=train``: t
 An evaluation belongs to the training run whose folder holds it, else to the one training run
 of its method; an evaluation with no such run is a row of its own. Writes ``table.md`` and
 ``table.csv`` into ``out`` (default: ``runs``), the rows as ``task=evaluate_ae`` prints its
-line: ACC in %, median CD x 10^3, invalid in %. A value no run has is "-": nothing is invented.
+line: ACC in %, median CD x 10^3, invalid in %, each labelled by the protocol of its evaluation,
+and the paper's Table 2 line of the method after ours. A value no run has is "-": nothing is
+invented.
 Rows follow the paper's order of methods (Ours+Aug, Ours, Alt-ArcMid, Alt-Trans, Alt-Rel,
 Alt-Regr), then any other method by name; several runs of one method are listed each.
 """
@@ -31,6 +33,11 @@ from .train import METRICS_NAME
 log = logging.getLogger(__name__)
 
 PAPER_ORDER = ("Ours+Aug", "Ours", "Alt-ArcMid", "Alt-Trans", "Alt-Rel", "Alt-Regr")
+#: the paper's Table 2 (format.md section 6): ACC and invalid as fractions, CD x 10^3
+PAPER_TABLE2 = {
+    "Ours+Aug": (0.9950, 0.9798, 0.752, 0.0272), "Ours": (0.9936, 0.9747, 0.787, 0.0330),
+    "Alt-ArcMid": (0.9934, 0.9731, 0.790, 0.0326), "Alt-Trans": (0.9933, 0.9756, 0.792, 0.0330),
+    "Alt-Rel": (0.9933, 0.9766, 0.863, 0.0351), "Alt-Regr": (None, None, 2.142, 0.0432)}
 VALUES = ("acc_cmd", "acc_param", "cd_median_x1e3", "invalid_ratio")
 
 
@@ -62,7 +69,8 @@ def read_metrics(path: Path) -> dict[str, Any]:
                       cd_median_x1e3=None, invalid_ratio=None)
         record["method"] = record["method"] or data.get("experiment") or data.get("representation")
     else:                                                     # task=evaluate_ae
-        record.update(kind="evaluate", **{k: _number(data.get(k)) for k in VALUES})
+        record.update(kind="evaluate", protocol=data.get("protocol"),
+                      **{k: _number(data.get(k)) for k in VALUES})
     record["method"] = str(record["method"] or path.parent.name)
     return record
 
@@ -101,14 +109,31 @@ def collect_runs(runs: str | os.PathLike) -> list[dict[str, Any]]:
         for key in VALUES:              # the training run's own test ACC first, then these
             if row[key] is None:
                 row[key] = evaluation[key]
+        row["protocol"] = evaluation.get("protocol")     # Lightning's test scores the same
     rank = {m: i for i, m in enumerate(PAPER_ORDER)}
     rows.sort(key=lambda r: (rank.get(r["method"], len(rank)), r["method"], str(r["run"])))
-    return [{"method": r["method"], **{k: r[k] for k in VALUES}, "run": str(r["run"])}
-            for r in rows]
+    return [{"method": r["method"], **{k: r[k] for k in VALUES}, "protocol": r.get("protocol"),
+             "run": str(r["run"])} for r in rows]
+
+
+def paper_line(method: str) -> str | None:
+    """The paper's Table 2 line of ``method`` (labelled "(paper)"), or None."""
+    if method not in PAPER_TABLE2:
+        return None
+    acc_cmd, acc_param, cd, invalid = PAPER_TABLE2[method]
+    return table_line(f"{method} (paper)", {"acc_cmd": acc_cmd, "acc_param": acc_param,
+                                            "cd_median_x1e3": cd, "invalid_ratio": invalid})
 
 
 def to_markdown(rows: list[dict[str, Any]]) -> str:
-    return "\n".join([TABLE_HEADER, TABLE_RULE] + [table_line(r["method"], r) for r in rows]) + "\n"
+    """Our rows in the paper's order, each method's paper line after its last row."""
+    lines = [TABLE_HEADER, TABLE_RULE]
+    for i, r in enumerate(rows):
+        lines.append(table_line(r["method"], r))
+        last = i + 1 == len(rows) or rows[i + 1]["method"] != r["method"]
+        if last and paper_line(r["method"]):
+            lines.append(paper_line(r["method"]))
+    return "\n".join(lines) + "\n"
 
 
 def to_csv(rows: list[dict[str, Any]]) -> str:
