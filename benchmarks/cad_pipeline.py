@@ -1,42 +1,202 @@
-"""Throughput of the CAD pipeline: JSON -> vector -> solid -> 2000 surface points.
+"""Throughput of the CAD pipeline: JSON -> vector -> solid -> 2000 surface points, beside the
+DeepCAD release's way of doing the same (``plain``), measured in the same run.
 
     .venv/bin/python benchmarks/cad_pipeline.py [--json-dir DIR] [--workers N] [--limit N]
-                                                [--accuracy-models 24]
+                                                [--accuracy-models 24] [--no-all-cores]
 
-Over the files of ``cad_json/0001`` (../shared/data): JSON -> release vector (files/s, every
-file, converted or not), release vector -> solid (shapes/s, the converted models) and solid ->
-2000 points (shapes/s), each on one core (this process, one model after another) and on all
-cores (``--workers`` processes, each timing its share of the stage; the rate is all shapes
-over the span from the first start to the last end). The release's figures, for scale: 54
-vector -> solid shapes/s and 112 solid -> 2000-point clouds/s on one core.
+Over the files of ``cad_json/0001`` (../shared/data):
+
+- JSON -> release vector (files/s, every file, converted or not);
+- release vector -> solid (shapes/s, the converted models): ``build_solid`` against ``plain``,
+  the release's way written here with OpenCascade directly: per extrusion its edges, wires,
+  face and one prism, one boolean per extrusion (fuse / cut / common, no face merging), and
+  one BRepCheck of the final solid (the release itself checks nothing, ours always does; it
+  makes a symmetric or two-sided extrusion of two prisms and one more fuse, here one prism
+  spans both sides);
+- solid -> 2000 points (clouds/s, the valid solids): ``sample_points`` against ``plain``, the
+  release's way: a fresh BRepMesh at the release's tolerances (0.001 linear, 0.5 rad: the
+  defaults of pythonocc's ``write_stl_file`` that its ``CADsolid2pc`` calls), the triangles
+  as a trimesh mesh (through an in-memory binary STL, vertices merged as ``trimesh.load``
+  does), ``trimesh.sample.sample_surface`` 2000 points. The release itself goes through an
+  ASCII STL file on disk; that route is timed too (``release_file``) for comparison with
+  figures taken of the release's own code.
+
+Each comparison runs on one core (this process), model by model, the two ways interleaved
+(alternating which goes first) on the same inputs, so that the load of a shared machine falls
+on both; rates are per CPU second of this process. Then the stages on all cores
+(``--workers`` processes, each timing its share; the rate is all items over the span from the
+first start to the last end; ours only).
 
 Then the accuracy of the sampler's mesh tolerance: the Chamfer distance (squared, over the
 box diagonal^2) between a cloud of the default mesh and one of a much finer mesh (1/20 of the
-chordal tolerance, 0.05 rad), minus the
-same between two clouds of the fine mesh (the sampling noise): what the tolerances add.
+chordal tolerance, 0.05 rad), minus the same between two clouds of the fine mesh (the
+sampling noise): what the tolerances add.
+
+The last line is one JSON object of the figures: ``vec2solid_ratio`` and ``points_ratio``
+(ours over ``plain``, one core), the rates, ``cpu`` (the model name in /proc/cpuinfo).
 """
 
 from __future__ import annotations
 
 import argparse
 import functools
+import io
+import json
 import multiprocessing as mp
 import os
+import platform
 import sys
+import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-from deepcad_lit.cad import CADFormatError, InvalidSolidError, load_json
+from deepcad_lit.cad import CADFormatError, CADSequence, InvalidSolidError, load_json
+from deepcad_lit.cad import macro as M
 from deepcad_lit.cad.points import (ANGULAR_TOLERANCE, REL_MESH_TOLERANCE, mesh_tolerance,
                                     sample_points)
-from deepcad_lit.cad.solid import build_solid
+from deepcad_lit.cad.solid import build_solid, extent_range
 
 print = functools.partial(print, flush=True)  # noqa: A001  (progress shows as it comes)
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = Path(os.environ.get("DEEPCAD_SHARED", ROOT.parent / "shared" / "data"))
 N_POINTS = 2000
+# The release's mesh for its clouds (pythonocc's write_stl_file defaults): absolute linear
+# deflection in normalised units, angular deflection in radians.
+RELEASE_LINEAR_DEFLECTION = 0.001
+RELEASE_ANGULAR_DEFLECTION = 0.5
+
+
+# --- the release's way ("plain") ---------------------------------------------------------
+
+def _gp(xyz):
+    from OCP.gp import gp_Pnt
+    return gp_Pnt(float(xyz[0]), float(xyz[1]), float(xyz[2]))
+
+
+def _plain_wire(loop, plane, origin):
+    """The loop's edges made one by one and chained by BRepBuilderAPI_MakeWire; a line of no
+    length is left out (the release's only cleaning)."""
+    from OCP.BRepBuilderAPI import BRepBuilderAPI_MakeEdge, BRepBuilderAPI_MakeWire
+    from OCP.GC import GC_MakeArcOfCircle
+    from OCP.gp import gp_Ax2, gp_Circ, gp_Dir
+
+    from deepcad_lit.cad.curves import Circle, Line
+
+    def world(p):
+        return _gp(origin + p[0] * plane.x_axis + p[1] * plane.y_axis)
+
+    wire = BRepBuilderAPI_MakeWire()
+    for c in loop.curves:
+        if isinstance(c, Circle):
+            circ = gp_Circ(gp_Ax2(world(c.center), gp_Dir(*plane.normal)), float(abs(c.radius)))
+            edge = BRepBuilderAPI_MakeEdge(circ).Edge()
+        elif np.allclose(c.start, c.end):
+            continue
+        elif isinstance(c, Line):
+            edge = BRepBuilderAPI_MakeEdge(world(c.start), world(c.end)).Edge()
+        else:
+            arc = GC_MakeArcOfCircle(world(c.start), world(c.mid), world(c.end)).Value()
+            edge = BRepBuilderAPI_MakeEdge(arc).Edge()
+        wire.Add(edge)
+    return wire.Wire()
+
+
+def plain_solid(vec):
+    """The release's vector -> solid, plus one BRepCheck of the final solid: the TopoDS shape,
+    or ValueError where the check fails (kernel errors propagate)."""
+    from OCP.BRepAlgoAPI import BRepAlgoAPI_Common, BRepAlgoAPI_Cut, BRepAlgoAPI_Fuse
+    from OCP.BRepBuilderAPI import BRepBuilderAPI_MakeFace
+    from OCP.BRepCheck import BRepCheck_Analyzer
+    from OCP.BRepPrimAPI import BRepPrimAPI_MakePrism
+    from OCP.gp import gp_Ax3, gp_Dir, gp_Pln, gp_Vec
+    from OCP.TopoDS import TopoDS
+
+    seq = CADSequence.from_vector(vec)
+    body = None
+    for ext in seq.extrudes:
+        lo, hi = extent_range(ext)
+        plane = ext.plane
+        origin = plane.origin + lo * plane.normal
+        loops, outer = ext.profile.loops, ext.profile.outer_index()
+        pln = gp_Pln(gp_Ax3(_gp(origin), gp_Dir(*plane.normal), gp_Dir(*plane.x_axis)))
+        face = BRepBuilderAPI_MakeFace(pln, _plain_wire(loops[outer], plane, origin))
+        for k, loop in enumerate(loops):
+            if k != outer:
+                face.Add(TopoDS.Wire(_plain_wire(loop, plane, origin).Reversed()))
+        prism = BRepPrimAPI_MakePrism(face.Face(), gp_Vec(*(plane.normal * (hi - lo)))).Shape()
+        if body is None:
+            body = prism
+        elif ext.operation in (M.NEW_BODY, M.JOIN):
+            body = BRepAlgoAPI_Fuse(body, prism).Shape()
+        elif ext.operation == M.CUT:
+            body = BRepAlgoAPI_Cut(body, prism).Shape()
+        else:
+            body = BRepAlgoAPI_Common(body, prism).Shape()
+    if not BRepCheck_Analyzer(body).IsValid():
+        raise ValueError("BRepCheck invalid")
+    return body
+
+
+def _plain_mesh(shape):
+    from OCP.BRepMesh import BRepMesh_IncrementalMesh
+    from OCP.BRepTools import BRepTools
+
+    BRepTools.Clean_s(shape)              # as fresh as the release's just-built solid
+    BRepMesh_IncrementalMesh(shape, RELEASE_LINEAR_DEFLECTION, False,
+                             RELEASE_ANGULAR_DEFLECTION, False)
+
+
+def plain_points(solid, n: int = N_POINTS) -> np.ndarray:
+    """The release's solid -> points, the mesh handed to trimesh in memory."""
+    import trimesh
+    from OCP.StlAPI import StlAPI_Writer
+
+    shape = solid.wrapped
+    _plain_mesh(shape)
+    writer, buf = StlAPI_Writer(), io.BytesIO()
+    writer.ASCIIMode = False
+    writer.Write(shape, buf)
+    buf.seek(0)
+    return trimesh.sample.sample_surface(trimesh.load(buf, file_type="stl"), n)[0]
+
+
+def release_file_points(solid, n: int = N_POINTS, folder: str | None = None) -> np.ndarray:
+    """The release's own route: an ASCII STL file on disk, read back by trimesh."""
+    import trimesh
+    from OCP.StlAPI import StlAPI_Writer
+
+    shape = solid.wrapped
+    _plain_mesh(shape)
+    path = os.path.join(folder or tempfile.gettempdir(), f"plain_{os.getpid()}.stl")
+    writer = StlAPI_Writer()
+    writer.ASCIIMode = True
+    writer.Write(shape, path)
+    try:
+        return trimesh.sample.sample_surface(trimesh.load(path), n)[0]
+    finally:
+        os.remove(path)
+
+
+# --- timing ---------------------------------------------------------------------------------
+
+def interleaved(ways: dict, items: list) -> tuple[dict, dict]:
+    """Each way over the same items on this core, alternating which way goes first; (CPU
+    seconds, successes) per way. Any exception is a failure of that item."""
+    seconds = {k: 0.0 for k in ways}
+    ok = {k: 0 for k in ways}
+    order = list(ways.items())
+    for i, item in enumerate(items):
+        for name, fn in (order if i % 2 == 0 else order[::-1]):
+            t0 = time.process_time()
+            try:
+                fn(item)
+                ok[name] += 1
+            except Exception:
+                pass
+            seconds[name] += time.process_time() - t0
+    return seconds, ok
 
 
 def to_vectors(paths):
@@ -110,6 +270,8 @@ def all_cores(stage, paths, workers) -> float:
     return n / (max(p[2] for p in parts) - min(p[1] for p in parts))
 
 
+# --- accuracy -------------------------------------------------------------------------------
+
 def chamfer(a, b) -> float:
     from scipy.spatial import cKDTree
     return float((cKDTree(b).query(a)[0] ** 2).mean() + (cKDTree(a).query(b)[0] ** 2).mean())
@@ -133,39 +295,85 @@ def accuracy(solids, n_models: int) -> tuple[float, float, float]:
     return float(np.mean(excess)), float(np.max(excess)), float(np.mean(noise))
 
 
+def cpu_name() -> str:
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8", errors="replace") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--json-dir", type=Path, default=SHARED / "deepcad" / "cad_json" / "0001")
     ap.add_argument("--workers", type=int, default=len(os.sched_getaffinity(0)))
     ap.add_argument("--limit", type=int, default=None, help="first N files only")
     ap.add_argument("--accuracy-models", type=int, default=24)
+    ap.add_argument("--no-all-cores", action="store_true", help="skip the all-cores runs")
     args = ap.parse_args()
     if not args.json_dir.is_dir():
         sys.exit(f"no data at {args.json_dir}")
     paths = sorted(args.json_dir.glob("*.json"))[: args.limit]
-    print(f"{len(paths)} files of {args.json_dir}; load average {os.getloadavg()[0]:.1f} "
-          f"on {os.cpu_count()} cores (rates are rough while the machine is shared)")
+    cpu = cpu_name()
+    print(f"{len(paths)} files of {args.json_dir}; {cpu}; load average "
+          f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} cores (rates are rough while the "
+          "machine is shared; the ratios are measured interleaved)")
+    figures: dict = {"cpu": cpu, "files": len(paths)}
 
     vecs, t0, t1 = timed(to_vectors, paths)
     converted = [v for v in vecs if v is not None]
-    print(f"JSON -> vector : one core {len(paths) / (t1 - t0):7.1f} files/s   "
-          f"all {args.workers} cores {all_cores('json', paths, args.workers):7.1f} files/s   "
-          f"({len(converted)} converted)")
-    solids, t0, t1 = timed(to_solids, converted)
-    valid = [s for s in solids if s is not None]
-    print(f"vector -> solid: one core {len(converted) / (t1 - t0):7.1f} shapes/s  "
-          f"all {args.workers} cores {all_cores('solid', paths, args.workers):7.1f} shapes/s  "
-          f"({len(valid)} valid)   [release: 54 shapes/s on one core]")
-    _, t0, t1 = timed(to_points, valid)
-    print(f"solid -> {N_POINTS} pts: one core {len(valid) / (t1 - t0):7.1f} shapes/s  "
-          f"all {args.workers} cores {all_cores('points', paths, args.workers):7.1f} shapes/s  "
-          f"[release: 112 shapes/s on one core]")
+    figures["json2vec_rate"] = len(paths) / (t1 - t0)
+    line = f"JSON -> vector : one core {figures['json2vec_rate']:7.1f} files/s"
+    if not args.no_all_cores:
+        figures["json2vec_rate_all"] = all_cores("json", paths, args.workers)
+        line += f"   all {args.workers} cores {figures['json2vec_rate_all']:7.1f} files/s"
+    print(line + f"   ({len(converted)} converted)")
+
+    secs, ok = interleaved({"ours": build_solid, "plain": plain_solid}, converted)
+    figures.update(vec2solid_rate=len(converted) / secs["ours"],
+                   vec2solid_plain_rate=len(converted) / secs["plain"],
+                   vec2solid_ratio=secs["plain"] / secs["ours"],
+                   vec2solid_valid=ok["ours"], vec2solid_plain_valid=ok["plain"],
+                   vec2solid_models=len(converted))
+    line = (f"vector -> solid: one core ours {figures['vec2solid_rate']:7.1f} shapes/s, plain "
+            f"{figures['vec2solid_plain_rate']:7.1f}: x{figures['vec2solid_ratio']:.2f} "
+            f"(valid {ok['ours']} / {ok['plain']} of {len(converted)})")
+    if not args.no_all_cores:
+        figures["vec2solid_rate_all"] = all_cores("solid", paths, args.workers)
+        line += f"   ours on all {args.workers} cores {figures['vec2solid_rate_all']:7.1f} shapes/s"
+    print(line)
+
+    solids = [s for s in to_solids(converted) if s is not None]
+    with tempfile.TemporaryDirectory() as tmp:
+        secs, ok = interleaved({"ours": lambda s: sample_points(s, N_POINTS, seed=0),
+                                "plain": plain_points,
+                                "release_file": lambda s: release_file_points(s, folder=tmp)},
+                               solids)
+    n = len(solids)
+    figures.update(points_rate=n / secs["ours"], points_plain_rate=n / secs["plain"],
+                   points_ratio=secs["plain"] / secs["ours"],
+                   points_release_file_rate=n / secs["release_file"],
+                   points_release_file_ratio=secs["release_file"] / secs["ours"],
+                   points_models=n)
+    line = (f"solid -> {N_POINTS} pts: one core ours {figures['points_rate']:7.1f} clouds/s, plain "
+            f"{figures['points_plain_rate']:7.1f}: x{figures['points_ratio']:.2f}  (the release's "
+            f"ASCII-file route {figures['points_release_file_rate']:.1f}: "
+            f"x{figures['points_release_file_ratio']:.2f})")
+    if not args.no_all_cores:
+        figures["points_rate_all"] = all_cores("points", paths, args.workers)
+        line += f"   ours on all {args.workers} cores {figures['points_rate_all']:7.1f} clouds/s"
+    print(line)
+
     if args.accuracy_models:
-        mean_x, max_x, noise = accuracy(valid, args.accuracy_models)
+        mean_x, max_x, noise = accuracy(solids, args.accuracy_models)
+        figures.update(cd_excess_mean=mean_x, cd_excess_max=max_x, cd_noise=noise)
         print(f"mesh tolerance {REL_MESH_TOLERANCE:g} x diagonal, {ANGULAR_TOLERANCE} rad: "
               f"CD excess over a much finer mesh (1/20 chordal, 0.05 rad) {mean_x:.1e} mean, "
-              f"{max_x:.1e} max "
-              f"(x diagonal^2; sampling noise {noise:.1e}; the reported scale 1e-3)")
+              f"{max_x:.1e} max (x diagonal^2; sampling noise {noise:.1e}; the reported scale 1e-3)")
+    print(json.dumps(figures))
 
 
 if __name__ == "__main__":

@@ -45,6 +45,11 @@ def polar_angles(vec: np.ndarray, encoding: Encoding = "faithful") -> tuple[floa
     return theta, phi
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b of two 3-vectors (``np.cross``'s own arithmetic, without its overhead)."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
 def direction_from_polar(theta: float, phi: float) -> np.ndarray:
     return np.array([np.sin(theta) * np.cos(phi), np.sin(theta) * np.sin(phi), np.cos(theta)])
 
@@ -66,7 +71,7 @@ def plane_angles(normal: np.ndarray, x_axis: np.ndarray, encoding: Encoding = "f
     ref_x = reference_x_axis(theta, phi)
     cos_gamma = np.clip(np.round(np.dot(x_axis, ref_x), 6), -1.0, 1.0)
     gamma = float(np.arccos(cos_gamma))
-    if np.dot(np.cross(ref_x, x_axis), normal) < 0:
+    if np.dot(_cross(ref_x, x_axis), normal) < 0:
         gamma = -gamma
     return theta, phi, gamma
 
@@ -76,9 +81,9 @@ def axes_from_angles(theta: float, phi: float, gamma: float
     """(normal, x_axis, y_axis) of the plane with these angles: the one decoder."""
     normal = direction_from_polar(theta, phi)
     ref_x = reference_x_axis(theta, phi)
-    ref_y = np.cross(normal, ref_x)
+    ref_y = _cross(normal, ref_x)
     x_axis = ref_x * np.cos(gamma) + ref_y * np.sin(gamma)
-    y_axis = np.cross(normal, x_axis)
+    y_axis = _cross(normal, x_axis)
     return normal, x_axis, y_axis
 
 

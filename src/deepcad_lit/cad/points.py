@@ -2,33 +2,21 @@
 generation metrics compare (format.md section 5).
 
 :func:`sample_points` meshes the solid afresh with a chordal tolerance relative to its size
-(:func:`mesh_tolerance`), then samples the triangles uniformly by area with
-``trimesh.sample.sample_surface`` and its ``seed``: the same solid and seed give the same
-points. Units are the solid's (normalised units for a solid built from a vector).
+(:func:`mesh_tolerance`, :mod:`.mesh`), then draws points uniformly by area on the triangles
+(numpy, ``numpy.random.default_rng(seed)``): the same solid and seed give the same points.
+Units are the solid's (normalised units for a solid built from a vector).
 """
 
 from __future__ import annotations
 
 import numpy as np
-import trimesh
 
 from .errors import InvalidSolidError
+from .mesh import ANGULAR_TOLERANCE, REL_MESH_TOLERANCE, mesh_tolerance, name_of, triangulate
 
-# Chordal deviation of the mesh as a fraction of the solid's bounding-box diagonal. At 2e-3
-# the squared deviation (<= 4e-6 diag^2) is far below the 1e-3 diag^2 scale of the Chamfer
-# distances reported; benchmarks/cad_pipeline.py measures the cloud's Chamfer distance to
-# clouds of a 20x finer mesh against the sampling noise between two fine clouds.
-REL_MESH_TOLERANCE = 2e-3
-# Angular deviation (radians) between neighbouring mesh normals on curved faces.
-ANGULAR_TOLERANCE = 0.5
-
-
-def mesh_tolerance(solid, rel: float = REL_MESH_TOLERANCE) -> float:
-    """The chordal tolerance for ``solid``: ``rel`` times its bounding-box diagonal."""
-    diag = float(solid.bounding_box(optimal=False).diagonal)
-    if not diag > 0:
-        raise InvalidSolidError("tessellation failed: empty bounding box", _name(solid))
-    return rel * diag
+__all__ = ["ANGULAR_TOLERANCE", "REL_MESH_TOLERANCE", "mesh_tolerance", "tessellate", "to_trimesh",
+           "sample_points", "sample_points_normals", "build_and_sample_normals",
+           "split_points_normals"]
 
 
 def tessellate(solid, tolerance: float | None = None, angular_tolerance: float = ANGULAR_TOLERANCE
@@ -38,23 +26,54 @@ def tessellate(solid, tolerance: float | None = None, angular_tolerance: float =
     ``tolerance`` (chordal, in the solid's units) defaults to :func:`mesh_tolerance`. Raises
     InvalidSolidError("tessellation failed") when the mesh has no triangle.
     """
-    from .solid import _occ_triangulation
-
     tol = mesh_tolerance(solid) if tolerance is None else float(tolerance)
     try:
-        verts, tris = _occ_triangulation(solid, tol, angular_tolerance)
+        verts, tris = triangulate(solid, tol, angular_tolerance)
     except Exception as e:
-        raise InvalidSolidError(f"tessellation failed: {type(e).__name__}: {e}", _name(solid)) from e
+        raise InvalidSolidError(f"tessellation failed: {type(e).__name__}: {e}", name_of(solid)) from e
     if len(tris) == 0:
-        raise InvalidSolidError("tessellation failed: no triangles", _name(solid))
+        raise InvalidSolidError("tessellation failed: no triangles", name_of(solid))
     return verts, tris
 
 
 def to_trimesh(solid, tolerance: float | None = None,
-               angular_tolerance: float = ANGULAR_TOLERANCE) -> trimesh.Trimesh:
+               angular_tolerance: float = ANGULAR_TOLERANCE):
     """The solid's fresh mesh as a ``trimesh.Trimesh`` (vertices not merged, faces kept)."""
+    import trimesh
+
     verts, tris = tessellate(solid, tolerance, angular_tolerance)
     return trimesh.Trimesh(vertices=verts, faces=tris, process=False)
+
+
+def _draw(solid, n: int, seed: int, tolerance: float | None, angular_tolerance: float):
+    """n points uniform by area on a fresh mesh of ``solid``: (points, (n, 3) triangle edge
+    cross products of the triangles they lie on).
+
+    Which triangle each point lies on: n independent draws weighted by area, made as their
+    counts per triangle (one multinomial draw) in a uniformly random order (one
+    permutation), which is the same distribution without a search per point. Where in the
+    triangle: barycentric (u, v) uniform in the unit square, folded into the triangle where
+    u + v > 1. All from ``numpy.random.default_rng(seed)``.
+    """
+    verts, tris = tessellate(solid, tolerance, angular_tolerance)
+    v0 = verts[tris[:, 0]]
+    e1 = verts[tris[:, 1]] - v0
+    e2 = verts[tris[:, 2]] - v0
+    cross = np.stack([e1[:, 1] * e2[:, 2] - e1[:, 2] * e2[:, 1],
+                      e1[:, 2] * e2[:, 0] - e1[:, 0] * e2[:, 2],
+                      e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]], axis=1)
+    area = np.sqrt(np.einsum("ij,ij->i", cross, cross))           # twice the areas
+    total = float(area.sum())
+    if not total > 0 or not np.isfinite(total):
+        raise InvalidSolidError("tessellation failed: zero surface area", name_of(solid))
+    rng = np.random.default_rng(seed)
+    counts = rng.multinomial(int(n), area / total)
+    face = np.repeat(np.arange(len(area)), counts)[rng.permutation(int(n))]
+    u, v = rng.random((2, int(n)))
+    fold = (u + v) > 1.0
+    u = np.where(fold, 1.0 - u, u)[:, None]
+    v = np.where(fold, 1.0 - v, v)[:, None]
+    return v0[face] + u * e1[face] + v * e2[face], cross[face]
 
 
 def sample_points(solid, n: int = 2000, seed: int = 0, tolerance: float | None = None,
@@ -65,15 +84,7 @@ def sample_points(solid, n: int = 2000, seed: int = 0, tolerance: float | None =
     deviation (default :func:`mesh_tolerance`), ``angular_tolerance`` its angular one
     (radians). Raises InvalidSolidError where the solid has no surface to sample.
     """
-    mesh = to_trimesh(solid, tolerance, angular_tolerance)
-    if not mesh.area > 0:
-        raise InvalidSolidError("tessellation failed: zero surface area", _name(solid))
-    points, _ = trimesh.sample.sample_surface(mesh, int(n), seed=seed)
-    return np.asarray(points, dtype=np.float64)
-
-
-def _name(solid) -> str | None:
-    return getattr(solid, "label", None) or None
+    return _draw(solid, n, seed, tolerance, angular_tolerance)[0]
 
 
 def sample_points_normals(solid, n: int = 2048, seed: int = 0, tolerance: float | None = None,
@@ -86,14 +97,9 @@ def sample_points_normals(solid, n: int = 2048, seed: int = 0, tolerance: float 
     angular tolerance on curved faces), oriented outward by the faces' orientation in the
     solid. Raises InvalidSolidError where the solid has no surface to sample.
     """
-    mesh = to_trimesh(solid, tolerance, angular_tolerance)
-    if not mesh.area > 0:
-        raise InvalidSolidError("tessellation failed: zero surface area", _name(solid))
-    points, faces = trimesh.sample.sample_surface(mesh, int(n), seed=seed)
-    tri = mesh.vertices[mesh.faces[faces]]                               # (n, 3, 3)
-    normals = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    normals /= np.linalg.norm(normals, axis=1, keepdims=True)   # sampled faces have area > 0
-    return np.concatenate([np.asarray(points, np.float64), normals], axis=1)
+    points, cross = _draw(solid, n, seed, tolerance, angular_tolerance)
+    normals = cross / np.linalg.norm(cross, axis=1, keepdims=True)   # sampled: area > 0
+    return np.concatenate([points, normals], axis=1)
 
 
 def build_and_sample_normals(item, n_points: int = 2048, seed: int = 0) -> np.ndarray:

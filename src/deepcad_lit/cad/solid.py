@@ -23,12 +23,17 @@ counted in ``part.skipped_extrusions``. The model fails only when nothing is lef
 
 Every failure is an :class:`InvalidSolidError` whose ``reason`` starts with one of
 :data:`FAILURE_REASONS` and whose ``source`` names the model; a vector that does not decode
-is a ``CADFormatError``. Shapes are build123d objects (edges, wires, faces, prisms, ``Part``);
-the raw OpenCascade calls are gathered in the ``_occ_*`` helpers at the end of this module,
-each where build123d has no such call: a face on a known plane from oriented wires, a boolean
-on one thread without history records (build123d's operators start a thread pool and record
-the history of every sub-shape, ~10% of the build time), a face split by edges, a
-single-threaded validity check, a fresh mesh with absolute deflection.
+is a ``CADFormatError``.
+
+Speed (``benchmarks/cad_pipeline.py`` measures it against the release's way): the shapes are
+made with OpenCascade directly (edges, wires, faces, prisms, booleans on this thread without
+history), wrapped as a build123d ``Part`` once at the end. Extrusions that sweep the same
+slab (one sketch's profiles extruded together, which the release's format stores as several
+extrusions) are united as faces in their plane and extruded once: the same solid as their
+prisms fused, without the costly 3D intersections of nearly coincident side faces that
+quantisation leaves between neighbouring profiles. Runs of fuses or cuts go to the kernel in
+one call. Only the final solid is checked; if it is not valid, the careful way builds it
+again (see :func:`build_solid`).
 """
 
 from __future__ import annotations
@@ -38,14 +43,35 @@ from pathlib import Path
 from typing import Sequence, Union
 
 import numpy as np
-from build123d import Edge, Face, Part, Plane, Solid, Vector, Wire
+from build123d import Face, Part
 from build123d import export_step as _b3d_export_step
 from build123d import export_stl as _b3d_export_stl
+from OCP.BRep import BRep_Builder, BRep_Tool
+from OCP.BRepAlgoAPI import (BRepAlgoAPI_Common, BRepAlgoAPI_Cut, BRepAlgoAPI_Fuse,
+                             BRepAlgoAPI_Splitter)
+from OCP.BRepBndLib import BRepBndLib
+from OCP.BRepBuilderAPI import (BRepBuilderAPI_MakeEdge, BRepBuilderAPI_MakeFace,
+                                BRepBuilderAPI_MakeVertex, BRepBuilderAPI_MakeWire)
+from OCP.BRepCheck import BRepCheck_Analyzer
+from OCP.BRepGProp import BRepGProp
+from OCP.BRepLib import BRepLib
+from OCP.BRepPrimAPI import BRepPrimAPI_MakePrism
+from OCP.Bnd import Bnd_Box
+from OCP.GC import GC_MakeArcOfCircle
+from OCP.Geom import Geom_Plane
+from OCP.GProp import GProp_GProps
+from OCP.ShapeUpgrade import ShapeUpgrade_UnifySameDomain
+from OCP.TopAbs import TopAbs_COMPOUND, TopAbs_EDGE, TopAbs_FACE, TopAbs_SOLID
+from OCP.TopExp import TopExp_Explorer
+from OCP.TopoDS import TopoDS, TopoDS_Compound
+from OCP.collections import List_TopoDS_Shape
+from OCP.gp import gp_Ax2, gp_Ax3, gp_Circ, gp_Dir, gp_Pln, gp_Pnt, gp_Vec
 
 from . import macro as M
 from .atomic import atomic_path
 from .curves import Arc, Circle, Line, Loop
 from .errors import CADError, CADFormatError, InvalidSolidError
+from .mesh import mesh_tolerance, shape_of
 from .plane import SketchPlane
 from .sequence import CADSequence, Extrude
 
@@ -154,35 +180,82 @@ def _clean_loop(loop: Loop, tol: float) -> list[Line | Arc | Circle]:
     return out
 
 
-def _edges(curves: list[Line | Arc | Circle], plane: SketchPlane) -> list[Edge]:
-    """build123d edges in world space for one cleaned loop, in the loop's own order."""
+
+
+def _pnt(xyz) -> gp_Pnt:
+    return gp_Pnt(float(xyz[0]), float(xyz[1]), float(xyz[2]))
+
+
+def _edges(curves: list[Line | Arc | Circle], plane: SketchPlane) -> list:
+    """TopoDS edges in world space for one cleaned loop, in the loop's own order; consecutive
+    edges share their vertex (one vertex per 2D point object), so that the wire joins them as
+    they are instead of searching for and merging coincident vertices (which costs time and
+    leaves last-bit noise that depends on the memory layout)."""
     if len(curves) == 1 and isinstance(curves[0], Circle):
         c = curves[0]
-        circle_plane = Plane(origin=tuple(plane.to_world(c.center)), x_dir=tuple(plane.x_axis),
-                             z_dir=tuple(plane.normal))
-        return [Edge.make_circle(float(c.radius), circle_plane)]
-    world: dict[int, tuple] = {}     # one world point per 2D point object: shared ends agree
+        axes = gp_Ax2(_pnt(plane.to_world(c.center)), gp_Dir(*plane.normal), gp_Dir(*plane.x_axis))
+        return [BRepBuilderAPI_MakeEdge(gp_Circ(axes, float(c.radius))).Edge()]
+    index: dict[int, int] = {}
+    flat: list[np.ndarray] = []
     for c in curves:
         for p in (c.start, c.end):
-            if id(p) not in world:
-                world[id(p)] = tuple(plane.to_world(p))
-    return [Edge.make_line(world[id(c.start)], world[id(c.end)]) if isinstance(c, Line) else
-            Edge.make_three_point_arc(world[id(c.start)], tuple(plane.to_world(c.mid)),
-                                      world[id(c.end)])
-            for c in curves]
+            if id(p) not in index:
+                index[id(p)] = len(flat)
+                flat.append(p)
+    mids = [c.mid for c in curves if isinstance(c, Arc)]
+    world = plane.to_world(np.array(flat + mids, dtype=np.float64).reshape(-1, 2))
+    pts = [gp_Pnt(*xyz) for xyz in world.tolist()]
+    vertices = [BRepBuilderAPI_MakeVertex(p).Vertex() for p in pts[:len(flat)]]
+    out, m = [], len(flat)
+    for c in curves:
+        i, j = index[id(c.start)], index[id(c.end)]
+        if isinstance(c, Line):
+            out.append(BRepBuilderAPI_MakeEdge(vertices[i], vertices[j]).Edge())
+        else:
+            arc = GC_MakeArcOfCircle(pts[i], pts[m], pts[j]).Value()
+            out.append(BRepBuilderAPI_MakeEdge(arc, vertices[i], vertices[j]).Edge())
+            m += 1
+    return out
+
+
+def _wire(edges: list):
+    """The wire of edges given in order, each sharing its start vertex with the previous end."""
+    maker = BRepBuilderAPI_MakeWire()
+    for e in edges:
+        maker.Add(e)
+        if not maker.IsDone():
+            raise ValueError(f"BRepBuilderAPI_MakeWire error {maker.Error()}")
+    return maker.Wire()
+
+
+def _planar_face(plane: SketchPlane, outer, holes: list):
+    """The face on ``plane`` bounded by the wire ``outer`` with ``holes`` (oriented already).
+
+    build123d's ``Face(outer, holes)`` re-derives the plane and runs ShapeFix on every wire
+    and face, which is slow and for some hole layouts returns no face at all; here the plane is
+    known and the wires are oriented, so the face is made directly.
+    """
+    pln = gp_Pln(gp_Ax3(_pnt(plane.origin), gp_Dir(*plane.normal), gp_Dir(*plane.x_axis)))
+    maker = BRepBuilderAPI_MakeFace(pln, outer, False)      # the wires are oriented already
+    for h in holes:
+        maker.Add(h)
+    if not maker.IsDone():
+        raise ValueError(f"BRepBuilderAPI_MakeFace error {maker.Error()}")
+    return maker.Face()
 
 
 def _profile_faces(ext: Extrude, plane: SketchPlane, name: str | None,
-                   strict: bool = False) -> list[Face]:
+                   strict: bool = False) -> list:
     """The region of one extrusion's profile on ``plane``: the outer loop minus the holes.
 
-    One face normally. Where that face is invalid (holes that touch or cross the outer loop,
-    or, with ``strict``, a boundary that overlaps or crosses itself -- quantisation makes
-    both), the region is filled instead (:func:`_filled_region`), possibly as several faces.
-    Without ``strict`` a face without holes goes on unchecked: a boundary that barely crosses
-    itself (an arc over its tangent line) mostly still fuses into a valid body, and
-    :func:`check_solid` judges the result. Raises ``_NoVolume`` for a region of no area,
-    InvalidSolidError("face construction failed") where the kernel cannot make it.
+    One face normally. With ``strict``, where that face is invalid (holes that touch or cross
+    the outer loop, a boundary that overlaps or crosses itself -- quantisation makes both),
+    the region is filled instead (:func:`_filled_region`), possibly as several faces. Without
+    ``strict`` the face goes on unchecked: a boundary that barely crosses itself (an arc over
+    its tangent line) mostly still fuses into a valid body, :func:`check_solid` judges the
+    final solid, and an invalid one is built again the strict way. Raises ``_NoVolume`` for a
+    region of no area, InvalidSolidError("face construction failed") where the kernel cannot
+    make it.
     """
     profile = ext.profile
     if not profile.loops:
@@ -199,29 +272,27 @@ def _profile_faces(ext: Extrude, plane: SketchPlane, name: str | None,
                 raise _fail("degenerate profile", name, "outer loop has no area", _NoVolume)
             continue                      # a hole of no area removes nothing
         try:
-            wire = Wire(_edges(curves, plane))
+            wire = _wire(_edges(curves, plane))
         except Exception as e:            # GC_MakeArcOfCircle / MakeEdge raise bare OCCT errors
             raise _fail("face construction failed", name, f"edges: {type(e).__name__}: {e}") from e
         # The boundary runs counter-clockwise about the normal, the holes clockwise.
         if (area < 0) == (k == outer_k):
-            wire = _occ_reversed(wire)
+            wire = TopoDS.Wire(wire.Reversed())
         if k == outer_k:
             outer = wire
         else:
             holes.append(wire)
         loops.append((k == outer_k, curves))
     try:
-        face = _occ_planar_face(plane, outer, holes)
+        face = _planar_face(plane, outer, holes)
     except Exception as e:
         raise _fail("face construction failed", name, f"{type(e).__name__}: {e}") from e
-    if (not holes and not strict) or _occ_is_valid(face):
+    if not strict or _is_valid(face):
         return [face]
     try:
         faces = _filled_region(plane, loops, tol)
     except Exception as e:
-        if strict:
-            raise _fail("face construction failed", name, f"fill: {type(e).__name__}: {e}") from e
-        return [face]
+        raise _fail("face construction failed", name, f"fill: {type(e).__name__}: {e}") from e
     if not faces:
         raise _fail("degenerate profile", name, "the holes cover the whole region", _NoVolume)
     return faces
@@ -253,7 +324,7 @@ def _winding(point: np.ndarray, poly: np.ndarray) -> int:
     return int(np.sum(up & (side > 0)) - np.sum(down & (side < 0)))
 
 
-def _filled_region(plane: SketchPlane, loops: list[tuple[bool, list]], tol: float) -> list[Face]:
+def _filled_region(plane: SketchPlane, loops: list[tuple[bool, list]], tol: float) -> list:
     """The profile's region, robust to any loop layout: a rectangle on the plane is split by
     every edge of every loop, and a piece is kept where the outer loop winds about it and no
     hole does (the nonzero rule). Overlapping, self-crossing and touching loops all come out
@@ -265,11 +336,11 @@ def _filled_region(plane: SketchPlane, loops: list[tuple[bool, list]], tol: floa
     margin = 0.05 * float(np.max(hi - lo)) + 10 * tol
     lo, hi = lo - margin, hi + margin
     corners = [np.array(p) for p in ((lo[0], lo[1]), (hi[0], lo[1]), (hi[0], hi[1]), (lo[0], hi[1]))]
-    rect = _occ_planar_face(plane, Wire(_edges([Line(corners[k - 1], corners[k]) for k in range(4)],
-                                                 plane)), [])
+    rect = _planar_face(plane, _wire(_edges([Line(corners[k - 1], corners[k]) for k in range(4)],
+                                             plane)), [])
     edges = [e for _, curves in loops for e in _edges(curves, plane)]
     kept = []
-    for piece in _occ_split(rect, edges):
+    for piece in map(Face, _split(rect, edges)):
         # A point inside the piece: the centre of its largest triangle (a coarse mesh will do).
         try:
             verts, tris = piece.tessellate(0.1 * piece.bounding_box(optimal=False).diagonal, 0.5)
@@ -288,7 +359,7 @@ def _filled_region(plane: SketchPlane, loops: list[tuple[bool, list]], tol: floa
             kept.append(piece)
     if len(kept) > 1:
         kept = list(kept[0].fuse(*kept[1:]).clean().faces())
-    return kept
+    return [f.wrapped for f in kept]
 
 
 # --- extrusions and booleans -----------------------------------------------------------
@@ -315,38 +386,68 @@ def extent_range(ext: Extrude) -> tuple[float, float]:
     return (0.0, e1) if e1 >= 0 else (e1, 0.0)
 
 
-def _extrude(ext: Extrude, name: str | None, strict: bool = False):
-    """The solid that one sketch-extrude pair sweeps (before its boolean)."""
+_FUSE, _CUT, _COMMON = "fuse", "cut", "common"
+_BOOLEAN = {M.NEW_BODY: _FUSE, M.JOIN: _FUSE, M.CUT: _CUT, M.INTERSECT: _COMMON}
+
+
+class _Sweep:
+    """One extrusion before its boolean: its profile faces on the plane where the sweep
+    starts, and the sweep vector (the plane normal times the extent's length)."""
+
+    def __init__(self, kind: str, faces: list, normal: np.ndarray, start: float, length: float):
+        self.kind, self.faces = kind, faces
+        self.normal, self.start, self.length = normal, start, length
+
+    def same_slab(self, other: "_Sweep") -> bool:
+        """Whether both sweep the same slab: the same start plane, direction and length."""
+        scale = 1e-9 * max(1.0, abs(self.start), abs(self.length))
+        return (float(np.max(np.abs(self.normal - other.normal))) <= 1e-12
+                and abs(self.start - other.start) <= scale
+                and abs(self.length - other.length) <= scale)
+
+    def prisms(self, faces: list | None = None) -> list:
+        vec = gp_Vec(*(self.normal * self.length).tolist())
+        out = [BRepPrimAPI_MakePrism(f, vec).Shape() for f in (self.faces if faces is None else faces)]
+        for p in out:
+            _store_plane_pcurves(p)
+        return out
+
+
+def _sweep(ext: Extrude, kind: str, name: str | None, strict: bool) -> _Sweep:
     lo, hi = extent_range(ext)
     plane = ext.plane
     if hi - lo <= max(REL_POINT_TOL * float(ext.sketch_size), ABS_POINT_TOL):
         raise _fail("degenerate extrusion", name, f"extent from {lo:.3g} to {hi:.3g}", _NoVolume)
     # The face is made where the sweep starts, so one prism spans both sides of the plane.
-    start = SketchPlane(plane.origin + lo * plane.normal, plane.x_axis, plane.y_axis, plane.normal)
+    origin = plane.origin + lo * plane.normal
+    start = SketchPlane(origin, plane.x_axis, plane.y_axis, plane.normal)
     faces = _profile_faces(ext, start, name, strict)
-    direction = Vector(*(plane.normal * (hi - lo)))
-    try:
-        prisms = [Solid.extrude(f, direction) for f in faces]
-    except Exception as e:
-        raise _fail("extrusion failed", name, f"{type(e).__name__}: {e}") from e
-    return prisms[0] if len(prisms) == 1 else Part(prisms)
+    return _Sweep(kind, faces, np.asarray(plane.normal, dtype=np.float64),
+                  float(np.dot(plane.normal, origin)), hi - lo)
 
 
-_FUSE, _CUT, _COMMON = "fuse", "cut", "common"
-_BOOLEAN = {M.NEW_BODY: _FUSE, M.JOIN: _FUSE, M.CUT: _CUT, M.INTERSECT: _COMMON}
+def _united_faces(faces: list) -> list:
+    """Coplanar faces united into as few faces as possible (a boolean in their plane)."""
+    if len(faces) == 1:
+        return faces
+    shape = _boolean(_FUSE, faces[0], faces[1:])
+    unify = ShapeUpgrade_UnifySameDomain(shape, True, True, True)
+    unify.AllowInternalEdges(False)
+    unify.Build()
+    return _subshapes(unify.Shape(), TopAbs_FACE)
 
 
-def _apply(body, kind: str, tools: list, name: str | None):
+def _apply(body, kind: str, tools: list, name: str | None, unify: bool):
     """``body`` fused with, cut by, or intersected with ``tools`` (one kernel call)."""
     try:
-        out = _occ_boolean(kind, body, tools)
-    except InvalidSolidError:
-        raise
+        out = _boolean(kind, body, tools)
+        if unify:
+            out = _unified(out)
     except Exception as e:
         raise _fail("boolean failed", name, f"{kind}: {type(e).__name__}: {e}") from e
-    if out is None or out.is_null:
+    if out is None or out.IsNull():
         raise _fail("boolean failed", name, f"{kind}: no shape")
-    if not out.solids():
+    if not _subshapes(out, TopAbs_SOLID):
         raise _fail("empty result", name, f"{kind} left no solid")
     return out
 
@@ -371,10 +472,12 @@ def build_solid(seq_or_vec: SolidInput, name: str | None = None, *,
     passed :func:`check_solid`; ``part.skipped_extrusions`` counts the extrusions of no volume
     that were skipped (``skip_degenerate=False``: such an extrusion fails the model instead).
 
-    The fast way first: consecutive extrusions with the same boolean go to the kernel in one
-    call (fusing or cutting several tools at once is the same as one after another), faces
-    without holes unchecked. Only if that result is not a valid solid, the careful way: one
-    boolean at a time, every face checked and refilled where invalid. Deterministic.
+    The fast way first: consecutive extrusions that sweep the same slab are united in their
+    plane and extruded once, consecutive fuses (or cuts) go to the kernel in one call
+    (fusing or cutting several tools at once is the same as one after another), faces
+    unchecked, and only the final solid is checked. Only if that is not a valid solid, the
+    careful way: one extrusion and one boolean at a time, every face checked and refilled
+    where invalid, same-domain faces merged after each boolean. Deterministic.
 
     Raises InvalidSolidError (a classified reason, naming the model) or CADFormatError (a
     vector that does not decode).
@@ -391,39 +494,75 @@ def build_solid(seq_or_vec: SolidInput, name: str | None = None, *,
         return _build(seq, name, skip_degenerate, careful=True)
 
 
+def _sweeps(seq: CADSequence, name: str | None, skip_degenerate: bool, careful: bool
+            ) -> tuple[list[_Sweep], int]:
+    """The sweeps of the extrusions that have volume, and how many were skipped."""
+    sweeps: list[_Sweep] = []
+    skipped: list[InvalidSolidError] = []
+    for ext in seq.extrudes:
+        kind = _BOOLEAN.get(int(ext.operation))
+        if kind is None:
+            raise _fail("boolean failed", name, f"unknown operation {ext.operation}")
+        try:
+            sweeps.append(_sweep(ext, kind, name, strict=careful))
+        except _NoVolume as e:
+            if not skip_degenerate or (kind == _COMMON and sweeps):
+                raise
+            skipped.append(e)
+    if not sweeps:
+        raise skipped[0]
+    return sweeps, len(skipped)
+
+
+def _steps_fast(sweeps: list[_Sweep]) -> tuple[list[tuple[str, list]], float | None]:
+    """(kind, solids) steps, the first of which starts the body: sweeps of the same slab and
+    the same kind united as faces first (the first sweep counts as a fuse: it starts the
+    body), then consecutive fuses (or cuts) merged into one step. Also the volume of the
+    body where it is one prism (its face's area times its length; None otherwise)."""
+    groups: list[tuple[str, _Sweep, list]] = []
+    for k, s in enumerate(sweeps):
+        kind = _FUSE if k == 0 else s.kind
+        if groups and kind != _COMMON and groups[-1][0] == kind and groups[-1][1].same_slab(s):
+            groups[-1][2].extend(s.faces)
+        else:
+            groups.append((kind, s, list(s.faces)))
+    steps: list[tuple[str, list]] = []
+    volume = None
+    for kind, s, faces in groups:
+        faces = _united_faces(faces)
+        if len(groups) == 1 and len(faces) == 1:
+            volume = _area(faces[0]) * s.length
+        solids = s.prisms(faces)
+        if steps and kind != _COMMON and steps[-1][0] == kind:
+            steps[-1][1].extend(solids)
+        else:
+            steps.append((kind, solids))
+    return steps, volume
+
+
 def _build(seq: CADSequence, name: str | None, skip_degenerate: bool, careful: bool) -> Part:
     try:
-        steps: list[tuple[str, object]] = []
-        skipped: list[InvalidSolidError] = []
-        for ext in seq.extrudes:
-            kind = _BOOLEAN.get(int(ext.operation))
-            if kind is None:
-                raise _fail("boolean failed", name, f"unknown operation {ext.operation}")
-            try:
-                steps.append((kind, _extrude(ext, name, strict=careful)))
-            except _NoVolume as e:
-                if not skip_degenerate or (kind == _COMMON and steps):
-                    raise
-                skipped.append(e)
-        if not steps:
-            raise skipped[0]
-        body = steps[0][1]                 # the first extrusion starts the body
-        k = 1
-        while k < len(steps):
-            kind = steps[k][0]
-            j = k + 1
-            if kind != _COMMON and not careful:    # (a common of several tools is their union's)
-                while j < len(steps) and steps[j][0] == kind:
-                    j += 1
-            body = _apply(body, kind, [t for _, t in steps[k:j]], name)
-            k = j
-        part = body if isinstance(body, Part) else Part([body])
+        sweeps, n_skipped = _sweeps(seq, name, skip_degenerate, careful)
+        volume = None                             # unless known, computed by the check
+        if careful:
+            steps = [(s.kind, s.prisms()) for s in sweeps]
+            first = steps.pop(0)[1]
+            body = first[0] if len(first) == 1 else _compound(first)   # a region filled as pieces
+        else:
+            steps, volume = _steps_fast(sweeps)
+            first = steps.pop(0)[1]
+            body = first[0]
+            if len(first) > 1:                    # the rest of the first run fuses with it
+                steps.insert(0, (_FUSE, first[1:]))
+        for kind, tools in steps:
+            body = _apply(body, kind, tools, name, unify=careful)
     except CADError:
         raise
     except Exception as e:           # whatever else the kernel raises: still one model's error
         raise _fail("kernel error", name, f"{type(e).__name__}: {e}") from e
-    part.skipped_extrusions = len(skipped)
-    return check_solid(part, name)
+    part = _part(body)
+    part.skipped_extrusions = n_skipped
+    return _check(part, name, volume)
 
 
 def check_solid(part, name: str | None = None):
@@ -432,17 +571,26 @@ def check_solid(part, name: str | None = None):
     Valid: at least one solid, BRepCheck_Analyzer finds no defect, and the volume is positive
     (above ``REL_VOLUME_TOL`` of its bounding box's).
     """
-    if part is None or part.is_null or not part.solids():
+    return _check(part, name)
+
+
+def _check(part, name: str | None, volume: float | None = None):
+    """:func:`check_solid`, with the volume given where it is known (a prism's: its face's
+    area times its length, which agrees with the integrated volume to ~1e-9 and costs a
+    fifth of it)."""
+    shape = shape_of(part)
+    solids = _subshapes(shape, TopAbs_SOLID) if shape is not None and not shape.IsNull() else []
+    if not solids:
         raise _fail("empty result", name, "no solid")
     try:
-        valid = _occ_is_valid(part)
+        valid = _is_valid(shape)
     except Exception as e:
         raise _fail("BRepCheck invalid", name, f"analyzer raised {type(e).__name__}") from e
     if not valid:
         raise _fail("BRepCheck invalid", name)
-    volume = float(part.volume)
-    box = part.bounding_box(optimal=False)
-    box_volume = max(box.size.X * box.size.Y * box.size.Z, 0.0)
+    if volume is None:
+        volume = sum(_volume(s) for s in solids)
+    box_volume = _box_volume(shape)
     if not math.isfinite(volume) or volume <= 0 or volume <= REL_VOLUME_TOL * box_volume:
         raise _fail("zero volume", name, f"volume {volume:.3g}")
     return part
@@ -477,151 +625,126 @@ def export_stl(solid, path, tolerance: float | None = None, angular_tolerance: f
     """Write ``solid`` as a binary STL file at ``path`` (atomically); returns the path.
 
     ``tolerance`` is the chordal deviation in the solid's units; default
-    :func:`deepcad_lit.cad.points.mesh_tolerance` (the one the point sampler uses).
+    :func:`deepcad_lit.cad.mesh.mesh_tolerance` (the one the point sampler uses).
     """
-    from .points import mesh_tolerance
     tol = mesh_tolerance(solid) if tolerance is None else tolerance
     return _atomic_write(path, lambda tmp: _b3d_export_stl(solid, tmp, tolerance=tol,
                                                            angular_tolerance=angular_tolerance))
 
 
-# --- raw OpenCascade, where build123d has no call ----------------------------------------
+# --- raw OpenCascade helpers -----------------------------------------------------------
 
-def _occ_planar_face(plane: SketchPlane, outer: Wire, holes: list[Wire]) -> Face:
-    """The face on ``plane`` bounded by ``outer`` with ``holes`` (wires already oriented).
-
-    build123d's ``Face(outer, holes)`` re-derives the plane and runs ShapeFix on every wire
-    and face, which is slow and for some hole layouts returns no face at all; here the plane is
-    known and the wires are oriented, so the face is made directly.
-    """
-    from OCP.BRepBuilderAPI import BRepBuilderAPI_MakeFace
-    from OCP.gp import gp_Ax3, gp_Dir, gp_Pln, gp_Pnt
-
-    pln = gp_Pln(gp_Ax3(gp_Pnt(*plane.origin), gp_Dir(*plane.normal), gp_Dir(*plane.x_axis)))
-    maker = BRepBuilderAPI_MakeFace(pln, outer.wrapped, True)
-    for h in holes:
-        maker.Add(h.wrapped)
-    if not maker.IsDone():
-        raise ValueError(f"BRepBuilderAPI_MakeFace error {maker.Error()}")
-    return Face(maker.Face())
+_BOOLEAN_OPS = {_FUSE: BRepAlgoAPI_Fuse, _CUT: BRepAlgoAPI_Cut, _COMMON: BRepAlgoAPI_Common}
 
 
-def _occ_split(face: Face, edges: list[Edge]) -> list[Face]:
+def _shape_list(shapes) -> List_TopoDS_Shape:
+    out = List_TopoDS_Shape()
+    for s in shapes:
+        out.Append(s)
+    return out
+
+
+def _boolean(kind: str, body, tools: list):
+    """``body`` fused with / cut by / intersected with ``tools`` (several tools: their union):
+    one kernel call on this thread, without the history records build123d keeps (its
+    operators also start a thread pool; together ~10% of the build time)."""
+    op = _BOOLEAN_OPS[kind]()
+    op.SetArguments(_shape_list([body]))
+    op.SetTools(_shape_list(tools))
+    op.SetRunParallel(False)
+    op.SetToFillHistory(False)
+    op.SetCheckInverted(False)          # the arguments are prisms and boolean results
+    op.Build()
+    if not op.IsDone():
+        raise ValueError(f"{kind} not done")
+    return op.Shape()
+
+
+def _unified(shape):
+    """Faces and edges a boolean left split on one surface merged (as build123d's operators
+    do after every boolean: fewer faces for the next boolean and the mesh)."""
+    unify = ShapeUpgrade_UnifySameDomain(shape, True, True, True)
+    unify.AllowInternalEdges(False)
+    unify.Build()
+    return unify.Shape()
+
+
+def _store_plane_pcurves(shape) -> None:
+    """Store the 2D curve of every edge on every planar face of ``shape`` (OpenCascade
+    otherwise projects it afresh each time a boolean, the validity check or the mesher asks:
+    a large share of their time). Stored once, the same curve; tolerances unchanged."""
+    faces = TopExp_Explorer(shape, TopAbs_FACE)
+    while faces.More():
+        face = TopoDS.Face(faces.Current())
+        faces.Next()
+        if not isinstance(BRep_Tool.Surface_s(face), Geom_Plane):
+            continue
+        edges = TopExp_Explorer(face, TopAbs_EDGE)
+        while edges.More():
+            BRepLib.BuildPCurveForEdgeOnPlane_s(TopoDS.Edge(edges.Current()), face)
+            edges.Next()
+
+
+def _subshapes(shape, kind) -> list:
+    out, explorer = [], TopExp_Explorer(shape, kind)
+    while explorer.More():
+        out.append(explorer.Current())
+        explorer.Next()
+    return out
+
+
+def _compound(shapes: list) -> TopoDS_Compound:
+    comp, builder = TopoDS_Compound(), BRep_Builder()
+    builder.MakeCompound(comp)
+    for s in shapes:
+        builder.Add(comp, s)
+    return comp
+
+
+def _part(shape) -> Part:
+    """The build123d Part of a solid or a compound of them."""
+    if shape.ShapeType() == TopAbs_COMPOUND:
+        return Part(TopoDS.Compound(shape))
+    if shape.ShapeType() == TopAbs_SOLID:
+        return Part(_compound([shape]))
+    raise ValueError(f"a shape of type {shape.ShapeType()} is no solid")
+
+
+def _split(face, edges: list) -> list:
     """The pieces of ``face`` cut by ``edges`` (all in its plane)."""
-    from OCP.BRepAlgoAPI import BRepAlgoAPI_Splitter
-    from OCP.collections import List_TopoDS_Shape
-    from OCP.TopAbs import TopAbs_FACE
-    from OCP.TopExp import TopExp_Explorer
-    from OCP.TopoDS import TopoDS
-
-    args, tools = List_TopoDS_Shape(), List_TopoDS_Shape()
-    args.Append(face.wrapped)
-    for e in edges:
-        tools.Append(e.wrapped)
     splitter = BRepAlgoAPI_Splitter()
-    splitter.SetArguments(args)
-    splitter.SetTools(tools)
+    splitter.SetArguments(_shape_list([face]))
+    splitter.SetTools(_shape_list(edges))
     splitter.SetRunParallel(False)
     splitter.Build()
     if not splitter.IsDone():
         raise ValueError("BRepAlgoAPI_Splitter failed")
-    pieces, explorer = [], TopExp_Explorer(splitter.Shape(), TopAbs_FACE)
-    while explorer.More():
-        pieces.append(Face(TopoDS.Face(explorer.Current())))
-        explorer.Next()
-    return pieces
+    return [TopoDS.Face(f) for f in _subshapes(splitter.Shape(), TopAbs_FACE)]
 
 
-def _occ_boolean(kind: str, body, tools: list):
-    """``body`` fused with / cut by / intersected with ``tools``: one kernel call on this
-    thread, without the history records build123d keeps, same-domain faces unified after."""
-    from OCP.BRepAlgoAPI import BRepAlgoAPI_Common, BRepAlgoAPI_Cut, BRepAlgoAPI_Fuse
-    from OCP.collections import List_TopoDS_Shape
-    from OCP.ShapeUpgrade import ShapeUpgrade_UnifySameDomain
-
-    op = {_FUSE: BRepAlgoAPI_Fuse, _CUT: BRepAlgoAPI_Cut, _COMMON: BRepAlgoAPI_Common}[kind]()
-    args, tls = List_TopoDS_Shape(), List_TopoDS_Shape()
-    args.Append(body.wrapped)
-    for t in tools:
-        tls.Append(t.wrapped)
-    op.SetArguments(args)
-    op.SetTools(tls)
-    op.SetRunParallel(False)
-    op.SetToFillHistory(False)
-    op.Build()
-    if not op.IsDone():
-        raise ValueError(f"{kind} not done")
-    shape = op.Shape()
-    # As build123d's operators do: merge the faces and edges a boolean leaves split on one
-    # surface (fewer faces for the next boolean and the mesh; one fewer invalid model of the
-    # faithful vectors of cad_json/0001 than without).
-    unify = ShapeUpgrade_UnifySameDomain(shape, True, True, True)
-    unify.AllowInternalEdges(False)
-    unify.Build()
-    shape = unify.Shape()
-    from OCP.TopAbs import TopAbs_COMPOUND, TopAbs_SOLID
-    from OCP.TopoDS import TopoDS
-    if shape.ShapeType() == TopAbs_COMPOUND:
-        return Part(TopoDS.Compound(shape))
-    if shape.ShapeType() == TopAbs_SOLID:
-        return Part([Solid(TopoDS.Solid(shape))])
-    raise ValueError(f"{kind} gave a shape of type {shape.ShapeType()}")
-
-
-def _occ_reversed(wire: Wire) -> Wire:
-    from OCP.TopoDS import TopoDS
-    return Wire(TopoDS.Wire(wire.wrapped.Reversed()))
-
-
-def _occ_is_valid(shape) -> bool:
+def _is_valid(shape) -> bool:
     """BRepCheck_Analyzer on this thread (build123d's ``is_valid`` asks for a thread pool)."""
-    from OCP.BRepCheck import BRepCheck_Analyzer
-    return bool(BRepCheck_Analyzer(shape.wrapped).IsValid())
+    return bool(BRepCheck_Analyzer(shape_of(shape)).IsValid())
 
 
-def _occ_triangulation(shape, tolerance: float, angular_tolerance: float
-                       ) -> tuple[np.ndarray, np.ndarray]:
-    """(V, 3) float64 vertices and (F, 3) int64 triangles of ``shape`` meshed afresh.
+def _volume(solid) -> float:
+    props = GProp_GProps()
+    BRepGProp.VolumeProperties_s(solid, props)
+    return float(props.Mass())
 
-    build123d's ``tessellate`` keeps any finer mesh already on the shape (so the result
-    depends on what was done to it before), meshes with relative deflection and threads, and
-    builds a Python Vector per node; here any old mesh is removed first, the deflection is
-    absolute, one thread, and the nodes go straight into arrays.
-    """
-    from OCP.BRep import BRep_Tool
-    from OCP.BRepMesh import BRepMesh_IncrementalMesh
-    from OCP.BRepTools import BRepTools
-    from OCP.TopAbs import TopAbs_FACE, TopAbs_REVERSED
-    from OCP.TopExp import TopExp_Explorer
-    from OCP.TopLoc import TopLoc_Location
-    from OCP.TopoDS import TopoDS
 
-    wrapped = shape.wrapped
-    BRepTools.Clean_s(wrapped)
-    BRepMesh_IncrementalMesh(wrapped, float(tolerance), False, float(angular_tolerance), False)
-    verts, tris, offset = [], [], 0
-    explorer = TopExp_Explorer(wrapped, TopAbs_FACE)
-    while explorer.More():
-        face = TopoDS.Face(explorer.Current())
-        explorer.Next()
-        loc = TopLoc_Location()
-        poly = BRep_Tool.Triangulation_s(face, loc)
-        if poly is None:
-            continue
-        n = poly.NbNodes()
-        nodes = [poly.Node(i) for i in range(1, n + 1)]
-        v = np.array([(p.X(), p.Y(), p.Z()) for p in nodes], dtype=np.float64).reshape(-1, 3)
-        if not loc.IsIdentity():
-            t = loc.Transformation()
-            m = np.array([[t.Value(r, c) for c in range(1, 5)] for r in range(1, 4)])
-            v = v @ m[:, :3].T + m[:, 3]
-        f = np.array([poly.Triangle(i).Get() for i in range(1, poly.NbTriangles() + 1)],
-                     dtype=np.int64).reshape(-1, 3) - 1 + offset
-        if face.Orientation() == TopAbs_REVERSED:
-            f = f[:, ::-1]
-        verts.append(v)
-        tris.append(f)
-        offset += n
-    if not verts:
-        return np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64)
-    return np.concatenate(verts), np.concatenate(tris)
+def _area(face) -> float:
+    props = GProp_GProps()
+    BRepGProp.SurfaceProperties_s(face, props)
+    return float(props.Mass())
+
+
+def _box_volume(shape) -> float:
+    """The volume of a bounding box of ``shape`` from its edges (loose: only the scale of the
+    zero-volume test depends on it)."""
+    box = Bnd_Box()
+    BRepBndLib.AddClose_s(shape, box)
+    if box.IsVoid():
+        return 0.0
+    lo, hi = box.CornerMin(), box.CornerMax()
+    return max((hi.X() - lo.X()) * (hi.Y() - lo.Y()) * (hi.Z() - lo.Z()), 0.0)
