@@ -99,3 +99,27 @@ def test_real_models_in_normalised_units(deepcad_json_dir):
         np.testing.assert_array_equal(pts, sample_points(part, 2000, seed=0))
         done += 1
     assert done >= 5
+
+
+def test_uniform_inside_each_face_and_normals_outward():
+    # On the top face of a box, x and y are uniform; every normal is the face's outward one.
+    from deepcad_lit.cad.points import sample_points_normals
+    w, d, h = 2.0, 1.0, 0.5
+    cloud = sample_points_normals(box(w, d, h), 20000, seed=5)
+    pts, normals = cloud[:, :3], cloud[:, 3:]
+    top = np.abs(pts[:, 2] - h) < 1e-9
+    np.testing.assert_allclose(normals[top], np.tile([0, 0, 1.0], (top.sum(), 1)), atol=1e-12)
+    for axis, size in ((0, w), (1, d)):
+        counts, _ = np.histogram(pts[top, axis], bins=8, range=(0, size))
+        expected = top.sum() / 8
+        assert np.all(np.abs(counts - expected) < 5 * np.sqrt(expected)), counts
+    # outward: the normal points away from the box's centre on every face
+    assert np.all(np.einsum("ij,ij->i", normals, pts - [w / 2, d / 2, h / 2]) > 0)
+    np.testing.assert_allclose(np.linalg.norm(normals, axis=1), 1.0, atol=1e-12)
+
+
+def test_draws_follow_the_seed_not_the_call_history():
+    part = cylinder(0.4, 0.3)
+    a = sample_points(part, 1000, seed=7)
+    sample_points(box(1.0, 1.0, 1.0), 100, seed=7)          # other work in between
+    np.testing.assert_array_equal(a, sample_points(part, 1000, seed=7))

@@ -176,6 +176,64 @@ def test_consecutive_booleans_in_one_call_equal_one_by_one():
     assert part.volume == pytest.approx(expected, rel=1e-9)
 
 
+def careful(s: CADSequence):
+    """The careful way (one extrusion, one boolean at a time, faces checked)."""
+    from deepcad_lit.cad.solid import _build
+    return _build(s, s.name, True, careful=True)
+
+
+def faces_of(part) -> int:
+    return len(part.faces())
+
+
+def test_profiles_of_one_slab_are_united_before_the_prism():
+    # One sketch's regions extruded together (the release's format stores them as separate
+    # extrusions): two squares sharing an edge and a third overlapping both give one block.
+    exts = [extrude([rect(0, 0, 1, 1)], 0.5), extrude([rect(1, 0, 2, 1)], 0.5, op=M.JOIN),
+            extrude([rect(0.5, 0.5, 1.5, 1.5)], 0.5, op=M.JOIN)]
+    part = build_solid(seq(*exts))
+    assert part.volume == pytest.approx(0.5 * (2 + 0.5), rel=1e-9)
+    assert part.volume == pytest.approx(careful(seq(*exts)).volume, rel=1e-9)
+    two = build_solid(seq(*exts[:2]))
+    assert faces_of(two) == 6 and len(two.solids()) == 1     # one box, no seam between them
+
+
+def test_a_circle_in_its_own_hole_fills_it():
+    # A plate with a round hole and the disc of that hole, extruded together (Onshape's two
+    # regions of one sketch): the full plate.
+    plate = extrude([rect(-1, -1, 1, 1), circle(0, 0, 0.4)], 0.2)
+    disc = extrude([circle(0, 0, 0.4)], 0.2, op=M.JOIN)
+    part = build_solid(seq(plate, disc))
+    assert part.volume == pytest.approx(4 * 0.2, rel=1e-9)
+    assert len(part.solids()) == 1
+
+
+def test_only_neighbours_of_the_same_kind_and_slab_are_united():
+    # join, cut on the same slab, join on the same slab again: the cut sits between them and
+    # keeps its place; a join on another slab is not united with the first.
+    a = extrude([rect(0, 0, 2, 1)], 1.0)
+    cut = extrude([rect(0.5, 0, 1.5, 1)], 1.0, op=M.CUT)
+    again = extrude([rect(0.5, 0, 1, 1)], 1.0, op=M.JOIN)
+    taller = extrude([rect(0, 0, 0.5, 1)], 2.0, op=M.JOIN)
+    s = seq(a, cut, again, taller)
+    part = build_solid(s)
+    assert part.volume == pytest.approx(2 - 1 + 0.5 + 0.5, rel=1e-9)
+    assert part.volume == pytest.approx(careful(s).volume, rel=1e-9)
+    # A first extrusion that cuts starts the body; the next cut on its slab still cuts it.
+    s = seq(extrude([rect(0, 0, 2, 1)], 1.0, op=M.CUT), extrude([rect(1, 0, 3, 1)], 1.0, op=M.CUT))
+    assert build_solid(s).volume == pytest.approx(1.0, rel=1e-9)
+
+
+def test_nearly_coincident_neighbours_as_quantisation_leaves_them():
+    # The disc of a hole quantised in its own frame: a hair smaller and off centre.
+    plate = extrude([rect(-1, -1, 1, 1), circle(0, 0, 0.4)], 0.2)
+    disc = extrude([circle(2e-4, -1e-4, 0.4 - 3e-4)], 0.2, op=M.JOIN)
+    part = build_solid(seq(plate, disc))
+    ring = math.pi * (0.4 ** 2 - (0.4 - 3e-4) ** 2)
+    assert part.volume == pytest.approx((4 - ring) * 0.2, rel=1e-6)
+    assert part.volume == pytest.approx(careful(seq(plate, disc)).volume, rel=1e-6)
+
+
 def test_intersection_with_nothing_is_an_error_naming_the_model():
     with pytest.raises(InvalidSolidError) as err:
         build_solid(seq(extrude([rect(0, 0, 1, 1)], 1.0), extrude([rect(2, 0, 3, 1)], 1.0, op=M.INTERSECT),
@@ -303,6 +361,24 @@ def test_faithful_vectors_build_valid_solids_on_a_subsample(oracle_sample):
     n = len(oracle_sample)
     assert valid >= math.floor(0.99 * n)
     assert match >= math.floor(RELEASE_MATCH / N_CONVERTED * n)
+
+
+def test_the_fast_way_builds_what_the_careful_way_builds(oracle_sample):
+    """Uniting a slab's profiles in their plane, batching runs and checking only the final
+    solid give the solid of one extrusion and one boolean at a time (faithful vectors and
+    the unquantised JSON): the same volume and box wherever both are valid."""
+    compared = 0
+    for path, s in oracle_sample[::2]:
+        for model in (s, CADSequence.from_vector(s.to_vector("faithful"), path.name)):
+            try:
+                fast, slow = build_solid(model), careful(model)
+            except InvalidSolidError:
+                continue
+            assert fast.volume == pytest.approx(slow.volume, rel=1e-5), path.name
+            diag = float(np.linalg.norm(box_of(slow)[1] - box_of(slow)[0]))
+            np.testing.assert_allclose(box_of(fast), box_of(slow), atol=1e-5 * diag)
+            compared += 1
+    assert compared >= 40
 
 
 def test_step_round_trip_keeps_the_volume(oracle_sample, tmp_path):
