@@ -129,7 +129,7 @@ _CODE_VERSION: str | None = None
 
 # The modules of cad/ whose code decides a cloud (their sources are hashed into every key).
 CLOUD_MODULES = ("macro", "errors", "curves", "plane", "sequence", "json_io", "h5io", "solid",
-                 "points")
+                 "mesh", "points")
 
 
 def code_version() -> str:
