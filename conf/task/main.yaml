@@ -21,3 +21,7 @@ cache_dir: ${paths.cache_dir}/clouds
 progress: true
 data:
   batch_size: 64       # more steps in a short budget than the paper's 512
+trainer:
+  precision: 32-true   # not auto: one bf16-mixed run of this job (its warm-up reaches lr 1e-3
+                       # in ~20 steps) stalled at val loss 6.4 from step 57 (ACC_cmd 38%), where
+                       # fp32 runs learn; until that is understood the user's job trains in fp32
