@@ -3,6 +3,7 @@ statistics near the real data's, the dataset tree and its CLI."""
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import subprocess
@@ -74,6 +75,32 @@ def test_generate_model_depends_only_on_rng_state():
     first = P.generate_model(rng)
     again = P.generate_model(np.random.default_rng(123))
     assert json.dumps(first) == json.dumps(again)
+
+
+# The sha256 of the release vectors of models 0..n-1 of seed 0, one (rows, 17) int64 array
+# each, concatenated (little-endian): computed with the generator as one module before it
+# became a package, so a refactor that changes one draw, one rejection or one quantised
+# value fails here. A change meant to give other models bumps GENERATOR_VERSION and these.
+SEED0_VECTORS_SHA256 = {
+    200: "0295e51d16e4ae44cad6ce28329a7375b9bb1d17acbc031dbfd37a37e4dee0a5",
+    2000: "06e4a61256a176a3a0bf0bfd0a08af976dbd2afa2f8f066b1c35a37721b93e1d",
+}
+
+
+def _vectors_sha256(n: int) -> str:
+    vecs = [parse_json(P.generate_model(P.model_rng(0, i)), f"model {i}").to_vector("release")
+            for i in range(n)]
+    return hashlib.sha256(np.ascontiguousarray(np.concatenate(vecs), dtype="<i8").tobytes()).hexdigest()
+
+
+def test_first_200_models_of_seed_0_are_the_recorded_ones():
+    assert P.GENERATOR_VERSION == 1
+    assert _vectors_sha256(200) == SEED0_VECTORS_SHA256[200]
+
+
+@pytest.mark.slow
+def test_first_2000_models_of_seed_0_are_the_recorded_ones():
+    assert _vectors_sha256(2000) == SEED0_VECTORS_SHA256[2000]
 
 
 # --- every model valid end to end ----------------------------------------------------------
