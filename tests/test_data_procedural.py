@@ -228,7 +228,7 @@ def test_statistics_check_can_fail():
     rect = np.array([[M.SOL_IDX] + [-1] * 16] + [[M.LINE_IDX, 1, 1] + [-1] * 14] * 4
                     + [[M.EXT_IDX] + [-1] * 5 + [128] * 9 + [0, 0]] + [[M.EOS_IDX] + [-1] * 16])
     poor = P.histograms(P.vector_statistics([rect] * 50))
-    ours = P.histograms(P.vector_statistics([P.parse_json(P.generate_model(P.model_rng(0, i))).to_vector()
+    ours = P.histograms(P.vector_statistics([parse_json(P.generate_model(P.model_rng(0, i))).to_vector()
                                              for i in range(30)]))
     assert _tv(poor["n_ext"], ours["n_ext"]) > 0.15 or _tv(poor["seq_len"], ours["seq_len"]) > 0.25
 
