@@ -4,6 +4,8 @@ fault-isolated workers."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from PIL import Image
@@ -42,7 +44,7 @@ def _bbox(mask: np.ndarray) -> tuple[int, int, int, int]:
 
 @pytest.fixture(scope="module")
 def box_image() -> np.ndarray:
-    return R.render_solid(_box(), size=SIZE)
+    return R.render_solid(_box(), size=SIZE, fit=False)
 
 
 def test_box_lies_where_the_camera_projects_it_on_white(box_image):
@@ -78,11 +80,11 @@ def test_hidden_box_changes_nothing_and_a_visible_one_does():
     from build123d import Compound
 
     toward_camera = np.asarray(R.VIEW_FROM) / np.linalg.norm(R.VIEW_FROM)
-    big = R.render_solid(_box(), size=SIZE)
+    big = R.render_solid(_box(), size=SIZE, fit=False)
     behind = _box(0.2, -0.9 * toward_camera)
     in_front = _box(0.2, 0.9 * toward_camera)
-    assert np.array_equal(R.render_solid(Compound([_box(), behind]), size=SIZE), big)
-    changed = R.render_solid(Compound([_box(), in_front]), size=SIZE) != big
+    assert np.array_equal(R.render_solid(Compound([_box(), behind]), size=SIZE, fit=False), big)
+    changed = R.render_solid(Compound([_box(), in_front]), size=SIZE, fit=False) != big
     assert changed.any(axis=2).sum() > 50          # the same box in front is drawn, edges too
 
 
@@ -113,7 +115,8 @@ def test_fixed_scale_shows_size_and_fit_frames_the_object(deepcad_json_dir):
 
     solid = build_solid(load_json(deepcad_json_dir / "00010065.json").normalize())
     half = scale(solid, 0.5)
-    full_img, half_img = R.render_solid(solid, SIZE), R.render_solid(half, SIZE)
+    full_img = R.render_solid(solid, SIZE, fit=False)
+    half_img = R.render_solid(half, SIZE, fit=False)
     w_full = np.ptp(np.nonzero(_foreground(full_img))[1])
     w_half = np.ptp(np.nonzero(_foreground(half_img))[1])
     assert 0.4 < w_half / w_full < 0.6
@@ -141,7 +144,8 @@ def test_render_mesh_colour_and_supersampling():
 
 def test_points_render_nearer_darker():
     toward = np.asarray(R.VIEW_FROM) / np.linalg.norm(R.VIEW_FROM)
-    img = R.render_points(np.array([0.5 * toward, -0.5 * toward + [0.3, 0.3, 0]]), size=SIZE)
+    img = R.render_points(np.array([0.5 * toward, -0.5 * toward + [0.3, 0.3, 0]]), size=SIZE,
+                          fit=False)
     assert img.shape == (SIZE, SIZE, 3)
     px = np.floor(_expected_pixels(np.array([0.5 * toward, -0.5 * toward + [0.3, 0.3, 0]]),
                                    SIZE)).astype(int)
@@ -150,7 +154,7 @@ def test_points_render_nearer_darker():
     rng = np.random.default_rng(0)
     sphere = rng.normal(size=(2000, 3))
     sphere = 0.6 * sphere / np.linalg.norm(sphere, axis=1, keepdims=True)
-    fg = _foreground(R.render_points(sphere, size=SIZE)).mean()
+    fg = _foreground(R.render_points(sphere, size=SIZE, fit=False)).mean()
     assert 0.1 < fg < 0.6
 
 
@@ -211,3 +215,199 @@ def test_render_job_in_the_workers(deepcad_json_dir, tmp_path):
     pairs = R.render_many([vec, str(broken)], size=48, workers=1)
     assert np.array_equal(pairs[0][0], images[0]) and pairs[0][1] is None
     assert pairs[1][0] is None and pairs[1][1] == results[3].reason
+
+
+# --- whole pictures: each shape framed on its own bounding box (issue 19, item 1) ----------
+
+def _ring(img: np.ndarray) -> np.ndarray:
+    """The outermost pixels of a picture, (4 S - 4, 3)."""
+    return np.concatenate([img[0], img[-1], img[1:-1, 0], img[1:-1, -1]])
+
+
+def _assert_whole(img: np.ndarray, what: str) -> None:
+    """Nothing drawn touches the picture's border, and the shape fills most of it."""
+    assert (_ring(img) == 255).all(), f"{what}: shaded pixels on the border"
+    fg = _foreground(img)
+    assert fg.mean() > 0.02, f"{what}: blank ({fg.mean():.4f} shaded)"
+    x0, x1, y0, y1 = _bbox(fg)
+    assert max(x1 - x0, y1 - y0) > 0.6 * img.shape[0], f"{what}: drawn too small"
+
+
+def _bar(length, thick, at):
+    from build123d import Box, Location
+    return Location(tuple(at)) * Box(length, thick, thick)
+
+
+@pytest.mark.parametrize("what, solid", [
+    ("a speck (0.01)", lambda: _box(0.01)),
+    ("a box of 4 units, past the cube on every side", lambda: _box(4.0)),
+    ("a box wholly outside the cube", lambda: _box(0.5, (3.0, -2.0, 1.5))),
+    ("a box across the cube's face", lambda: _box(1.2, (0.9, 0.9, 0.0))),
+    ("a long thin bar off centre", lambda: _bar(5.0, 0.05, (2.0, 1.0, -1.0))),
+])
+def test_every_shape_is_drawn_whole(what, solid):
+    s = solid()
+    img, frame = R.render_solid_framed(s, size=SIZE)
+    assert np.array_equal(img, R.render_solid(s, size=SIZE))       # fit=True is the default
+    _assert_whole(img, what)
+    assert frame.half > 0
+
+
+def test_the_fixed_cube_cuts_what_the_fit_draws_whole():
+    # Why the default frames each shape: the cube's framing cuts a large box at the border and
+    # misses one outside it entirely.
+    assert not (_ring(R.render_solid(_box(4.0), SIZE, fit=False)) == 255).all()
+    assert not _foreground(R.render_solid(_box(0.5, (6.0, -6.0, 0.0)), SIZE, fit=False)).any()
+    assert _foreground(R.render_solid(_box(0.5, (6.0, -6.0, 0.0)), SIZE)).mean() > 0.02
+
+
+def test_points_are_drawn_whole_too():
+    rng = np.random.default_rng(1)
+    cloud = rng.uniform(-1, 1, size=(2000, 3)) * [5.0, 0.2, 0.2] + [4.0, -3.0, 2.0]
+    img, frame = R.render_points_framed(cloud, size=SIZE)
+    _assert_whole(img, "a cloud far off centre")
+
+
+def _with_ext(vec: np.ndarray, **levels: int) -> np.ndarray:
+    """``vec`` with the named parameters of every Ext row set to the given levels."""
+    from deepcad_lit.cad import macro as M
+    out = vec.copy()
+    ext = out[:, 0] == M.EXT_IDX
+    for name, level in levels.items():
+        out[ext, M.COL[name]] = level
+    return out
+
+
+@pytest.fixture(scope="module")
+def real_vector(deepcad_json_dir) -> np.ndarray:
+    from deepcad_lit.cad import load_json
+    return load_json(deepcad_json_dir / "00010065.json").to_vector("release")   # one extrusion
+
+
+def test_decoded_vectors_past_the_cube_and_specks_are_drawn_whole(real_vector, tmp_path):
+    from deepcad_lit.cad import write_vec
+    from deepcad_lit.cad.artifacts import export_model, framed_picture
+
+    variants = {
+        "as is": real_vector,
+        "scaled up, off centre": _with_ext(real_vector, s=255, e1=255, p_x=250, p_y=250,
+                                           p_z=220),
+        "scaled up, across the cube's face": _with_ext(real_vector, s=255, e1=255, p_x=230),
+        "a speck": _with_ext(real_vector, s=2, e1=130),
+        "off centre, below": _with_ext(real_vector, p_x=5, p_y=250, p_z=3),
+    }
+    frames = {}
+    for name, vec in variants.items():
+        path = tmp_path / f"{len(frames)}.h5"
+        write_vec(path, vec)
+        export_model(str(path), 16, 0, step=False, stl=False, size=SIZE)
+        img, frames[name] = framed_picture(path)
+        assert isinstance(img, np.ndarray) and img.shape == (SIZE, SIZE, 3)
+        _assert_whole(img, name)
+        assert frames[name] is not None                  # the PNG keeps its framing
+    moved, plain = frames["scaled up, off centre"], frames["as is"]
+    assert moved.half > 1.2 * plain.half
+    assert np.hypot(*np.subtract(moved.center, plain.center)) > 1.0     # off centre
+    assert frames["a speck"].half < 0.1 * frames["as is"].half
+    # The old framing (the normalised cube) drew nothing of the one outside it and cut the
+    # one across its face at the border.
+    from deepcad_lit.cad import build_solid
+    outside = R.render_solid(build_solid(variants["scaled up, off centre"]), SIZE, fit=False)
+    assert not _foreground(outside).any()
+    across = R.render_solid(build_solid(variants["scaled up, across the cube's face"]), SIZE,
+                            fit=False)
+    assert not (_ring(across) == 255).all()
+
+
+def _width(img: np.ndarray) -> int:
+    x0, x1, _, _ = _bbox(_foreground(img))
+    return int(x1 - x0)
+
+
+def test_a_pair_is_shown_at_one_scale_where_both_fit(deepcad_json_dir):
+    from build123d import scale
+
+    from deepcad_lit.cad import build_solid, load_json
+
+    gt = build_solid(load_json(deepcad_json_dir / "00010065.json").normalize())
+    gt_img, gt_frame = R.render_solid_framed(gt, SIZE)
+    twice_img, twice_frame = R.render_solid_framed(scale(gt, 2.0), SIZE)
+    # Drawn apart, each fills its tile alike.
+    assert abs(_width(gt_img) - _width(twice_img)) <= 2
+    (a, b), zoom = R.at_one_scale([gt_img, twice_img], [gt_frame, twice_frame])
+    assert zoom == [1.0, 1.0]
+    assert np.array_equal(b, twice_img)                    # the larger keeps its picture
+    assert 0.45 < _width(a) / _width(b) < 0.55             # the smaller: half as wide
+    _assert_whole(b, "the larger of a pair")
+    assert (_ring(a) == 255).all() and _foreground(a).any()
+    assert R.scale_note(gt_frame, twice_frame, zoom) is None
+
+    # Ten times as large: the ground truth would be a speck at one scale, so each keeps its
+    # own and the caption says so.
+    big_img, big_frame = R.render_solid_framed(scale(gt, 10.0), SIZE)
+    (a, b), zoom = R.at_one_scale([gt_img, big_img], [gt_frame, big_frame])
+    assert np.array_equal(a, gt_img) and np.array_equal(b, big_img)
+    assert zoom[1] == 1.0 and zoom[0] == pytest.approx(10.0, rel=0.05)
+    note = R.scale_note(gt_frame, big_frame, zoom)
+    assert note.startswith("different scales: reconstruction") and note.endswith("x larger")
+    assert "10" in note
+    assert R.scale_note(big_frame, gt_frame, zoom[::-1]).endswith("x smaller")
+    # A failed reconstruction (a reason, no framing) leaves the ground truth as it is.
+    (a, b), zoom = R.at_one_scale([gt_img, "no solid"], [gt_frame, None])
+    assert np.array_equal(a, gt_img) and b == "no solid" and zoom == [1.0, None]
+
+    # The pair gallery does the same from the framings; without them, nothing is rescaled.
+    same = R.pair_gallery([gt_img], [twice_img], ["p"])
+    framed = R.pair_gallery([gt_img], [twice_img], ["p"], left_frames=[gt_frame],
+                            right_frames=[twice_frame])
+    assert same.shape == framed.shape and not np.array_equal(same, framed)
+    apart = R.pair_gallery([gt_img], [big_img], ["p"], left_frames=[gt_frame],
+                           right_frames=[big_frame])
+    assert apart.shape[0] > same.shape[0]                 # the scale note's caption line
+
+
+def test_save_png_keeps_the_framing(tmp_path):
+    img, frame = R.render_solid_framed(_box(0.3, (1.0, 2.0, 0.0)), 48)
+    R.save_png(img, tmp_path / "a.png", frame)
+    back, back_frame = R.load_png(tmp_path / "a.png")
+    assert np.array_equal(back, img) and back_frame == frame
+    R.save_png(img, tmp_path / "b.png")
+    assert R.load_png(tmp_path / "b.png")[1] is None
+    assert R.Framing.from_json('{"center": [0, 0], "half": NaN}') is None
+
+
+def test_the_main_jobs_reconstruction_gallery_uses_one_scale(real_vector, tmp_path,
+                                                             monkeypatch):
+    from types import SimpleNamespace
+
+    from deepcad_lit.cad import write_vec
+    from deepcad_lit.cad.artifacts import export_model
+    from deepcad_lit.cad.workers import CloudResult
+    from deepcad_lit.tasks import main
+
+    paths, results = {}, {}
+    recs = {"a": _with_ext(real_vector, e1=150),             # thinner: one scale
+            "b": _with_ext(real_vector, s=255, e1=255, p_x=250, p_y=250, p_z=220)}
+    for mid, rec in recs.items():
+        for kind, vec in (("gt", real_vector), ("rec", rec)):
+            path = tmp_path / f"{mid}_{kind}.h5"
+            write_vec(path, vec)
+            results[(kind, mid)] = CloudResult(export_model(str(path), 16, 0, step=False,
+                                                            stl=False, size=64))
+            paths[(kind, mid)] = str(path)
+    calls = []
+    real = R.pair_gallery
+
+    def spy(*args, **kwargs):
+        calls.append(kwargs)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(R, "pair_gallery", spy)
+    chosen = [SimpleNamespace(id="a"), SimpleNamespace(id="b")]
+    out = main._pair_gallery(tmp_path / "gallery.png", chosen, paths, results)
+    assert out.is_file()
+    (kw,) = calls
+    for kind, frames in (("gt", kw["left_frames"]), ("rec", kw["right_frames"])):
+        assert frames == [R.load_png(Path(paths[(kind, m)]).with_suffix(".png"))[1]
+                          for m in ("a", "b")]
+    assert "one scale" in kw["title"]

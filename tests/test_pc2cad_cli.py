@@ -162,3 +162,30 @@ def test_resume_skips_done_inputs(trained, inputs, tmp_path):
     assert first["done"] == 1
     second = pc2cad.run(compose_run(overrides, tmp_path / "b"))
     assert second["skipped"] == 1 and second["done"] == 0
+
+
+def test_the_picture_shows_input_and_model_whole(deepcad_json_dir, tmp_path):
+    """build_export_job's PNG (no network needed): the input points beside the solid, both
+    whole, at one scale -- a cloud half the solid's size is drawn half as wide."""
+    from PIL import Image
+
+    from deepcad_lit.cad import build_solid, load_json
+    from deepcad_lit.cad.points import sample_points
+    from deepcad_lit.tasks.pc2cad import build_export_job
+
+    vec = load_json(deepcad_json_dir / "00010065.json").to_vector("release")
+    cloud = np.asarray(sample_points(build_solid(vec), 2048, 0)) * 0.5 + [2.0, 0.0, 0.0]
+    payload = {"vec": vec, "name": "x", "points": cloud, "size": 96, "scale": 1.0,
+               "center": [0.0, 0.0, 0.0], "step": str(tmp_path / "x.step"),
+               "png": str(tmp_path / "x.png")}
+    build_export_job(payload, 0, 0)
+    with Image.open(tmp_path / "x.png") as im:
+        img = np.asarray(im.convert("RGB"))
+    widths = []
+    for tile in (img[:, : img.shape[1] // 2], img[:, img.shape[1] // 2:]):
+        shaded = np.any(tile < 200, axis=2)
+        shaded[: 30] = False                      # the labels over the tiles
+        shaded[-30:] = False                      # the caption under them
+        xs = np.nonzero(shaded.any(axis=0))[0]
+        widths.append(np.ptp(xs))
+    assert 0.4 < widths[0] / widths[1] < 0.6, widths

@@ -71,3 +71,37 @@ def test_missing_input_is_one_clear_error(tmp_path):
     errors = [ln for ln in proc.stderr.splitlines() if ln.startswith("error:")]
     assert len(errors) == 1 and "nowhere" in errors[0] and "does not exist" in errors[0]
     assert "Traceback" not in proc.stderr
+
+
+def test_render_draws_vectors_past_the_cube_whole(deepcad_json_dir, tmp_path):
+    """Decoded shapes leave the normalised cube or shrink to a speck; each PNG shows the
+    whole shape: nothing shaded on its border, never a blank tile (issue 19, item 1)."""
+    from deepcad_lit.cad import load_json, macro as M, write_vec
+
+    vec = load_json(deepcad_json_dir / "00010065.json").to_vector("release")   # one extrusion
+    ext = vec[:, 0] == M.EXT_IDX
+    variants = {"outside": dict(s=255, e1=255, p_x=250, p_y=250, p_z=220),   # wholly outside
+                "across": dict(s=255, e1=255, p_x=230),                      # across its face
+                "speck": dict(s=2, e1=130)}
+    src = tmp_path / "vectors"
+    src.mkdir()
+    for name, levels in variants.items():
+        v = vec.copy()
+        for col, level in levels.items():
+            v[ext, M.COL[col]] = level
+        write_vec(src / f"{name}.h5", v)
+    out = tmp_path / "pictures"
+    proc = _cli([f"input={src}", f"out={out}", "workers=1", "size=96", "progress=false"],
+                tmp_path)
+    assert proc.returncode == 0, (proc.stdout + proc.stderr)[-3000:]
+    for name in variants:
+        with Image.open(out / f"{name}.png") as im:
+            img = np.asarray(im.convert("RGB"))
+        ring = np.concatenate([img[0], img[-1], img[:, 0], img[:, -1]])
+        assert (ring == 255).all(), f"{name}: shaded pixels on the border"
+        shaded = np.any(img < 250, axis=2)
+        assert shaded.mean() > 0.02, f"{name}: blank"
+        ys, xs = np.nonzero(shaded)
+        assert max(np.ptp(xs), np.ptp(ys)) > 0.6 * 96, f"{name}: drawn too small"
+    report = json.loads((out / "render.json").read_text())
+    assert (report["rendered"], report["failed"]) == (3, 0)

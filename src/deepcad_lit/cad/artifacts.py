@@ -12,12 +12,16 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import h5py
 import numpy as np
 
 from . import macro as M
 from .errors import CADFormatError
+
+if TYPE_CHECKING:
+    from .render import Framing
 
 #: Datasets a vector file may hold its vector in, in order of preference.
 VECTOR_DATASETS = ("out_vec", "vec")
@@ -54,22 +58,30 @@ def export_model(payload: str, n_points: int, seed: int, step: bool = True, stl:
         export_step(solid, path.with_suffix(".step"))
     if stl:
         export_stl(solid, path.with_suffix(".stl"))
-    if png:
-        from .render import render_solid, save_png
-        save_png(render_solid(solid, size=size), path.with_suffix(".png"))
+    if png:                       # framed on the solid's own bounding box, framing stored
+        from .render import render_solid_framed, save_png
+        image, frame = render_solid_framed(solid, size=size)
+        save_png(image, path.with_suffix(".png"), frame)
     return np.asarray(sample_points(solid, n_points, seed), dtype=np.float32)
+
+
+def framed_picture(vector_file: str | os.PathLike, reason: str | None = None
+                   ) -> tuple[np.ndarray | str, "Framing | None"]:
+    """(:func:`picture`, the :class:`~deepcad_lit.cad.render.Framing` stored in its PNG or
+    None): what :func:`deepcad_lit.cad.render.pair_gallery` needs to show two pictures drawn
+    apart at one scale."""
+    png = Path(vector_file).with_suffix(".png")
+    if reason is None and png.is_file():
+        from .render import load_png
+        return load_png(png)
+    return reason or "no picture", None
 
 
 def picture(vector_file: str | os.PathLike, reason: str | None = None) -> np.ndarray | str:
     """The PNG :func:`export_model` wrote beside ``vector_file``, as (H, W, 3) uint8; or, for a
     model that failed (``reason``) or has no picture, the reason itself, which the galleries of
     :mod:`deepcad_lit.cad.render` draw as a placeholder tile."""
-    png = Path(vector_file).with_suffix(".png")
-    if reason is None and png.is_file():
-        from PIL import Image
-        with Image.open(png) as im:
-            return np.asarray(im.convert("RGB"))
-    return reason or "no picture"
+    return framed_picture(vector_file, reason)[0]
 
 
-__all__ = ["export_model", "picture", "read_vector_file", "VECTOR_DATASETS"]
+__all__ = ["export_model", "picture", "framed_picture", "read_vector_file", "VECTOR_DATASETS"]

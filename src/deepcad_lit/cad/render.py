@@ -6,10 +6,15 @@ of the tessellated triangles, Lambert shading with one fixed light plus ambient,
 colour, and the solid's B-rep edges plus its silhouettes drawn as dark lines with a depth test
 (hidden edges are not drawn), on white, supersampled for anti-aliasing.
 
-Framing: ``fit=False`` shows the cube ``[-FRAME_CUBE, FRAME_CUBE]^3`` of normalised units
-(DeepCAD models lie in ``[-0.75, 0.75]^3``), so every model is drawn at the same scale and a
-ground truth and its reconstruction can be compared by eye; ``fit=True`` frames the object's
-own bounding box (STEP files in arbitrary units).
+Framing (:class:`Framing`): by default (``fit=True``) a picture frames the object's own
+bounding box as the camera sees it, so the whole shape is drawn whatever its size and place (a
+decoded model may leave the normalised cube, or be a speck in it); ``fit=False`` shows the
+cube ``[-FRAME_CUBE, FRAME_CUBE]^3`` of normalised units, one fixed scale that cuts off what
+leaves it. A picture's framing can be stored in its PNG (:func:`save_png`, :func:`load_png`),
+so that pictures drawn apart can later be shown at one scale: :func:`at_one_scale` shrinks
+the tiles of smaller shapes to the scale of the largest (a ground truth beside its
+reconstruction: a size error stays visible), and a shape too small to read at that scale keeps
+its own, which :func:`pair_gallery` and :func:`gallery` say in its caption.
 
 Images are ``(H, W, 3) uint8`` RGB arrays throughout. :func:`render_job` is a
 :data:`deepcad_lit.cad.workers.CloudJob`, so pictures of many models are made in the
@@ -22,9 +27,11 @@ fault-isolated workers of :mod:`deepcad_lit.cad.workers` (:func:`render_many`)::
 
 from __future__ import annotations
 
+import json
 import math
 import os
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Union
 
@@ -52,12 +59,17 @@ EDGE_COLOR = (30, 34, 40)
 BACKGROUND = (255, 255, 255)
 # fit=False frames this cube of normalised units: the DeepCAD normalisation puts every model
 # in [-0.75, 0.75]^3 (its largest |bounding-box corner| is 0.75); a reconstruction that
-# strays beyond is cut at the picture's border.
+# strays beyond is cut at the picture's border (fit=True, the default, never cuts).
 FRAME_CUBE = 0.75
 # Empty border around the framed region, as a fraction of the half width: the cube's
 # projection (fit=False), the object's own (fit=True).
 MARGIN = 0.03
 FIT_MARGIN = 0.1
+# At one scale (at_one_scale), a shape keeps at least this share of the width it has in its
+# own picture; a smaller one is drawn at its own scale instead (and its caption says so).
+ONE_SCALE_MIN_SHARE = 0.25
+# The PNG text key under which save_png stores a picture's Framing.
+FRAME_KEY = "deepcad_lit.framing"
 # Anti-aliasing: the image is drawn this many times larger, then box-filtered down.
 SUPERSAMPLE = 2
 # Line width of edges in output pixels; dot radius of point clouds in output pixels.
@@ -93,6 +105,52 @@ def camera_basis() -> np.ndarray:
 
 # --- framing -----------------------------------------------------------------------------
 
+@dataclass(frozen=True)
+class Framing:
+    """What one picture shows: the square of the camera's screen plane centred on ``center``
+    (screen x, y) with half width ``half``, in world units (normalised units for DeepCAD
+    models). Two pictures of equal pixel size with equal ``half`` are drawn at one scale."""
+
+    center: tuple[float, float]
+    half: float
+
+    @classmethod
+    def fit(cls, points: np.ndarray, margin: float = FIT_MARGIN) -> "Framing":
+        """The framing of the bounding box of ``points`` (N, 3) as the camera sees it, with
+        ``margin`` (a fraction of the half width) of empty border; the cube's framing where
+        there are no finite points."""
+        pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        pts = pts[np.isfinite(pts).all(axis=1)]
+        if not len(pts):
+            return cls.cube()
+        q = pts @ camera_basis()[:2].T
+        lo, hi = q.min(axis=0), q.max(axis=0)
+        half = max(float((hi - lo).max()) / 2.0, 1e-9)
+        c = (lo + hi) / 2.0
+        return cls((float(c[0]), float(c[1])), half * (1.0 + margin))
+
+    @classmethod
+    def cube(cls) -> "Framing":
+        """The fixed framing of ``fit=False``: the cube [-FRAME_CUBE, FRAME_CUBE]^3."""
+        # The projection of the cube [-c, c]^3 spans c * sum|row| along each screen axis.
+        half = FRAME_CUBE * float(np.abs(camera_basis()[:2]).sum(axis=1).max())
+        return cls((0.0, 0.0), half * (1.0 + MARGIN))
+
+    def to_json(self) -> str:
+        return json.dumps({"center": list(self.center), "half": self.half})
+
+    @classmethod
+    def from_json(cls, text: str) -> "Framing | None":
+        """The framing :meth:`to_json` wrote; None for text that is not one."""
+        try:
+            d = json.loads(text)
+            center, half = (float(d["center"][0]), float(d["center"][1])), float(d["half"])
+        except (ValueError, TypeError, KeyError, IndexError):
+            return None
+        ok = half > 0 and all(math.isfinite(v) for v in (*center, half))
+        return cls(center, half) if ok else None
+
+
 class _Frame:
     """World -> pixel mapping of one picture: ``(x_px, y_px, depth)`` at ``n`` pixels wide."""
 
@@ -112,16 +170,11 @@ class _Frame:
         return np.stack([x, y, q[..., 2]], axis=-1)
 
 
-def _frame(points: np.ndarray | None, fit: bool, n: int) -> _Frame:
-    basis = camera_basis()
-    if fit and points is not None and len(points):
-        q = np.asarray(points, dtype=np.float64).reshape(-1, 3) @ basis.T
-        lo, hi = q[:, :2].min(axis=0), q[:, :2].max(axis=0)
-        half = max(float((hi - lo).max()) / 2.0, 1e-9)
-        return _Frame((lo + hi) / 2.0, half * (1.0 + FIT_MARGIN), n)
-    # The projection of the cube [-c, c]^3 spans c * sum|row| along each screen axis.
-    half = FRAME_CUBE * float(np.abs(basis[:2]).sum(axis=1).max())
-    return _Frame(np.zeros(2), half * (1.0 + MARGIN), n)
+def _framing(points: np.ndarray, fit: bool, frame: Framing | None) -> Framing:
+    """``frame`` if given, else the points' own (``fit``) or the cube's framing."""
+    if frame is not None:
+        return frame
+    return Framing.fit(points) if fit else Framing.cube()
 
 
 # --- rasterisation -------------------------------------------------------------------------
@@ -293,19 +346,31 @@ def _check_size(size: int) -> int:
 # --- the public renderers --------------------------------------------------------------------
 
 def render_mesh(vertices: np.ndarray, faces: np.ndarray,
-                edges: Sequence[np.ndarray] | None = None, size: int = 256, fit: bool = False,
-                color: Color = None, supersample: int = SUPERSAMPLE) -> np.ndarray:
-    """A shaded picture of a triangle mesh: (size, size, 3) uint8 RGB on white.
+                edges: Sequence[np.ndarray] | None = None, size: int = 256, fit: bool = True,
+                color: Color = None, supersample: int = SUPERSAMPLE,
+                frame: Framing | None = None) -> np.ndarray:
+    """A shaded picture of a triangle mesh: (size, size, 3) uint8 RGB on white
+    (:func:`render_mesh_framed` without its framing)."""
+    return render_mesh_framed(vertices, faces, edges, size, fit, color, supersample, frame)[0]
+
+
+def render_mesh_framed(vertices: np.ndarray, faces: np.ndarray,
+                       edges: Sequence[np.ndarray] | None = None, size: int = 256,
+                       fit: bool = True, color: Color = None, supersample: int = SUPERSAMPLE,
+                       frame: Framing | None = None) -> tuple[np.ndarray, Framing]:
+    """A shaded picture of a triangle mesh, (size, size, 3) uint8 RGB on white, and the
+    :class:`Framing` it shows.
 
     ``vertices`` (V, 3) float, world units (normalised units for DeepCAD models); ``faces``
     (F, 3) int indices into them (either winding: shading is two-sided). ``edges``: polylines
     (K, 3) each, in the same units (a solid's B-rep edges), drawn dark where not hidden by
     the surface; the silhouettes of curved faces (where the vertex normals, shared within
     a face, turn away from the camera; consistent winding within a face assumed) and the
-    outline are drawn as well. ``fit=False`` frames the cube [-FRAME_CUBE, FRAME_CUBE]^3
-    (the same scale for every model); ``fit=True`` the mesh's own bounding box. ``color``:
-    RGB 0-255 (default :data:`PART_COLOR`). ``supersample``: drawn that many times larger,
-    then averaged down.
+    outline are drawn as well. ``fit=True`` frames the mesh's own bounding box (the whole
+    mesh is drawn, with an empty border); ``fit=False`` the cube [-FRAME_CUBE, FRAME_CUBE]^3
+    (one scale for every model; what leaves the cube is cut); ``frame`` a given framing.
+    ``color``: RGB 0-255 (default :data:`PART_COLOR`). ``supersample``: drawn that many times
+    larger, then averaged down.
     """
     size = _check_size(size)
     ss = max(int(supersample), 1)
@@ -313,7 +378,8 @@ def render_mesh(vertices: np.ndarray, faces: np.ndarray,
     vertices = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
     faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
     polylines = [np.asarray(p, dtype=np.float64).reshape(-1, 3) for p in (edges or [])]
-    frame = _frame(vertices[faces.ravel()] if len(faces) else vertices, fit, n)
+    framing = _framing(vertices[faces.ravel()] if len(faces) else vertices, fit, frame)
+    frame = _Frame(np.asarray(framing.center), framing.half, n)
     color = PART_COLOR if color is None else tuple(color)
 
     tri_world = vertices[faces]                                  # (F, 3, 3)
@@ -361,7 +427,7 @@ def render_mesh(vertices: np.ndarray, faces: np.ndarray,
     outline = fg2 & ~_erode(fg2)
     line |= outline
     rgb[line] = EDGE_COLOR
-    return _finish(rgb, size, ss)
+    return _finish(rgb, size, ss), framing
 
 
 def _erode(mask: np.ndarray) -> np.ndarray:
@@ -440,32 +506,54 @@ def _occ_is_seam(edge, face) -> bool:
     return bool(BRep_Tool.IsClosed_s(edge.wrapped, face.wrapped))
 
 
-def render_solid(solid, size: int = 256, fit: bool = False, color: Color = None,
-                 supersample: int = SUPERSAMPLE) -> np.ndarray:
+def render_solid(solid, size: int = 256, fit: bool = True, color: Color = None,
+                 supersample: int = SUPERSAMPLE, frame: Framing | None = None) -> np.ndarray:
     """A shaded picture of a build123d Part / Solid / Compound with its B-rep edges:
-    (size, size, 3) uint8. Units are the solid's (``fit=False`` assumes normalised units, see
-    :func:`render_mesh`). Raises InvalidSolidError if it has no surface to draw."""
+    (size, size, 3) uint8 (:func:`render_solid_framed` without its framing)."""
+    return render_solid_framed(solid, size, fit, color, supersample, frame)[0]
+
+
+def render_solid_framed(solid, size: int = 256, fit: bool = True, color: Color = None,
+                        supersample: int = SUPERSAMPLE, frame: Framing | None = None
+                        ) -> tuple[np.ndarray, Framing]:
+    """A shaded picture of a build123d Part / Solid / Compound with its B-rep edges,
+    (size, size, 3) uint8, and the :class:`Framing` it shows. Units are the solid's
+    (``fit=False`` assumes normalised units; framing as :func:`render_mesh_framed`). Raises
+    InvalidSolidError if it has no surface to draw."""
     from .points import mesh_tolerance, tessellate
 
     tol = mesh_tolerance(solid)
     vertices, faces = tessellate(solid, tol)
-    return render_mesh(vertices, faces, edge_polylines(solid, tol), size=size, fit=fit,
-                       color=color, supersample=supersample)
+    return render_mesh_framed(vertices, faces, edge_polylines(solid, tol), size=size, fit=fit,
+                              color=color, supersample=supersample, frame=frame)
 
 
-def render_points(points: np.ndarray, size: int = 256, fit: bool = False, color: Color = None,
-                  supersample: int = SUPERSAMPLE, radius: float = POINT_RADIUS) -> np.ndarray:
-    """A picture of a point cloud: (size, size, 3) uint8, one dot of ``radius`` output pixels
-    per point, nearer dots over farther ones, darker when nearer (shaded by depth).
+def render_points(points: np.ndarray, size: int = 256, fit: bool = True, color: Color = None,
+                  supersample: int = SUPERSAMPLE, radius: float = POINT_RADIUS,
+                  frame: Framing | None = None) -> np.ndarray:
+    """A picture of a point cloud: (size, size, 3) uint8 (:func:`render_points_framed`
+    without its framing)."""
+    return render_points_framed(points, size, fit, color, supersample, radius, frame)[0]
 
-    ``points`` (N, 3) in world units (normalised units at ``fit=False``, framed as
-    :func:`render_mesh` frames a mesh, so a cloud and its solid line up)."""
+
+def render_points_framed(points: np.ndarray, size: int = 256, fit: bool = True,
+                         color: Color = None, supersample: int = SUPERSAMPLE,
+                         radius: float = POINT_RADIUS, frame: Framing | None = None
+                         ) -> tuple[np.ndarray, Framing]:
+    """A picture of a point cloud, (size, size, 3) uint8, and the :class:`Framing` it shows:
+    one dot of ``radius`` output pixels per point, nearer dots over farther ones, darker when
+    nearer (shaded by depth).
+
+    ``points`` (N, 3) in world units (non-finite ones left out), framed as
+    :func:`render_mesh_framed` frames a mesh (``fit``, ``frame``): a cloud and its solid drawn
+    with one ``frame`` line up."""
     size = _check_size(size)
     ss = max(int(supersample), 1)
     n = size * ss
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     pts = pts[np.isfinite(pts).all(axis=1)]
-    frame = _frame(pts, fit, n)
+    framing = _framing(pts, fit, frame)
+    frame = _Frame(np.asarray(framing.center), framing.half, n)
     color = np.asarray(PART_COLOR if color is None else color, dtype=np.float64)
     rgb = np.empty((n * n, 3))
     rgb[:] = BACKGROUND
@@ -492,7 +580,7 @@ def render_points(points: np.ndarray, size: int = 256, fit: bool = False, color:
         k = t[who[hit]][:, None]
         near, far = color * 0.55, color * 0.5 + 127.5
         rgb[hit] = near * (1.0 - k) + far * k
-    return _finish(rgb.reshape(n, n, 3), size, ss)
+    return _finish(rgb.reshape(n, n, 3), size, ss), framing
 
 
 # --- text, tiles and grids -------------------------------------------------------------------
@@ -612,18 +700,96 @@ def _pad_to(img: np.ndarray, h: int, w: int) -> np.ndarray:
     return out
 
 
+def _shrink(image: np.ndarray, share: float) -> np.ndarray:
+    """``image`` (H, W, 3) uint8 drawn ``share`` (0 < share <= 1) times as large, centred on
+    white in a picture of its own size."""
+    if share >= 0.999:
+        return image
+    h, w = image.shape[:2]
+    nh, nw = max(int(round(h * share)), 1), max(int(round(w * share)), 1)
+    small = np.asarray(Image.fromarray(image, "RGB").resize((nw, nh), Image.LANCZOS))
+    out = np.empty_like(image)
+    out[:] = BACKGROUND
+    y, x = (h - nh) // 2, (w - nw) // 2
+    out[y:y + nh, x:x + nw] = small
+    return out
+
+
+def at_one_scale(images: Sequence[Any], frames: Sequence[Framing | None],
+                 min_share: float = ONE_SCALE_MIN_SHARE) -> tuple[list[Any], list[float | None]]:
+    """Pictures drawn each on its own framing (:func:`render_solid_framed`), shown at one
+    scale: that of the largest framing, so every shape still fits its tile.
+
+    ``images``: (S, S, 3) uint8 pictures of one size, or placeholders (a str, None), each
+    with its ``frames`` item (None: unknown, left as it is). A picture whose shape would keep
+    less than ``min_share`` of its width at that scale is left at its own scale.
+
+    Returns (the pictures, ``zoom``): ``zoom[i]`` is 1.0 for a picture at the one scale, the
+    factor by which picture i is drawn larger than that scale where it keeps its own (> 1),
+    None where it has no framing.
+    """
+    items, frames = list(images), list(frames)
+    if len(items) != len(frames):
+        raise ValueError(f"{len(frames)} framings for {len(items)} images")
+    halves = [f.half if f is not None and isinstance(im, np.ndarray) else None
+              for im, f in zip(items, frames)]
+    known = [h for h in halves if h is not None]
+    if not known:
+        return items, [None] * len(items)
+    ref = max(known)
+    out: list[Any] = []
+    zoom: list[float | None] = []
+    for im, h in zip(items, halves):
+        if h is None:
+            out.append(im)
+            zoom.append(None)
+        elif h / ref >= min_share:
+            out.append(_shrink(np.asarray(im, dtype=np.uint8), h / ref))
+            zoom.append(1.0)
+        else:
+            out.append(im)
+            zoom.append(ref / h)
+    return out, zoom
+
+
+def _times(x: float) -> str:
+    return f"{x:.1f}x" if x < 100 else f"{x:.0f}x"
+
+
+def scale_note(left: Framing | None, right: Framing | None, zoom: Sequence[float | None],
+               right_label: str = "reconstruction") -> str | None:
+    """The caption line of a pair that :func:`at_one_scale` could not show at one scale
+    (``zoom`` of the two), e.g. ``"different scales: reconstruction 8.2x larger"``; None where
+    both are at one scale (or either has no picture)."""
+    if left is None or right is None or all(z in (None, 1.0) for z in zoom):
+        return None
+    ratio = right.half / left.half
+    word = "larger" if ratio > 1 else "smaller"
+    return f"different scales: {right_label} {_times(max(ratio, 1 / ratio))} {word}"
+
+
 def gallery(images: Sequence[Any], captions: Sequence[str] | None = None,
-            cols: int | None = None, title: str | None = None, gap: int = 6) -> np.ndarray:
+            cols: int | None = None, title: str | None = None, gap: int = 6,
+            frames: Sequence[Framing | None] | None = None) -> np.ndarray:
     """A grid of pictures, row by row: (H, W, 3) uint8 on white.
 
     ``images``: (H, W, 3) arrays (tiles of different sizes are padded to the largest); a str
     item becomes a :func:`placeholder` with that text (a failure reason), None a blank one.
     ``captions``: one text per image, under it (wrapped, cut to two lines). ``cols``: tiles
-    per row (default: about square). ``title``: a line over the grid.
+    per row (default: about square). ``title``: a line over the grid. ``frames``: each
+    picture's :class:`Framing` (or None): the pictures are then shown at one scale
+    (:func:`at_one_scale`), and the caption of one too small for it starts with the line
+    ``"drawn Nx larger"``; without ``frames`` each tile keeps the scale it was drawn at.
     """
     items = list(images)
     if captions is not None and len(captions) != len(items):
         raise ValueError(f"{len(captions)} captions for {len(items)} images")
+    if frames is not None:
+        items, zoom = at_one_scale(items, frames)
+        notes = [f"drawn {_times(z)} larger" if z not in (None, 1.0) else None for z in zoom]
+        if any(notes):
+            base = list(captions) if captions is not None else [""] * len(items)
+            captions = [f"{n}\n{c}" if n else c for n, c in zip(notes, base)]
     ref = next((np.asarray(i).shape[0] for i in items if i is not None and
                 not isinstance(i, str)), 256)
     tiles = [_as_rgb(i, ref) for i in items]
@@ -653,14 +819,35 @@ def gallery(images: Sequence[Any], captions: Sequence[str] | None = None,
 
 def pair_gallery(left: Sequence[Any], right: Sequence[Any], captions: Sequence[str] | None = None,
                  left_label: str = "ground truth", right_label: str = "reconstruction",
-                 cols: int | None = None, title: str | None = None) -> np.ndarray:
+                 cols: int | None = None, title: str | None = None,
+                 left_frames: Sequence[Framing | None] | None = None,
+                 right_frames: Sequence[Framing | None] | None = None) -> np.ndarray:
     """A grid of pairs, each ``left[i]`` beside ``right[i]`` (e.g. ground truth beside its
     reconstruction) under their two labels, with ``captions[i]`` under the pair: (H, W, 3)
     uint8. Items as in :func:`gallery` (a str: a placeholder with the failure reason).
-    ``cols``: pairs per row (default: about square)."""
+    ``cols``: pairs per row (default: about square).
+
+    ``left_frames`` / ``right_frames``: each picture's :class:`Framing` (or None). Each pair
+    is then shown at one scale (:func:`at_one_scale`: the smaller shape shrunk to the larger
+    one's scale, so a size error shows); a pair that cannot be (one shape under
+    :data:`ONE_SCALE_MIN_SHARE` of the other's width) keeps each picture's own scale, and its
+    caption starts with :func:`scale_note`'s line (``"different scales: ..."``).
+    """
     left, right = list(left), list(right)
     if len(left) != len(right):
         raise ValueError(f"{len(left)} left pictures for {len(right)} right ones")
+    if left_frames is not None or right_frames is not None:
+        lf = list(left_frames) if left_frames is not None else [None] * len(left)
+        rf = list(right_frames) if right_frames is not None else [None] * len(right)
+        if len(lf) != len(left) or len(rf) != len(right):
+            raise ValueError(f"{len(lf)} + {len(rf)} framings for {len(left)} pairs")
+        base = list(captions) if captions is not None else [""] * len(left)
+        notes = []
+        for i in range(len(left)):
+            (left[i], right[i]), zoom = at_one_scale([left[i], right[i]], [lf[i], rf[i]])
+            notes.append(scale_note(lf[i], rf[i], zoom, right_label))
+        if any(notes):
+            captions = [f"{n}\n{c}" if n else c for n, c in zip(notes, base)]
     ref = next((np.asarray(i).shape[0] for i in left + right if i is not None and
                 not isinstance(i, str)), 256)
     pairs = []
@@ -677,13 +864,29 @@ def pair_gallery(left: Sequence[Any], right: Sequence[Any], captions: Sequence[s
     return gallery(pairs, captions, cols=cols, title=title, gap=10)
 
 
-def save_png(image: np.ndarray, path: str | os.PathLike) -> Path:
-    """Write an (H, W, 3) uint8 picture as a PNG at ``path``, atomically; returns the path."""
+def save_png(image: np.ndarray, path: str | os.PathLike, frame: Framing | None = None) -> Path:
+    """Write an (H, W, 3) uint8 picture as a PNG at ``path``, atomically; returns the path.
+    ``frame``: the picture's :class:`Framing`, stored in the PNG (:func:`load_png`)."""
+    from PIL.PngImagePlugin import PngInfo
+
     path = Path(path)
     img = Image.fromarray(_as_rgb(image, 256), "RGB")
+    info = None
+    if frame is not None:
+        info = PngInfo()
+        info.add_text(FRAME_KEY, frame.to_json())
     with atomic_path(path) as tmp:
-        img.save(tmp, format="PNG")
+        img.save(tmp, format="PNG", pnginfo=info)
     return path
+
+
+def load_png(path: str | os.PathLike) -> tuple[np.ndarray, Framing | None]:
+    """(the (H, W, 3) uint8 picture of a PNG file, the :class:`Framing` :func:`save_png`
+    stored in it or None)."""
+    with Image.open(path) as im:
+        text = getattr(im, "text", {}) or {}
+        frame = Framing.from_json(text[FRAME_KEY]) if FRAME_KEY in text else None
+        return np.asarray(im.convert("RGB")), frame
 
 
 # --- models from files, in workers ---------------------------------------------------------
@@ -722,15 +925,15 @@ def _import_step(path: str):
     return shape
 
 
-def render_item(item: Any, size: int = 256, fit: bool | None = None,
+def render_item(item: Any, size: int = 256, fit: bool = True,
                 color: Color = None) -> np.ndarray:
     """The (size, size, 3) uint8 picture of one model: an (N, 17) int vector (normalised
     units), or the path of a DeepCAD ``.json`` (normalised as
     :func:`deepcad_lit.cad.workers.build_and_sample` does: scaled by its normalisation
     factor, no centring), a ``.h5`` vector file (dataset ``vec``, or ``out_vec`` of a result
-    file) or a ``.step``/``.stp`` file (drawn with ``fit=True``: arbitrary units).
-    ``fit=None``: True for STEP, False otherwise. Raises CADFormatError / InvalidSolidError
-    naming the item."""
+    file) or a ``.step``/``.stp`` file (arbitrary units). ``fit=True`` frames each model on
+    its own bounding box (the whole shape, whatever its size and place); ``fit=False`` the
+    normalised cube. Raises CADFormatError / InvalidSolidError naming the item."""
     from .solid import build_solid
 
     if isinstance(item, (str, os.PathLike)):
@@ -738,7 +941,7 @@ def render_item(item: Any, size: int = 256, fit: bool | None = None,
         suffix = os.path.splitext(path)[1].lower()
         if suffix in (".step", ".stp"):
             solid = _import_step(path)
-            return render_solid(solid, size, fit=True if fit is None else fit, color=color)
+            return render_solid(solid, size, fit=fit, color=color)
         if suffix == ".json":
             from .json_io import load_json
             model: Any = load_json(path).normalize()
@@ -750,7 +953,7 @@ def render_item(item: Any, size: int = 256, fit: bool | None = None,
         solid = build_solid(model, path)
     else:
         solid = build_solid(np.asarray(item), None)
-    return render_solid(solid, size, fit=bool(fit), color=color)
+    return render_solid(solid, size, fit=fit, color=color)
 
 
 def render_job(payload: Any, size: int, seed: int) -> np.ndarray:
@@ -798,7 +1001,9 @@ def render_many(items: Sequence[Any], size: int = 256, workers: int | None = Non
 
 __all__ = [
     "VIEW_FROM", "UP", "LIGHT_FROM", "PART_COLOR", "EDGE_COLOR", "FRAME_CUBE", "camera_basis",
-    "render_mesh", "render_solid", "render_points", "edge_polylines", "placeholder", "caption",
-    "gallery", "pair_gallery", "save_png", "render_item", "render_job", "image_from_rows",
-    "render_many", "RENDER_SUFFIXES",
+    "Framing", "ONE_SCALE_MIN_SHARE", "render_mesh", "render_mesh_framed", "render_solid",
+    "render_solid_framed", "render_points", "render_points_framed", "edge_polylines",
+    "placeholder", "caption", "gallery", "pair_gallery", "at_one_scale", "scale_note",
+    "save_png", "load_png", "render_item", "render_job", "image_from_rows", "render_many",
+    "RENDER_SUFFIXES",
 ]

@@ -213,7 +213,8 @@ def write_gallery(out: Path, ids: list[str], status: dict[str, str], cols: int =
         valid = status.get(mid) == VALID
         tiles.append(picture(folder / f"{mid}.h5", None if valid else status.get(mid)))
         captions.append(f"{mid} {'valid' if valid else 'invalid'}")
-    title = f"{len(ids)} generated models ({sum(status.get(i) == VALID for i in ids)} valid)"
+    title = (f"{len(ids)} generated models ({sum(status.get(i) == VALID for i in ids)} valid), "
+             "each drawn to fit its tile")
     return save_png(gallery(tiles, captions, cols=min(cols, max(len(tiles), 1)), title=title),
                     out / GALLERY_NAME)
 

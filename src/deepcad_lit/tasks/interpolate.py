@@ -18,7 +18,7 @@ from typing import Any
 
 from omegaconf import DictConfig
 
-from deepcad_lit.cad.artifacts import export_model, picture
+from deepcad_lit.cad.artifacts import export_model, framed_picture
 from deepcad_lit.cad.workers import sample_clouds, warm_up
 
 from .generate import write_generated
@@ -77,12 +77,15 @@ def run(cfg: DictConfig) -> dict[str, Any]:
                             job=functools.partial(export_model, size=int(cfg.get("size", 256))),
                             progress=bool(cfg.get("progress", True)),
                             description="interpolate")
-    tiles, captions = [], []
+    tiles, frames, captions = [], [], []
     for i, result in results.items():
-        tiles.append(picture(paths[i], None if result.valid else result.reason or "invalid"))
+        tile, frame = framed_picture(paths[i], None if result.valid else result.reason or "invalid")
+        tiles.append(tile)
+        frames.append(frame)
         captions.append(f"t={i / (k - 1):.2f}" + ("" if result.valid else " invalid"))
-    strip = save_png(gallery(tiles, captions, cols=k, title=f"{ids[0]} -> {ids[1]}"),
-                     out / "strip.png")
+    # one scale along the strip (a tile too small for it keeps its own, captioned so)
+    strip = save_png(gallery(tiles, captions, cols=k, title=f"{ids[0]} -> {ids[1]}",
+                             frames=frames), out / "strip.png")
     n_valid = sum(r.valid for r in results.values())
     print(f"{k} models from {ids[0]} to {ids[1]}: {n_valid} valid; strip: {strip}")
     return {"out": str(out), "valid": n_valid, "k": k, "strip": str(strip),

@@ -145,19 +145,26 @@ def reconstruct_and_score(cfg: DictConfig, run_dir: Path, ckpt: str) -> dict[str
                               if "_rec" in v)}
 
 
-def _tile(path: str, result) -> np.ndarray | str:
-    from deepcad_lit.cad.artifacts import picture
-    return picture(path, None if result.valid else result.reason or "invalid")
+def _tile(path: str, result) -> tuple[np.ndarray | str, Any]:
+    """(picture or failure reason, its framing) of one exported model."""
+    from deepcad_lit.cad.artifacts import framed_picture
+    return framed_picture(path, None if result.valid else result.reason or "invalid")
 
 
 def _pair_gallery(out: Path, chosen, paths, results) -> Path:
+    """Each ground truth beside its reconstruction, each pair at one scale (the caption says
+    where the two are too different in size for it)."""
     from deepcad_lit.cad.render import pair_gallery, save_png
     left = [_tile(paths[("gt", p.id)], results[("gt", p.id)]) for p in chosen]
     right = [_tile(paths[("rec", p.id)], results[("rec", p.id)]) for p in chosen]
     captions = [f"{p.id}: " + ("valid" if results[("rec", p.id)].valid
                                else (results[("rec", p.id)].reason or "invalid")[:60])
                 for p in chosen]
-    return save_png(pair_gallery(left, right, captions), out)
+    title = ("test models: ground truth beside reconstruction, each pair at one scale "
+             "unless its caption says otherwise")
+    return save_png(pair_gallery([t for t, _ in left], [t for t, _ in right], captions,
+                                 title=title, left_frames=[f for _, f in left],
+                                 right_frames=[f for _, f in right]), out)
 
 
 def gan_stage_cfg(cfg: DictConfig, ae_ckpt: str) -> DictConfig:

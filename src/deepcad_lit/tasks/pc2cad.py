@@ -24,7 +24,8 @@ Outputs per input ``NAME.EXT`` in ``out`` (default: the run dir), each written a
   attributes ``input``, ``center``, ``scale`` (the frame), ``ckpt``, ``valid``, ``reason``;
 - ``NAME.step``: the solid in the input's frame (absent where the vector makes no solid);
 - ``NAME.png``: the input points beside the solid, both in the normalised frame (the
-  network's view; a placeholder with the reason where there is no solid);
+  network's view), each framed whole and the pair at one scale where their sizes allow (the
+  caption says where not; a placeholder with the reason where there is no solid);
 
 and ``report.json`` (every input: done, invalid with the kernel's reason, or bad with the
 reader's). Solids are built, exported and drawn in the fault-isolated workers of
@@ -137,17 +138,20 @@ def write_vector_file(path: Path, item: Input, ckpt: str, valid: bool, reason: s
 
 def build_export_job(payload: dict, n_points: int, seed: int) -> np.ndarray:
     """A :data:`deepcad_lit.cad.workers.CloudJob`: build the solid of ``payload["vec"]``,
-    draw the PNG (input points beside it, normalised frame), map it back to the input's frame
+    draw the PNG (input points beside it at one scale), map it back to the input's frame
     and write the STEP file. Returns the (2, 3) bounding box of the written solid."""
     del n_points, seed
-    from deepcad_lit.cad.render import pair_gallery, render_points, render_solid, save_png
+    from deepcad_lit.cad.render import (pair_gallery, render_points_framed, render_solid_framed,
+                                        save_png)
     from deepcad_lit.cad.solid import build_solid, export_step
 
     solid = build_solid(np.asarray(payload["vec"]), payload["name"])
     size = int(payload.get("size", PNG_SIZE))
-    picture = pair_gallery([render_points(payload["points"], size=size)],
-                           [render_solid(solid, size=size)], captions=[payload["name"]],
-                           left_label="input points", right_label="CAD model")
+    points, points_frame = render_points_framed(payload["points"], size=size)
+    model, model_frame = render_solid_framed(solid, size=size)
+    picture = pair_gallery([points], [model], captions=[payload["name"]],
+                           left_label="input points", right_label="CAD model",
+                           left_frames=[points_frame], right_frames=[model_frame])
     scale, center = float(payload["scale"]), [float(c) for c in payload["center"]]
     placed = solid.scale(1.0 / scale).translate(center)
     export_step(placed, payload["step"])

@@ -4,7 +4,8 @@
 
 Inputs: ``.step``/``.stp`` files (drawn to their own size), DeepCAD ``.json`` files (built in
 normalised units) and ``.h5`` vector files (dataset ``vec``, or ``out_vec`` of a result file),
-drawn at the one fixed scale of the normalised cube; a folder is searched recursively. Each
+each framed on its own bounding box (the whole shape, whatever its size and place, even
+outside the normalised cube); a folder is searched recursively. Each
 model is built and drawn in a fault-isolated worker (:func:`deepcad_lit.cad.render.render_many`):
 a file that does not parse, a model the kernel rejects, hangs on or crashes on, fails alone,
 with its reason in the log and as the caption of its grey tile in the gallery.
@@ -110,7 +111,8 @@ def run(cfg: DictConfig) -> dict:
              for i in shown]
     captions = [files[i].name if images[i] is not None else f"{files[i].name}: {reasons[i]}"
                 for i in shown]
-    title = f"{source.name or source}: {sum(im is not None for im in images)} of {len(files)} drawn"
+    title = (f"{source.name or source}: {sum(im is not None for im in images)} of {len(files)} "
+             "drawn, each to fit its tile")
     gallery_png = save_png(gallery(tiles, captions, title=title), out / GALLERY_NAME)
 
     report = {
