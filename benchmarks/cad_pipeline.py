@@ -44,7 +44,6 @@ import io
 import json
 import multiprocessing as mp
 import os
-import platform
 import sys
 import tempfile
 import time
@@ -57,6 +56,7 @@ from deepcad_lit.cad import macro as M
 from deepcad_lit.cad.points import (ANGULAR_TOLERANCE, REL_MESH_TOLERANCE, mesh_tolerance,
                                     sample_points)
 from deepcad_lit.cad.solid import build_solid, extent_range
+from deepcad_lit.machine import cpu_name
 
 print = functools.partial(print, flush=True)  # noqa: A001  (progress shows as it comes)
 ROOT = Path(__file__).resolve().parents[1]
@@ -293,17 +293,6 @@ def accuracy(solids, n_models: int) -> tuple[float, float, float]:
         excess.append(test - base)
         noise.append(base)
     return float(np.mean(excess)), float(np.max(excess)), float(np.mean(noise))
-
-
-def cpu_name() -> str:
-    try:
-        with open("/proc/cpuinfo", encoding="utf-8", errors="replace") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 def main() -> None:

@@ -35,13 +35,13 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import shutil
 import sys
 import time
 
 import torch
 
+from deepcad_lit.machine import cpu_name
 from deepcad_lit.metrics import GenerationMetrics
 from deepcad_lit.metrics import _kernel
 from deepcad_lit.metrics import functional as F
@@ -50,18 +50,6 @@ PROTOCOL = dict(n_ref=1000, n_gen=3000, points=2000, repeats=3)
 #: Names of C compilers taken off PATH (with ``$CC``).
 COMPILERS = ("cc", "gcc", "clang", "c89", "c99", "tcc", "icc", "icx", "x86_64-linux-gnu-gcc",
              "aarch64-linux-gnu-gcc")
-
-
-def cpu_name() -> str:
-    """The CPU's model name from /proc/cpuinfo (else what platform says)."""
-    try:
-        with open("/proc/cpuinfo", encoding="utf-8", errors="replace") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 def compilers_on_path() -> list[str]:

@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from deepcad_lit.machine import cpu_name
 from deepcad_lit.models import PointNet2Encoder
 from deepcad_lit.models.pointnet2 import ball_query, farthest_point_sample, gather_points
 
@@ -44,16 +45,6 @@ PAPER = dict(centres=(512, 256, 128), radii=(0.1, 0.2, 0.4), k=32,
              head=(512, 256))
 CPU = dict(PAPER, k=16, mlps=((16, 16, 32), (32, 32, 64), (64, 64, 128), (128, 256, 512)),
            head=(256, 256))
-
-
-def cpu_name() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return "unknown CPU"
 
 
 def clouds(b: int, n: int = 2048, seed: int = 0) -> torch.Tensor:

@@ -30,7 +30,6 @@ import argparse
 import contextlib
 import json
 import os
-import platform
 import time
 from functools import partial
 from pathlib import Path
@@ -41,7 +40,8 @@ from torch import nn
 
 from deepcad_lit.cad import CADError, load_json, macro
 from deepcad_lit.lit import CADAutoencoder
-from deepcad_lit.lit.precision import cpu_bf16_units, inference_copy, resolve
+from deepcad_lit.lit.precision import inference_copy, resolve
+from deepcad_lit.machine import cpu_bf16_units, cpu_name
 from deepcad_lit.models import CADLoss, CADTransformer, valid_rows
 
 SHARED = Path(os.environ.get("DEEPCAD_SHARED",
@@ -129,13 +129,6 @@ def batches(vecs: np.ndarray, batch: int, n: int, rng: np.random.Generator):
 def native_bf16() -> bool:
     """Whether this CPU has bf16 matrix units (AMX or AVX512-BF16)."""
     return cpu_bf16_units() is not None
-
-
-def cpu_name() -> str:
-    for line in Path("/proc/cpuinfo").read_text().splitlines():
-        if line.startswith("model name"):
-            return line.split(":", 1)[1].strip()
-    return platform.processor() or "unknown"
 
 
 def autocast(precision: str):

@@ -16,27 +16,15 @@ from __future__ import annotations
 import functools
 import logging
 import time
-from pathlib import Path
 
 import torch
 from omegaconf import DictConfig, open_dict
 
+from deepcad_lit.machine import cpu_bf16_units
+
 log = logging.getLogger(__name__)
 
 AUTO = "auto"
-
-
-def cpu_bf16_units() -> str | None:
-    """The CPU's native bf16 matrix units ("AMX", "AVX512-BF16") or None (Linux flags)."""
-    try:
-        flags = set(Path("/proc/cpuinfo").read_text().split())
-    except OSError:
-        return None
-    if "amx_bf16" in flags:
-        return "AMX"
-    if "avx512_bf16" in flags:
-        return "AVX512-BF16"
-    return None
 
 
 @functools.lru_cache(maxsize=1)

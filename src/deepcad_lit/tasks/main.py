@@ -29,8 +29,6 @@ import copy
 import functools
 import json
 import logging
-import os
-import platform
 import time
 from pathlib import Path
 from typing import Any
@@ -39,29 +37,13 @@ import numpy as np
 from omegaconf import DictConfig, OmegaConf, open_dict
 
 from deepcad_lit.cad.atomic import write_text
+from deepcad_lit.machine import describe as machine
 
 log = logging.getLogger(__name__)
 
 # the config folder Hydra reads (``__main__``: config_path="../../conf"), wherever the job runs
 CONF_DIR = Path(__file__).resolve().parents[3] / "conf"
 PAPER_AE = {"acc_cmd": 99.36, "acc_param": 97.47, "cd_median_x1e3": 0.787, "invalid_pct": 3.30}
-
-
-def machine() -> dict[str, Any]:
-    """What ran it: the CPU's name, cores, native bf16/AMX, Python and torch versions."""
-    import torch
-    cpu, flags = platform.processor() or "unknown", ""
-    try:
-        text = Path("/proc/cpuinfo").read_text()
-        cpu = next(line.split(":", 1)[1].strip() for line in text.splitlines()
-                   if line.startswith("model name"))
-        flags = next(line for line in text.splitlines() if line.startswith("flags"))
-    except (OSError, StopIteration):
-        pass
-    return {"cpu": cpu, "cores": os.cpu_count(), "amx": "amx_bf16" in flags,
-            "avx512_bf16": "avx512_bf16" in flags, "python": platform.python_version(),
-            "torch": torch.__version__, "threads": torch.get_num_threads(),
-            "cuda": torch.cuda.is_available()}
 
 
 def _stage_cfg(cfg: DictConfig, output_dir: Path, **values: Any) -> DictConfig:
