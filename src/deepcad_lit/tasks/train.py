@@ -27,7 +27,7 @@ import logging
 import math
 import os
 import warnings
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -308,20 +308,7 @@ def run(cfg: DictConfig) -> dict:
     for logger in loggers:
         logger.log_hyperparams(OmegaConf.to_container(cfg, resolve=True))
 
-    metrics: dict[str, Any] = {}
-    if cfg.get("train", True):
-        trainer.fit(model=model, datamodule=datamodule, ckpt_path=ckpt)
-        metrics.update({k: _scalar(v) for k, v in trainer.callback_metrics.items()})
-        best = trainer.checkpoint_callback.best_model_path if trainer.checkpoint_callback else ""
-    else:                                              # train=false: test ckpt_path
-        best = ckpt or ""
-    if cfg.get("test"):
-        if not best:
-            log.warning("no best checkpoint (no ModelCheckpoint, or fast_dev_run): "
-                        "testing the current weights")
-        trainer.test(model=model, datamodule=datamodule, ckpt_path=best or None)
-        metrics.update({k: _scalar(v) for k, v in trainer.callback_metrics.items()
-                        if k.startswith("test/")})
+    metrics, best = fit_and_test(cfg, trainer, model, datamodule, ckpt)
 
     rep = model.representation
     result = {
@@ -339,6 +326,32 @@ def run(cfg: DictConfig) -> dict:
         write_json(output_dir / METRICS_NAME, result)
         log.info("metrics: %s -> %s", metrics, output_dir / METRICS_NAME)
     return result
+
+
+def fit_and_test(cfg: DictConfig, trainer: L.Trainer, model: L.LightningModule,
+                 datamodule: L.LightningDataModule, ckpt: str | None,
+                 after_fit: Callable[[], None] | None = None) -> tuple[dict[str, Any], str]:
+    """Fit (``cfg.train``, default true; resuming ``ckpt``), then ``after_fit()``; test the
+    best checkpoint by the ModelCheckpoint's monitor (``cfg.test``; with ``train=false``,
+    ``ckpt``). Returns (every value logged by the fit, the test's ``test/`` values, the best
+    checkpoint's path or "")."""
+    metrics: dict[str, Any] = {}
+    if cfg.get("train", True):
+        trainer.fit(model=model, datamodule=datamodule, ckpt_path=ckpt)
+        metrics.update({k: _scalar(v) for k, v in trainer.callback_metrics.items()})
+        best = trainer.checkpoint_callback.best_model_path if trainer.checkpoint_callback else ""
+        if after_fit is not None:
+            after_fit()
+    else:                                              # train=false: test ckpt_path
+        best = ckpt or ""
+    if cfg.get("test"):
+        if not best:
+            log.warning("no best checkpoint (no ModelCheckpoint, or fast_dev_run): "
+                        "testing the current weights")
+        trainer.test(model=model, datamodule=datamodule, ckpt_path=best or None)
+        metrics.update({k: _scalar(v) for k, v in trainer.callback_metrics.items()
+                        if k.startswith("test/")})
+    return metrics, best
 
 
 def _progress(trainer: L.Trainer, best: str) -> dict[str, int | None]:

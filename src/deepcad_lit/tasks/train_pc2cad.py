@@ -29,7 +29,7 @@ from omegaconf import DictConfig, OmegaConf, open_dict
 
 from deepcad_lit.lit import precision
 
-from .train import (METRICS_NAME, _progress, _scalar, instantiate_list, resume_checkpoint,
+from .train import (METRICS_NAME, _progress, fit_and_test, instantiate_list, resume_checkpoint,
                     write_json)
 
 log = logging.getLogger(__name__)
@@ -96,25 +96,11 @@ def run(cfg: DictConfig) -> dict:
     for logger in loggers:
         logger.log_hyperparams(OmegaConf.to_container(cfg, resolve=True))
 
-    metrics: dict[str, Any] = {}
-    final = None
-    if cfg.get("train", True):
-        trainer.fit(model=model, datamodule=datamodule, ckpt_path=resume_checkpoint(cfg))
-        metrics.update({k: _scalar(v) for k, v in trainer.callback_metrics.items()})
-        best = trainer.checkpoint_callback.best_model_path if trainer.checkpoint_callback else ""
-        # the weights as training left them: Lightning writes last.ckpt only when a best one
-        # is saved, so after the last improvement of the monitor it stops following the run
-        final = output_dir / "checkpoints" / FINAL_NAME
-        trainer.save_checkpoint(final)
-    else:
-        best = resume_checkpoint(cfg) or ""
-    if cfg.get("test"):
-        if not best:
-            log.warning("no best checkpoint (no ModelCheckpoint, or fast_dev_run): "
-                        "testing the current weights")
-        trainer.test(model=model, datamodule=datamodule, ckpt_path=best or None)
-        metrics.update({k: _scalar(v) for k, v in trainer.callback_metrics.items()
-                        if k.startswith("test/")})
+    # the weights as training left them: Lightning writes last.ckpt only when a best one
+    # is saved, so after the last improvement of the monitor it stops following the run
+    final = output_dir / "checkpoints" / FINAL_NAME if cfg.get("train", True) else None
+    metrics, best = fit_and_test(cfg, trainer, model, datamodule, resume_checkpoint(cfg),
+                                 after_fit=lambda: trainer.save_checkpoint(final))
 
     result = {
         "method": cfg.get("method") or "PointNet++ -> DeepCAD",
