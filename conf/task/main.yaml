@@ -3,6 +3,12 @@
 # on the test split, reconstructions as STEP with a gallery, a short latent GAN run and
 # generated models, training curves, metrics.json and report.md in the run folder.
 #   python -m deepcad_lit [budget=MINUTES] [data=deepcad data.root=DIR] [+experiment=NAME]
+# The autoencoder's recipe (batch, precision, schedule) is conf/experiment/main.yaml, read
+# here; an experiment on the command line (+experiment=NAME) comes after it.
+defaults:
+  - /experiment/main
+  - _self_
+
 task_name: main
 entry: deepcad_lit.tasks.main.run
 budget: 9              # minutes for the stages, split by `shares` (the job ends within ~10);
@@ -19,9 +25,3 @@ n_generate: 16
 workers: null          # solid-building processes; null: all cores
 cache_dir: ${paths.cache_dir}/clouds
 progress: true
-data:
-  batch_size: 64       # more steps in a short budget than the paper's 512
-trainer:
-  precision: 32-true   # not auto: one bf16-mixed run of this job (its warm-up reaches lr 1e-3
-                       # in ~20 steps) stalled at val loss 6.4 from step 57 (ACC_cmd 38%), where
-                       # fp32 runs learn; until that is understood the user's job trains in fp32

@@ -16,6 +16,10 @@ way the tables do -- one row that compares configurations at equal cost.
 3. the same ACC on ``n_train_scored`` training models (no augmentation): the gap between the
    train and test ACC says how much the model memorises.
 
+The training config is the one the main job's autoencoder stage builds
+(:func:`~deepcad_lit.tasks.main.autoencoder_stage_cfg`): with ``+experiment=main`` (the main
+job's recipe) and ``budget=5.4`` it trains exactly as ``python -m deepcad_lit`` does.
+
 Writes ``equal_budget.json``: the row (fractions; CD unscaled, as ``median_cd``), the strict
 row, the steps, the minutes, the machine, the overrides of the run.
 """
@@ -30,7 +34,7 @@ from typing import Any
 
 from omegaconf import DictConfig, OmegaConf, open_dict
 
-from .main import CONF_DIR, _stage_cfg, machine
+from .main import CONF_DIR, autoencoder_stage_cfg, machine
 from .train import write_json
 
 log = logging.getLogger(__name__)
@@ -102,7 +106,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         raise ValueError("task=equal_budget needs budget=MINUTES")
     run_dir = Path(cfg.paths.output_dir)
     t0 = time.perf_counter()
-    trained = train.run(_stage_cfg(cfg, run_dir, test=True))
+    trained = train.run(autoencoder_stage_cfg(cfg, run_dir, float(cfg.budget), test=True))
     minutes = (time.perf_counter() - t0) / 60.0
     best = trained.get("best_checkpoint")
     if not best:

@@ -10,7 +10,9 @@ Stages, each in the run folder:
 
 1. the autoencoder: ``task=train`` within ``budget x shares.autoencoder`` minutes (the
    learning-rate warm-up and decay sized to that time, :class:`~deepcad_lit.lit.callbacks.
-   TimeBudget`), its best checkpoint tested on the test split (ACC_cmd, ACC_param);
+   TimeBudget`), its best checkpoint tested on the test split (ACC_cmd, ACC_param); its
+   recipe (batch, precision, schedule) is ``conf/experiment/main.yaml``, which
+   ``task=equal_budget +experiment=main`` trains with too (:func:`autoencoder_stage_cfg`);
 2. the test split reconstructed and scored by ``task=evaluate_ae``'s code (ACC, median CD,
    invalid ratio); ``n_reconstruct`` test models written as STEP with a gallery of each ground
    truth beside its reconstruction;
@@ -64,14 +66,24 @@ def _minutes(cfg: DictConfig, stage: str) -> float | None:
 
 # --- stages --------------------------------------------------------------------------------
 
+def autoencoder_stage_cfg(cfg: DictConfig, output_dir: Path, minutes: float | None,
+                          **values: Any) -> DictConfig:
+    """The config ``task=train`` runs for the autoencoder within ``minutes`` (None: its own
+    schedule): ``cfg`` with that budget and, where the recipe says ``schedule_to_budget``
+    (``conf/experiment/main.yaml``) and there is a budget, no ``model.scheduler``, so the
+    learning rate follows the budget (``callbacks.time_budget``). The main job's stage 1 and
+    ``task=equal_budget`` build theirs here."""
+    values = {"budget": minutes, **values}
+    if minutes is not None and cfg.get("schedule_to_budget"):
+        values["model.scheduler"] = None         # the schedule is sized to the budget
+    return _stage_cfg(cfg, output_dir, **values)
+
+
 def train_autoencoder(cfg: DictConfig, run_dir: Path) -> dict[str, Any]:
     from . import train
     minutes = _minutes(cfg, "autoencoder")
-    values: dict[str, Any] = {"budget": minutes}
-    if minutes is not None:
-        values["model.scheduler"] = None         # the schedule is sized to the budget
     log.info("stage 1: the autoencoder%s", f" ({minutes:.1f} min)" if minutes else "")
-    return train.run(_stage_cfg(cfg, run_dir, **values))
+    return train.run(autoencoder_stage_cfg(cfg, run_dir, minutes))
 
 
 def reconstruct_and_score(cfg: DictConfig, run_dir: Path, ckpt: str) -> dict[str, Any]:

@@ -1,0 +1,137 @@
+"""conf/experiment/main.yaml, the main job's autoencoder recipe: the main job reads it, and
+``task=equal_budget +experiment=main budget=5.4 data=procedural`` trains the autoencoder as
+the main job's stage 1 does (what ``benchmarks/equal_budget.py --seeds K +experiment=main``
+measures)."""
+
+from __future__ import annotations
+
+import math
+import shutil
+from pathlib import Path
+
+import pytest
+from hydra import compose, initialize_config_dir
+from hydra.core.global_hydra import GlobalHydra
+from hydra.core.hydra_config import HydraConfig
+from omegaconf import DictConfig, OmegaConf, open_dict
+
+from deepcad_lit.tasks import equal_budget, main, train
+
+ROOT = Path(__file__).resolve().parents[1]
+CONF = ROOT / "conf"
+#: the main job's command line and the benchmark's run of its autoencoder stage
+MAIN_JOB: list[str] = []
+BENCHMARK = ["task=equal_budget", "+experiment=main", "budget=5.4", "data=procedural"]
+
+
+def compose_run(overrides: list[str], output_dir: Path, conf: Path = CONF) -> DictConfig:
+    """The config ``python -m deepcad_lit <overrides>`` runs, writing into ``output_dir``."""
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(config_dir=str(conf), version_base="1.3"):
+        cfg = compose("config", overrides=[f"paths.root_dir={ROOT}", *overrides],
+                      return_hydra_config=True)
+    HydraConfig.instance().set_config(cfg)
+    with open_dict(cfg):
+        cfg.paths.output_dir = str(output_dir)
+    return cfg
+
+
+class _Trained(Exception):
+    """Raised by the stand-in for task=train's run: the config it got is all we need."""
+
+
+def training_cfg(monkeypatch, job, cfg: DictConfig, run_dir: Path) -> DictConfig:
+    """The config that ``job`` (a function of the config and the run folder) hands to
+    ``task=train``'s :func:`~deepcad_lit.tasks.train.run`."""
+    seen = []
+
+    def stand_in(stage_cfg):
+        seen.append(stage_cfg)
+        raise _Trained
+
+    monkeypatch.setattr(train, "run", stand_in)
+    with pytest.raises(_Trained):
+        job(cfg, run_dir)
+    (stage,) = seen
+    return stage
+
+
+def _resolved(cfg: DictConfig, key: str):
+    return OmegaConf.to_container(OmegaConf.select(cfg, key), resolve=True)
+
+
+def test_main_job_and_benchmark_train_the_same_autoencoder(monkeypatch, tmp_path):
+    """The training configs of the main job's stage 1 (as tasks/main.py builds it) and of
+    task=equal_budget +experiment=main budget=5.4 data=procedural, both writing into the same
+    folder: the same model (network, optimizer, no scheduler of its own), data (batch 64,
+    representation, no augmentation, the same files and split), trainer (fp32, clipping,
+    validation after every epoch), callbacks (the budget-shaped warm-up over 5% of the
+    budget, the checkpoint monitor), loggers, seed and budget."""
+    run_dir = tmp_path / "run"
+    main_cfg = training_cfg(monkeypatch, lambda c, d: main.train_autoencoder(c, d),
+                            compose_run(MAIN_JOB, run_dir), run_dir)
+    bench_cfg = training_cfg(monkeypatch, lambda c, d: equal_budget.run(c),
+                             compose_run(BENCHMARK, run_dir), run_dir)
+
+    # what the recipe says, in both
+    for cfg in (main_cfg, bench_cfg):
+        assert cfg.data.batch_size == 64
+        assert cfg.data.representation == "ours" and cfg.data.augment is False
+        assert cfg.trainer.precision == "32-true"
+        assert cfg.trainer.gradient_clip_val == 1.0
+        assert cfg.trainer.check_val_every_n_epoch == 1
+        assert cfg.model.scheduler is None                # the budget shapes the lr
+        assert cfg.callbacks.time_budget.warmup == 0.05
+        assert cfg.callbacks.time_budget.final == 0.05
+        assert cfg.callbacks.time_budget.shape_lr is True
+        assert cfg.model.net.d_model == 256                # the paper's network
+        assert cfg.test is True and cfg.get("ckpt_path") is None
+
+    # and everything the autoencoder's training reads is the same
+    assert _resolved(main_cfg, "model") == _resolved(bench_cfg, "model")
+    assert _resolved(main_cfg, "data") == _resolved(bench_cfg, "data")
+    assert _resolved(main_cfg, "trainer") == _resolved(bench_cfg, "trainer")
+    assert _resolved(main_cfg, "logger") == _resolved(bench_cfg, "logger")
+    main_callbacks, bench_callbacks = (_resolved(c, "callbacks") for c in (main_cfg, bench_cfg))
+    # 9 minutes x 0.6 is 5.3999999999999995 in floating point, the benchmark's 5.4 is 5.4
+    minutes = [c["time_budget"].pop("minutes") for c in (main_callbacks, bench_callbacks)]
+    assert math.isclose(*minutes, rel_tol=1e-12) and math.isclose(minutes[0], 5.4)
+    assert main_callbacks == bench_callbacks
+    assert math.isclose(main_cfg.budget, bench_cfg.budget, rel_tol=1e-12)
+    assert main_cfg.seed == bench_cfg.seed == 0
+
+
+def test_the_main_job_reads_its_recipe_from_the_experiment(tmp_path):
+    """A change in conf/experiment/main.yaml alone changes the main job (a copy of conf/ with
+    the recipe's batch and warm-up edited); conf/task/main.yaml states none of the recipe."""
+    task = OmegaConf.load(CONF / "task" / "main.yaml")
+    assert "/experiment/main" in list(task.defaults)
+    for key in ("data", "trainer", "callbacks", "model", "schedule_to_budget"):
+        assert key not in task, key
+    conf = tmp_path / "conf"
+    shutil.copytree(CONF, conf)
+    recipe = conf / "experiment" / "main.yaml"
+    text = recipe.read_text()
+    assert text.count("batch_size: 64") == 1 and text.count("warmup: 0.05") == 1
+    recipe.write_text(text.replace("batch_size: 64", "batch_size: 48")
+                      .replace("warmup: 0.05", "warmup: 0.2"))
+    cfg = compose_run(MAIN_JOB, tmp_path / "run", conf)
+    assert cfg.data.batch_size == 48 and cfg.callbacks.time_budget.warmup == 0.2
+    assert compose_run(MAIN_JOB, tmp_path / "run").data.batch_size == 64     # the real one
+
+
+def test_the_schedule_follows_a_budget_only(monkeypatch, tmp_path):
+    """Without a budget (the paper's experiments: +experiment=ours sets budget=null) the main
+    job keeps the model's own warm-up; task=equal_budget without the recipe keeps it too (its
+    default is unchanged); the recipe under task=train composes with its batch and precision."""
+    run_dir = tmp_path / "run"
+    paper = training_cfg(monkeypatch, lambda c, d: main.train_autoencoder(c, d),
+                         compose_run(["+experiment=ours"], run_dir), run_dir)
+    assert paper.budget is None and paper.model.scheduler.total_iters == 2000
+    assert paper.data.batch_size == 64                     # the main job's, as before
+    plain = training_cfg(monkeypatch, lambda c, d: equal_budget.run(c),
+                         compose_run(["task=equal_budget", "budget=5.4"], run_dir), run_dir)
+    assert plain.model.scheduler.total_iters == 2000 and plain.data.batch_size == 512
+    trained = compose_run(["task=train", "+experiment=main"], run_dir)
+    assert trained.data.batch_size == 64 and trained.trainer.precision == "32-true"
+    assert trained.budget is None
