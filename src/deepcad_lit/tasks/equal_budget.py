@@ -19,15 +19,20 @@ way the tables do -- one row that compares configurations at equal cost.
 The training config is the one the main job's autoencoder stage builds
 (:func:`~deepcad_lit.tasks.main.autoencoder_stage_cfg`): with ``+experiment=main`` (the main
 job's recipe) and ``budget=5.4`` it trains exactly as ``python -m deepcad_lit`` does.
+``threads=N`` sets torch's threads (the benchmark's ``--side-by-side`` runs: 1).
 
 Writes ``equal_budget.json``: the row (fractions; CD unscaled, as ``median_cd``), the strict
-row, the steps, the minutes, the machine, the overrides of the run.
+row, the steps, the minutes, the precision trained in, the machine, the overrides of the run,
+and where the validation loss left its early plateau (:func:`plateau_end`, from the run's CSV
+log: ``plateau_end_step``, None if it never did, and ``plateau``, the points it used).
 """
 
 from __future__ import annotations
 
 import copy
+import csv
 import logging
+import math
 import time
 from pathlib import Path
 from typing import Any
@@ -99,14 +104,75 @@ def _row(summary: dict[str, Any]) -> dict[str, Any]:
             "protocol": summary.get("protocol")}
 
 
+def val_losses(csv_path: str | Path) -> list[tuple[int, float]]:
+    """(step, ``val/loss``) of every validation in a CSV log (Lightning's ``CSVLogger``: one
+    row per logging call, the validation's at the step it ran after), sorted by step; a step
+    logged twice (a resumed run) keeps its first value."""
+    points: dict[int, float] = {}
+    with open(csv_path, newline="", encoding="utf-8") as f:
+        for row in csv.DictReader(f):
+            loss, step = row.get("val/loss"), row.get("step")
+            if loss in (None, "") or step in (None, ""):
+                continue
+            value = float(loss)
+            if math.isfinite(value):
+                points.setdefault(int(float(step)), value)
+    return sorted(points.items())
+
+
+def plateau_end(points: list[tuple[int, float]], reference_step: int = 50,
+                drop: float = 0.1) -> dict[str, Any]:
+    """Where the validation loss left its early plateau: the first validation after the
+    reference (the first at or after ``reference_step``) whose loss is at least ``drop`` (a
+    share) below the reference's.
+
+    Returns ``end_step`` / ``end_loss`` (None if it never fell that far), the reference's
+    ``reference_step`` / ``reference_loss`` (None where no validation reached
+    ``reference_step``), the validations seen, the last one's step and the lowest loss.
+
+    >>> plateau_end([(29, 7.0), (58, 6.4), (87, 6.39), (116, 5.5), (145, 4.0)])["end_step"]
+    116
+    >>> plateau_end([(29, 7.0), (58, 6.4), (87, 6.3)])["end_step"] is None
+    True
+    """
+    out: dict[str, Any] = {"reference_step": None, "reference_loss": None, "end_step": None,
+                           "end_loss": None, "drop": drop, "validations": len(points),
+                           "last_step": points[-1][0] if points else None,
+                           "min_loss": min((v for _, v in points), default=None)}
+    after = [(s, v) for s, v in points if s >= reference_step]
+    if not after:
+        return out
+    (ref_step, ref_loss), rest = after[0], after[1:]
+    out.update(reference_step=ref_step, reference_loss=ref_loss)
+    for step, loss in rest:
+        if loss <= (1.0 - drop) * ref_loss:
+            out.update(end_step=step, end_loss=loss)
+            break
+    return out
+
+
+def run_plateau(run_dir: Path, reference_step: int = 50, drop: float = 0.1
+                ) -> dict[str, Any] | None:
+    """:func:`plateau_end` of the run's own CSV log (``<run>/csv/**/metrics.csv``, the
+    newest); None without one (``logger=none``)."""
+    logs = sorted(run_dir.glob("csv/**/metrics.csv"), key=lambda p: p.stat().st_mtime)
+    if not logs:
+        return None
+    return {**plateau_end(val_losses(logs[-1]), reference_step, drop), "log": str(logs[-1])}
+
+
 def run(cfg: DictConfig) -> dict[str, Any]:
     from . import evaluate_ae, train
 
     if cfg.get("budget") is None:
         raise ValueError("task=equal_budget needs budget=MINUTES")
     run_dir = Path(cfg.paths.output_dir)
+    if cfg.get("threads"):
+        import torch
+        torch.set_num_threads(int(cfg.threads))
+    stage = autoencoder_stage_cfg(cfg, run_dir, float(cfg.budget), test=True)
     t0 = time.perf_counter()
-    trained = train.run(autoencoder_stage_cfg(cfg, run_dir, float(cfg.budget), test=True))
+    trained = train.run(stage)
     minutes = (time.perf_counter() - t0) / 60.0
     best = trained.get("best_checkpoint")
     if not best:
@@ -124,9 +190,16 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         "steps": trained.get("global_step"), "epochs": trained.get("epochs"),
         "minutes": round(minutes, 2), "budget": float(cfg.budget),
         "method": trained.get("method"), "experiment": trained.get("experiment"),
+        "seed": trained.get("seed"),
+        "precision": str(stage.trainer.precision),     # as train.run resolved it (auto)
         "best_checkpoint": best, "machine": machine(),
         "overrides": _overrides(),
     }
+    opts = cfg.get("plateau") or {}
+    plateau = run_plateau(run_dir, int(opts.get("reference_step", 50)),
+                          float(opts.get("drop", 0.1)))
+    result["plateau"] = plateau
+    result["plateau_end_step"] = plateau["end_step"] if plateau else None
     if int(cfg.get("n_train_scored") or 0) > 0:
         result["train"] = train_accuracy(best, cfg, int(cfg.n_train_scored))
         result["train_test_gap_acc_cmd"] = result["train"]["acc_cmd"] - (result["acc_cmd"] or 0)
@@ -134,7 +207,8 @@ def run(cfg: DictConfig) -> dict[str, Any]:
                                               - (result["acc_param"] or 0))
     write_json(run_dir / RESULT_NAME, result)
     log.info("equal budget: %s", {k: result[k] for k in ("acc_cmd", "acc_param", "median_cd",
-                                                         "invalid_ratio", "steps", "minutes")})
+                                                         "invalid_ratio", "steps", "minutes",
+                                                         "plateau_end_step")})
     return result
 
 
