@@ -42,6 +42,8 @@ from typing import Any, Union
 import h5py
 import numpy as np
 
+from deepcad_lit.progress import progress_bar
+
 from . import macro as M
 from .atomic import atomic_path
 from .errors import CADError, CADFormatError
@@ -465,42 +467,26 @@ def sample_clouds(items: Sequence[CloudItem] | Mapping[str, CloudItem], n_points
         for i in members:
             results[i] = hit
 
-    bar = _progress_bar() if progress else None
-    task = None
     n_invalid = sum(not r.valid for r in results if r is not None)
-    if bar is not None:
-        bar.start()
-        task = bar.add_task(description, total=len(seq),
-                            completed=sum(r is not None for r in results), invalid=n_invalid)
+    with progress_bar(description, len(seq), enabled=progress,
+                      completed=sum(r is not None for r in results),
+                      counters={"invalid": n_invalid}) as update:
 
-    def done(j: int, result: CloudResult) -> None:
-        nonlocal n_invalid
-        key = todo[j]
-        members = groups[key]
-        for i in members:
-            results[i] = result
-        if cache is not None and _cacheable(result):
-            cache.put(key, result)
-        n_invalid += len(members) * (not result.valid)
-        if bar is not None:
-            bar.update(task, advance=len(members), invalid=n_invalid)
+        def done(j: int, result: CloudResult) -> None:
+            nonlocal n_invalid
+            key = todo[j]
+            members = groups[key]
+            for i in members:
+                results[i] = result
+            if cache is not None and _cacheable(result):
+                cache.put(key, result)
+            n_invalid += len(members) * (not result.valid)
+            update(advance=len(members), invalid=n_invalid)
 
-    try:
         run_jobs([_payload(seq[groups[key][0]]) for key in todo], job, n_points, seed,
                  default_workers() if workers is None else workers, timeout, done, context)
-    finally:
-        if bar is not None:
-            bar.stop()
     assert all(r is not None for r in results)
     return dict(zip(ids, results)) if keyed else results
-
-
-def _progress_bar():
-    from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,
-                               TimeElapsedColumn, TimeRemainingColumn)
-    return Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
-                    TextColumn("invalid {task.fields[invalid]}"), TimeElapsedColumn(),
-                    TimeRemainingColumn(), transient=False)
 
 
 def summarize(results: Sequence[CloudResult] | Mapping[str, CloudResult]) -> dict[str, Any]:

@@ -51,6 +51,7 @@ from deepcad_lit.cad import CADFormatError, macro as M, write_vec
 from deepcad_lit.cad.atomic import atomic_path, write_text
 from deepcad_lit.cad.fusion360 import load_cad_json
 from deepcad_lit.cad.plane import check_encoding
+from deepcad_lit.progress import progress_bar
 
 from .store import PACKED_NAME, TMP_PREFIX, VEC_DIR, TreeStore   # TMP_PREFIX: write_vec's too
 
@@ -375,14 +376,7 @@ def _run(todo: list[tuple[str, Path]], out: Path, encoding: str, workers: int,
     if not tasks:
         return
     with contextlib.ExitStack() as stack:
-        bar = None
-        if progress:
-            from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,
-                                       TimeElapsedColumn, TimeRemainingColumn)
-            bar = stack.enter_context(Progress(
-                TextColumn("[bold]convert"), BarColumn(), MofNCompleteColumn(),
-                TimeElapsedColumn(), TimeRemainingColumn(), transient=False))
-            job = bar.add_task("convert", total=len(tasks))
+        update = stack.enter_context(progress_bar("convert", len(tasks), enabled=progress))
         if workers <= 1:
             results = map(_work, tasks)
         else:
@@ -392,8 +386,7 @@ def _run(todo: list[tuple[str, Path]], out: Path, encoding: str, workers: int,
             results = pool.imap_unordered(_work, tasks, chunksize=8)
         for mid, status, reason in results:
             journal.add(mid, status, reason)
-            if bar is not None:
-                bar.advance(job)
+            update(advance=1)
 
 
 def read_report(out: str | os.PathLike) -> dict:

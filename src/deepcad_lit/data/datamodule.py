@@ -40,7 +40,6 @@ Point-cloud options (``points``, a mapping; every key optional):
 
 from __future__ import annotations
 
-import contextlib
 import json
 import logging
 import os
@@ -51,6 +50,8 @@ import lightning as L
 import numpy as np
 import torch
 from torch.utils.data import DataLoader
+
+from deepcad_lit.progress import progress_bar
 
 from .augment import Augmenter
 from .convert import REPORT_NAME, convert_tree, pack_tree
@@ -97,21 +98,6 @@ def _id_list(ids: Sequence[str] | str | os.PathLike) -> list[str]:
             loaded = text.split()
         return [str(i) for i in loaded]
     return [str(i) for i in ids]
-
-
-@contextlib.contextmanager
-def _progress_bar(description: str):
-    """A Rich progress bar for a first-use step; yields ``advance(done, total)``."""
-    from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,
-                               TimeElapsedColumn, TimeRemainingColumn)
-    bar = Progress(TextColumn(f"[bold]{description}"), BarColumn(), MofNCompleteColumn(),
-                   TimeElapsedColumn(), TimeRemainingColumn())
-    task = bar.add_task(description, total=None)
-    bar.start()
-    try:
-        yield lambda done, total: bar.update(task, completed=done, total=total)
-    finally:
-        bar.stop()
 
 
 def _plain(value):
@@ -223,7 +209,9 @@ class CADDataModule(L.LightningDataModule):
             if made != opts.get("n"):
                 from .procedural import generate_dataset
                 log.info("generating procedural data into %s: %s", self.root, opts)
-                with _progress_bar("procedural models") as advance:
+                with progress_bar("procedural models", None) as update:
+                    def advance(done: int, total: int) -> None:
+                        update(completed=done, total=total)
                     generate_dataset(self.root, progress=advance, **opts)
                 pack_tree(self.root)
             elif not (self.root / PACKED_NAME).exists():

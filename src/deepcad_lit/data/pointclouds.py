@@ -49,6 +49,7 @@ import h5py
 import numpy as np
 
 from deepcad_lit.cad import macro as M
+from deepcad_lit.progress import progress_bar
 
 log = logging.getLogger(__name__)
 
@@ -255,15 +256,7 @@ def build_point_cache(path: str | os.PathLike, items: Mapping[str, object],
     todo = [mid for mid in items if mid not in have]
     log.info("sampling %d clouds of %d points (%s) into %s", len(todo), n_points, source, path)
     sampled = later = 0
-    bar = task = None
-    if progress:
-        from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,
-                                   TimeElapsedColumn, TimeRemainingColumn)
-        bar = Progress(TextColumn("[bold]point clouds"), BarColumn(), MofNCompleteColumn(),
-                       TimeElapsedColumn(), TimeRemainingColumn())
-        bar.start()
-        task = bar.add_task("clouds", total=len(todo))
-    try:
+    with progress_bar("point clouds", len(todo), enabled=progress) as update:
         for lo in range(0, len(todo), chunk):
             part = todo[lo:lo + chunk]
             results = sample_clouds({mid: items[mid] for mid in part}, n_points=n_points,
@@ -280,11 +273,7 @@ def build_point_cache(path: str | os.PathLike, items: Mapping[str, object],
                     log.warning("%s: %s (not recorded: tried again next time)", mid, r.reason)
             _append(partial, clouds, failures)
             sampled += len(clouds)
-            if bar is not None:
-                bar.update(task, advance=len(part))
-    finally:
-        if bar is not None:
-            bar.stop()
+            update(advance=len(part))
     _trim(partial)
     os.replace(partial, path)
     report = CacheReport(str(path), len(items), sampled, _n_failed(path, items), later,

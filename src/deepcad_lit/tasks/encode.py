@@ -19,6 +19,7 @@ from omegaconf import DictConfig
 
 from deepcad_lit.data.latents import Latents, latents_path, read_latents, write_latents
 from deepcad_lit.lit.frozen import AutoencoderRef, load_frozen_autoencoder
+from deepcad_lit.progress import progress_bar
 
 log = logging.getLogger(__name__)
 
@@ -35,24 +36,14 @@ def encode_split(model, datamodule, split: str = "train", device: str = "cpu",
     datamodule.setup("fit" if split in ("train", "validation") else "test")
     loader = datamodule.dataloader(split, shuffle=False)
     ids, zs = [], []
-    bar = None
-    if progress:
-        from rich.progress import Progress
-        bar = Progress(transient=True)
-        bar.start()
-        task = bar.add_task(f"encode {split}", total=len(loader))
-    try:
-        with torch.no_grad():
-            for batch in loader:
-                if len(batch["command"]):
-                    zs.append(model.encode(batch["command"].to(device),
-                                           batch["args"].to(device)).float().cpu().numpy())
-                    ids += list(batch["id"])
-                if bar is not None:
-                    bar.update(task, advance=1)
-    finally:
-        if bar is not None:
-            bar.stop()
+    with progress_bar(f"encode {split}", len(loader), enabled=progress,
+                      transient=True) as update, torch.no_grad():
+        for batch in loader:
+            if len(batch["command"]):
+                zs.append(model.encode(batch["command"].to(device),
+                                       batch["args"].to(device)).float().cpu().numpy())
+                ids += list(batch["id"])
+            update(advance=1)
     z = np.concatenate(zs) if zs else np.zeros((0, model.net.config["d_z"]), np.float32)
     return ids, z
 

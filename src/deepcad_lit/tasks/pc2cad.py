@@ -49,6 +49,7 @@ from omegaconf import DictConfig
 from deepcad_lit.cad.atomic import atomic_path, write_text
 from deepcad_lit.data.pointclouds import (FORMATS, CloudFrame, PointCloudInputError,
                                           fit_frame, read_point_cloud)
+from deepcad_lit.progress import progress_bar
 
 log = logging.getLogger(__name__)
 
@@ -175,26 +176,15 @@ def build_all(payloads: dict[str, dict], workers: int | None, timeout: float | N
 
     names = list(payloads)
     results: dict = {}
-    bar = task = None
-    if progress and names:
-        from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,
-                                   TimeElapsedColumn)
-        bar = Progress(TextColumn("[bold]solids + STEP + PNG"), BarColumn(),
-                       MofNCompleteColumn(), TimeElapsedColumn())
-        bar.start()
-        task = bar.add_task("solids", total=len(names))
+    with progress_bar("solids + STEP + PNG", len(names),
+                      enabled=progress and bool(names)) as update:
 
-    def done(index: int, result) -> None:
-        results[names[index]] = result
-        if bar is not None:
-            bar.update(task, advance=1)
+        def done(index: int, result) -> None:
+            results[names[index]] = result
+            update(advance=1)
 
-    try:
         run_jobs([payloads[n] for n in names], build_export_job, 1, 0,
                  default_workers() if workers is None else int(workers), timeout, done)
-    finally:
-        if bar is not None:
-            bar.stop()
     return results
 
 
@@ -211,13 +201,7 @@ def pc2cad(model, inputs: list[Path], out: str | os.PathLike, ckpt: str = "",
     out.mkdir(parents=True, exist_ok=True)
     items = [Input(p, name) for p, name in zip(inputs, output_names(inputs))]
     todo: list[Input] = []
-    bar = task = None
-    if progress:
-        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
-        bar = Progress(TextColumn("[bold]read + encode"), BarColumn(), MofNCompleteColumn())
-        bar.start()
-        task = bar.add_task("inputs", total=len(items))
-    try:
+    with progress_bar("read + encode", len(items), enabled=progress) as update:
         for it in items:
             if not overwrite and (out / f"{it.name}.h5").exists():
                 it.status = "skipped"
@@ -232,12 +216,8 @@ def pc2cad(model, inputs: list[Path], out: str | os.PathLike, ckpt: str = "",
                 except PointCloudInputError as e:
                     it.status, it.reason = "bad", e.reason
                     log.warning("skipping %s: %s", it.path, e.reason)
-            if bar is not None:
-                bar.update(task, advance=1)
+            update(advance=1)
         encode(model, todo, device=device, batch_size=batch_size)
-    finally:
-        if bar is not None:
-            bar.stop()
     payloads = {}
     for it in todo:
         it.outputs = {k: str(out / f"{it.name}.{k}") for k in ("h5", "step", "png")}
