@@ -28,10 +28,11 @@ from typing import Any
 from omegaconf import DictConfig, OmegaConf
 
 from deepcad_lit.cad.atomic import write_text
-from deepcad_lit.data.results import load_predictions, write_prediction
+from deepcad_lit.data.results import load_predictions
 
 from .evaluate_ae import (TABLE_HEADER, TABLE_RULE, config_protocols, default_gt_json,
                           evaluate_predictions, table_line, write_report)
+from .reconstruct import write_predictions
 from .train import write_json
 from .train_pc2cad import build_datamodule
 
@@ -55,36 +56,19 @@ def predict(model, datamodule, out: str | os.PathLike, use_ae: bool = False,
     """Write one result file per test model: the point-cloud encoder's decoded prediction
     (or, ``use_ae``, the autoencoder's reconstruction from the vector), and the stored
     vector as ground truth. Returns counts."""
-    import torch
+
+    def decode_batch(batch: dict, keep: list[int], gts) -> tuple:
+        if use_ae:
+            vecs = model.ae.reconstruct(batch["command"][keep].to(device),
+                                        batch["args"][keep].to(device))
+        else:
+            vecs = model.decode_vectors(model(batch["points"][keep].to(device)))
+        return vecs.cpu().numpy(), [None] * len(keep)
 
     out = Path(out)
     datamodule.setup("test")
-    loader = datamodule.test_dataloader()
-    written = 0
-    bar = task = None
-    if progress:
-        from rich.progress import Progress
-        bar = Progress()
-        bar.start()
-        task = bar.add_task("autoencoder" if use_ae else "point clouds", total=len(loader))
-    try:
-        with torch.no_grad():
-            for batch in loader:
-                if not batch["id"]:
-                    continue
-                if use_ae:
-                    vecs = model.ae.reconstruct(batch["command"].to(device),
-                                                batch["args"].to(device))
-                else:
-                    vecs = model.decode_vectors(model(batch["points"].to(device)))
-                for mid, vec in zip(batch["id"], vecs.cpu().numpy()):
-                    write_prediction(out, mid, vec, datamodule.store.get(mid))
-                    written += 1
-                if bar is not None:
-                    bar.update(task, advance=1)
-    finally:
-        if bar is not None:
-            bar.stop()
+    written, _ = write_predictions(datamodule, out, decode_batch,
+                                   "autoencoder" if use_ae else "point clouds", progress=progress)
     return {"written": written, "out": str(out)}
 
 

@@ -35,6 +35,7 @@ from __future__ import annotations
 import logging
 import os
 import time
+from collections.abc import Callable, Collection
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -44,6 +45,7 @@ from omegaconf import DictConfig
 from deepcad_lit.cad.errors import CADFormatError, UsageError
 from deepcad_lit.data.results import (PROTOCOLS, RAW_ROWS, gt_length, prediction_filename,
                                       read_prediction, solid_rows, write_prediction)
+from deepcad_lit.progress import progress_bar
 
 
 log = logging.getLogger(__name__)
@@ -145,8 +147,6 @@ def reconstruct(model, datamodule, out: str | os.PathLike, device: str = "cpu",
     Returns counts and timing (for ``decode.mode=valid`` also how many models kept the
     argmax, another candidate, or none that builds).
     """
-    import torch
-
     decode = decode or Decode()
     out = Path(out)
     datamodule.setup("test")
@@ -161,45 +161,23 @@ def reconstruct(model, datamodule, out: str | os.PathLike, device: str = "cpu",
                          "decode.mode=argmax for this checkpoint")
     model = model.to(device).eval()
     done = _done(out, decode) if out.is_dir() and not overwrite else set()
-    written = skipped = 0
     kept = {"argmax": 0, "other": 0, "none": 0}
+
+    def decode_batch(batch: dict, keep: list[int], gts: list[np.ndarray]):
+        command = batch["command"][keep].to(device)
+        args = batch["args"][keep].to(device)
+        if decode.mode == "argmax":
+            return model.reconstruct(command, args).cpu().numpy(), [decode.attrs()] * len(keep)
+        mids = [batch["id"][k] for k in keep]
+        preds, attrs = _decode_valid(model, command, args, gts, mids, decode)
+        for a in attrs:
+            kept["argmax" if a["candidate"] == 0 else
+                 "none" if a["candidate"] < 0 else "other"] += 1
+        return preds, attrs
+
     t0 = time.perf_counter()
-    loader = datamodule.test_dataloader()
-    bar = None
-    if progress:
-        from rich.progress import Progress
-        bar = Progress()
-        bar.start()
-        task = bar.add_task("reconstruct", total=len(loader))
-    try:
-        with torch.no_grad():
-            for batch in loader:
-                keep = [k for k, mid in enumerate(batch["id"])
-                        if prediction_filename(mid) not in done]
-                skipped += len(batch["id"]) - len(keep)
-                if keep:
-                    command = batch["command"][keep].to(device)
-                    args = batch["args"][keep].to(device)
-                    mids = [batch["id"][k] for k in keep]
-                    # the ground truth as stored: the release vector, not a round trip
-                    # through the representation
-                    gts = [datamodule.store.get(mid) for mid in mids]
-                    if decode.mode == "argmax":
-                        preds = model.reconstruct(command, args).cpu().numpy()
-                        attrs = [decode.attrs()] * len(mids)
-                    else:
-                        preds, attrs = _decode_valid(model, command, args, gts, mids, decode)
-                        for a in attrs:
-                            kept["argmax" if a["candidate"] == 0 else
-                                 "none" if a["candidate"] < 0 else "other"] += 1
-                    for mid, pred, gt, a in zip(mids, preds, gts, attrs):
-                        write_prediction(out, mid, pred, gt, a)
-                        written += 1
-                if bar is not None:
-                    bar.update(task, advance=1)
-    finally:
-        if bar is not None:
-            bar.stop()
+    written, skipped = write_predictions(datamodule, out, decode_batch, "reconstruct",
+                                         progress=progress, done=done)
     seconds = time.perf_counter() - t0
     report = {"written": written, "skipped": skipped, "seconds": seconds, "out": str(out),
               "decode": decode.mode}
@@ -208,6 +186,39 @@ def reconstruct(model, datamodule, out: str | os.PathLike, device: str = "cpu",
                       kept_none=kept["none"], candidates=int(decode.candidates),
                       protocol=decode.protocol)
     return report
+
+
+def write_predictions(datamodule, out: Path, decode_batch: Callable, description: str,
+                      progress: bool = True, done: Collection[str] = frozenset()
+                      ) -> tuple[int, int]:
+    """One result file per model of the test split (:func:`write_prediction`).
+
+    For each batch of ``datamodule.test_dataloader()`` (set up): the rows ``keep`` of the
+    models whose file name is not in ``done`` (a resume skips them), their ground truths as
+    the store holds them, and ``decode_batch(batch, keep, gts)`` -> (the predicted vectors
+    (len(keep), L, 17), the attributes of each file or None), without gradients; a progress
+    bar of the batches named ``description``. Returns (files written, models skipped).
+    """
+    import torch
+
+    written = skipped = 0
+    loader = datamodule.test_dataloader()
+    with progress_bar(description, len(loader), enabled=progress) as update, torch.no_grad():
+        for batch in loader:
+            keep = [k for k, mid in enumerate(batch["id"])
+                    if prediction_filename(mid) not in done]
+            skipped += len(batch["id"]) - len(keep)
+            if keep:
+                mids = [batch["id"][k] for k in keep]
+                # the ground truth as stored: the release vector, not a round trip through
+                # the representation
+                gts = [datamodule.store.get(mid) for mid in mids]
+                preds, attrs = decode_batch(batch, keep, gts)
+                for mid, pred, gt, a in zip(mids, preds, gts, attrs):
+                    write_prediction(out, mid, pred, gt, a)
+                    written += 1
+            update(advance=1)
+    return written, skipped
 
 
 def _done(out: Path, decode: Decode) -> set[str]:
