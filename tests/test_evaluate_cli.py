@@ -147,6 +147,19 @@ def data_root(models, tmp_path_factory):
     return root
 
 
+def test_percent_is_the_tables_and_the_reports_format():
+    """One formatter for every percentage of evaluate_ae's table and the main job's report."""
+    from deepcad_lit.tasks import main
+    from deepcad_lit.tasks.evaluate_ae import percent, table_line
+    assert main.percent is percent
+    assert (percent(0.12345), percent(1.0), percent(0.0), percent(None)) == ("12.35", "100.00",
+                                                                              "0.00", "-")
+    assert percent(0.12345, digits=1) == "12.3" and percent(0.5, digits=0) == "50"
+    line = table_line("m", {"acc_cmd": 0.9936, "acc_param": 0.9747, "cd_median_x1e3": 0.787,
+                            "invalid_ratio": None})
+    assert line == "| m | 99.36 | 97.47 | 0.787 | - |"
+
+
 def test_reconstruct_writes_one_result_file_per_test_model(models, data_root, tmp_path):
     """An (untrained) network through reconstruct(): the release's layout, resumable."""
     import torch

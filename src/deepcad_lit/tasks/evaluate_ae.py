@@ -257,8 +257,10 @@ def evaluate_predictions(preds: Sequence[Prediction], gt_json: str | os.PathLike
 
 # --- reporting ---------------------------------------------------------------------------
 
-def _pct(x: float | None) -> str:
-    return "-" if x is None else f"{100 * x:.2f}"
+def percent(x: float | None, digits: int = 2) -> str:
+    """A fraction as the tables print it: ``0.12345`` -> ``"12.35"`` (``digits`` decimals, no
+    sign); None (not measured) -> ``"-"``."""
+    return "-" if x is None else f"{100 * x:.{digits}f}"
 
 
 def paper_row(cfg: DictConfig) -> dict[str, Any] | None:
@@ -290,9 +292,9 @@ def table_line(method: str, summary: dict[str, Any]) -> str:
     """The row of Table 2: method (labelled by :func:`method_label`), ACC_cmd %, ACC_param %,
     median CD x 10^3, invalid %."""
     cd = summary["cd_median_x1e3"]
-    return (f"| {method_label(method, summary)} | {_pct(summary['acc_cmd'])} | "
-            f"{_pct(summary['acc_param'])} | {'-' if cd is None else f'{cd:.3f}'} | "
-            f"{_pct(summary['invalid_ratio'])} |")
+    return (f"| {method_label(method, summary)} | {percent(summary['acc_cmd'])} | "
+            f"{percent(summary['acc_param'])} | {'-' if cd is None else f'{cd:.3f}'} | "
+            f"{percent(summary['invalid_ratio'])} |")
 
 
 CSV_FIELDS = ("id", "acc_cmd", "acc_param", "cd_x1e3", "valid", "reason", "gt_source",

@@ -41,6 +41,8 @@ from omegaconf import DictConfig, OmegaConf, open_dict
 from deepcad_lit.cad.atomic import write_text
 from deepcad_lit.machine import describe as machine
 
+from .evaluate_ae import percent
+
 log = logging.getLogger(__name__)
 
 # the config folder Hydra reads (``__main__``: config_path="../../conf"), wherever the job runs
@@ -203,10 +205,6 @@ def plot_curves(run_dir: Path) -> dict[str, str]:
 
 # --- the report ----------------------------------------------------------------------------
 
-def _pct(x) -> str:
-    return "-" if x is None else f"{100 * x:.2f}"
-
-
 def _rel(path: str | Path, run_dir: Path) -> str:
     try:
         return str(Path(path).resolve().relative_to(run_dir.resolve()))
@@ -229,14 +227,14 @@ def write_markdown(run_dir: Path, cfg: DictConfig, result: dict[str, Any]) -> Pa
             cd = s.get("cd_median_x1e3")
             lines.append(f"| this run ({ae.get('global_step')} steps, {s['models']} test "
                          f"models, {s.get('protocol_label', 'release protocol')}) | "
-                         f"{_pct(s['acc_cmd'])} | {_pct(s['acc_param'])} | "
-                         f"{'-' if cd is None else f'{cd:.3f}'} | {_pct(s['invalid_ratio'])} |")
+                         f"{percent(s['acc_cmd'])} | {percent(s['acc_param'])} | "
+                         f"{'-' if cd is None else f'{cd:.3f}'} | {percent(s['invalid_ratio'])} |")
     lines.append(f"| the paper (full DeepCAD data, 1000 epochs) | {PAPER_AE['acc_cmd']} | "
                  f"{PAPER_AE['acc_param']} | {PAPER_AE['cd_median_x1e3']} | "
                  f"{PAPER_AE['invalid_pct']} |")
     lines += ["", f"Best checkpoint: `{ae.get('best_checkpoint')}`; Lightning's test (release "
-              f"protocol): ACC_cmd {_pct(ae['metrics'].get('test/acc_cmd'))}, ACC_param "
-              f"{_pct(ae['metrics'].get('test/acc_param'))}.", ""]
+              f"protocol): ACC_cmd {percent(ae['metrics'].get('test/acc_cmd'))}, ACC_param "
+              f"{percent(ae['metrics'].get('test/acc_param'))}.", ""]
     if rec:
         lines += ["### Ground truth beside reconstruction", "",
                   f"![reconstructions]({_rel(rec['gallery'], run_dir)})", "",
@@ -247,7 +245,7 @@ def write_markdown(run_dir: Path, cfg: DictConfig, result: dict[str, Any]) -> Pa
         g = gen["generate"]
         lines += ["## Random generation (latent GAN)", "",
                   f"{gen['train']['iterations']} generator iterations; {g['drawn']} models "
-                  f"drawn, {g['valid']} valid ({_pct(g['valid_share'])} %); failures: "
+                  f"drawn, {g['valid']} valid ({percent(g['valid_share'])} %); failures: "
                   f"{g['failures_by_class'] or 'none'}.", "",
                   f"![generated]({_rel(g['gallery'], run_dir)})" if g.get("gallery") else "",
                   ""]
@@ -274,14 +272,14 @@ def summary_lines(run_dir: Path, result: dict[str, Any]) -> list[str]:
         s = rec["summary"]
         cd = s.get("cd_median_x1e3")
         lines.append(f"  autoencoder, {s['models']} test models (release protocol): ACC_cmd "
-                     f"{_pct(s['acc_cmd'])}%, ACC_param {_pct(s['acc_param'])}%, median CD "
+                     f"{percent(s['acc_cmd'])}%, ACC_param {percent(s['acc_param'])}%, median CD "
                      f"x10^3 {'-' if cd is None else f'{cd:.3f}'}, invalid "
-                     f"{_pct(s['invalid_ratio'])}% ({ae.get('global_step')} steps)")
+                     f"{percent(s['invalid_ratio'])}% ({ae.get('global_step')} steps)")
         if rec.get("strict"):
             t = rec["strict"]
             lines.append(f"    strict (the prediction up to its own EOS): ACC_cmd "
-                         f"{_pct(t['acc_cmd'])}%, ACC_param {_pct(t['acc_param'])}%, invalid "
-                         f"{_pct(t['invalid_ratio'])}%")
+                         f"{percent(t['acc_cmd'])}%, ACC_param {percent(t['acc_param'])}%, invalid "
+                         f"{percent(t['invalid_ratio'])}%")
     if gen:
         g = gen["generate"]
         lines.append(f"  latent GAN: {gen['train']['iterations']} iterations; {g['valid']} of "
