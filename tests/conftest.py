@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -21,6 +22,32 @@ def convert_vectors(paths) -> dict:
         except CADFormatError:
             pass
     return out
+
+
+# --- small solids (the tests of cad.mesh and cad.points) ----------------------------------
+
+def solid_of(loop, height: float):
+    """The solid of ``loop`` (a :class:`deepcad_lit.cad.Loop`) on the world XY plane,
+    extruded ``height`` one-sided as a new body."""
+    from deepcad_lit.cad import CADSequence, Extrude, Profile, SketchPlane
+    from deepcad_lit.cad.solid import build_solid
+    xy = SketchPlane(np.zeros(3), np.array([1.0, 0, 0]), np.array([0, 1.0, 0]),
+                     np.array([0, 0, 1.0]))
+    prof = Profile([loop])
+    return build_solid(CADSequence([Extrude(prof, xy, prof.bbox_size(), height)], None, True, "t"))
+
+
+def box(w, d, h):
+    """A ``w`` x ``d`` x ``h`` box with a corner at the origin."""
+    from deepcad_lit.cad import Line, Loop
+    pts = [np.array(q, dtype=float) for q in ((0, 0), (w, 0), (w, d), (0, d))]
+    return solid_of(Loop([Line(pts[k - 1], pts[k]) for k in range(4)]), h)
+
+
+def cylinder(r, h):
+    """A cylinder of radius ``r`` and height ``h`` on the origin."""
+    from deepcad_lit.cad import Circle, Loop
+    return solid_of(Loop([Circle(np.zeros(2), r)]), h)
 
 
 def _require(path: Path) -> Path:

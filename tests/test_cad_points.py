@@ -5,26 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from deepcad_lit.cad import (CADFormatError, CADSequence, Circle, Extrude, InvalidSolidError, Line,
-                             Loop, Profile, SketchPlane, load_json)
+from deepcad_lit.cad import CADFormatError, InvalidSolidError, load_json
 from deepcad_lit.cad.points import mesh_tolerance, sample_points, tessellate, to_trimesh
 from deepcad_lit.cad.solid import build_solid, export_stl
 
-XY = SketchPlane(np.zeros(3), np.array([1.0, 0, 0]), np.array([0, 1.0, 0]), np.array([0, 0, 1.0]))
-
-
-def solid_of(loop: Loop, height: float):
-    prof = Profile([loop])
-    return build_solid(CADSequence([Extrude(prof, XY, prof.bbox_size(), height)], None, True, "t"))
-
-
-def box(w, d, h):
-    pts = [np.array(q, dtype=float) for q in ((0, 0), (w, 0), (w, d), (0, d))]
-    return solid_of(Loop([Line(pts[k - 1], pts[k]) for k in range(4)]), h)
-
-
-def cylinder(r, h):
-    return solid_of(Loop([Circle(np.zeros(2), r)]), h)
+from conftest import box, cylinder
 
 
 def test_shape_dtype_and_determinism():
