@@ -168,3 +168,33 @@ def test_the_sequence_stands_in_for_a_missing_timeline(single):
     del single["sequence"]
     with pytest.raises(CADFormatError, match="neither timeline nor sequence"):
         parse_fusion360(single, "neither")
+
+
+def test_non_finite_numbers_in_every_kind_of_field_are_refused(fusion360_dir, tmp_path):
+    """NaN, +Infinity and -Infinity in every kind of numeric field of the real files (sketch
+    points, profile curves, planes, extents, taper angles, the design's properties, the
+    timeline): a CADFormatError naming the file, the entity and the field, by either reader
+    (issue 19, item 6)."""
+    from test_cad_json_io import (NON_FINITE, assert_names_file_entity_field, numeric_fields,
+                                  with_value)
+
+    from deepcad_lit.cad.fusion360 import load_cad_json
+
+    docs = {p: json.loads(p.read_text()) for p in sorted(fusion360_dir.glob("*.json"))}
+    kinds = numeric_fields(docs)
+    text = "\n".join(kinds)
+    for must in ("<Sketch>/points/<id>/x", "[Line3D]/start_point/y", "[Arc3D]/radius",
+                 "<Sketch>/curves/<id>/start_angle", "transform/z_axis/z", "reference_plane",
+                 "extent_one/distance/value", "extent_one/taper_angle/value",
+                 "properties/bounding_box/max_point/z", "properties/volume",
+                 "timeline/[]/index"):
+        assert must in text, must
+    for kind, (source, field) in kinds.items():
+        doc = docs[source]
+        for spelled, value in NON_FINITE.items():
+            bad = tmp_path / source.name
+            bad.write_text(json.dumps(with_value(doc, field, value)))
+            for reader in (load_fusion360_json, load_cad_json):
+                with pytest.raises(CADFormatError) as info:
+                    reader(bad)
+                assert_names_file_entity_field(info.value, bad, doc, field, spelled)

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from deepcad_lit.cad import InvalidSolidError, read_vec
+from deepcad_lit.cad import CADFormatError, InvalidSolidError, read_vec
 from deepcad_lit.cad.points import (build_and_sample_normals, sample_points,
                                     sample_points_normals, split_points_normals)
 from deepcad_lit.cad.solid import build_solid
@@ -346,3 +346,185 @@ def test_fit_frame_maps_into_the_training_extent_and_back():
     np.testing.assert_allclose(frame.invert(mapped), pts, atol=1e-9)
     with pytest.raises(ValueError):
         PC.fit_frame(np.ones((5, 3)))
+
+
+# --- non-finite numbers in scans and meshes of a real model (issue 19, item 6) ---------------
+
+NON_FINITE = {"NaN": np.nan, "Infinity": np.inf, "-Infinity": -np.inf}
+XYZ = ("x", "y", "z")
+
+
+def _token(value: float) -> str:
+    return {"NaN": "nan", "Infinity": "inf", "-Infinity": "-inf"}[_spelled(value)]
+
+
+def _spelled(value: float) -> str:
+    return "NaN" if np.isnan(value) else ("Infinity" if value > 0 else "-Infinity")
+
+
+def _ply(path: Path, columns: dict[str, np.ndarray], faces=None, binary=False) -> None:
+    """A PLY file of one vertex element with float ``columns`` (and triangle ``faces``)."""
+    n = len(next(iter(columns.values())))
+    head = ["ply", f"format {'binary_little_endian' if binary else 'ascii'} 1.0",
+            f"element vertex {n}"] + [f"property float {c}" for c in columns]
+    if faces is not None:
+        head += [f"element face {len(faces)}", "property list uchar int vertex_indices"]
+    head.append("end_header")
+    table = np.stack(list(columns.values()), axis=1).astype("<f4")
+    with open(path, "wb") as f:
+        f.write(("\n".join(head) + "\n").encode())
+        if binary:
+            f.write(table.tobytes())
+            if faces is not None:
+                rec = np.dtype([("n", "u1"), ("v", "<i4", 3)])
+                out = np.zeros(len(faces), rec)
+                out["n"], out["v"] = 3, faces
+                f.write(out.tobytes())
+        else:
+            for row in table:
+                f.write((" ".join(_token(v) if not np.isfinite(v) else repr(float(v))
+                                  for v in row) + "\n").encode())
+            for face in faces if faces is not None else []:
+                f.write(("3 " + " ".join(str(int(i)) for i in face) + "\n").encode())
+
+
+def _stl_binary(path: Path, vertices, faces, normals) -> None:
+    rec = np.dtype([("normal", "<f4", 3), ("vertices", "<f4", (3, 3)), ("attr", "<u2")])
+    out = np.zeros(len(faces), rec)
+    out["normal"], out["vertices"] = normals, vertices[faces]
+    with open(path, "wb") as f:
+        f.write(b"\0" * 80 + len(faces).to_bytes(4, "little") + out.tobytes())
+
+
+def _num(v: float) -> str:
+    return _token(v) if not np.isfinite(v) else repr(float(v))
+
+
+def _stl_ascii(path: Path, vertices, faces, normals) -> None:
+    lines = ["solid part"]
+    for face, n in zip(faces, normals):
+        lines += [f"facet normal {' '.join(_num(v) for v in n)}", "outer loop"]
+        lines += [f"vertex {' '.join(_num(v) for v in vertices[i])}" for i in face]
+        lines += ["endloop", "endfacet"]
+    path.write_text("\n".join(lines + ["endsolid part"]) + "\n")
+
+
+def _obj(path: Path, vertices, faces, vertex_normals) -> None:
+    lines = [f"v {' '.join(_num(c) for c in v)}" for v in vertices]
+    lines += [f"vn {' '.join(_num(c) for c in n)}" for n in vertex_normals]
+    lines += [f"f {a + 1}//{a + 1} {b + 1}//{b + 1} {c + 1}//{c + 1}" for a, b, c in faces]
+    path.write_text("\n".join(lines) + "\n")
+
+
+@pytest.fixture(scope="module")
+def real_part(deepcad_json_dir):
+    """A real model's points with normals and its tessellated mesh (normalised units)."""
+    from deepcad_lit.cad import load_json
+    from deepcad_lit.cad.points import tessellate
+
+    solid = build_solid(load_json(deepcad_json_dir / "00010065.json").normalize())
+    cloud = np.asarray(sample_points_normals(solid, 64, 0), np.float64)
+    vertices, faces = tessellate(solid)
+    mesh = trimesh.Trimesh(np.asarray(vertices), np.asarray(faces), process=False)
+    return {"points": cloud[:, :3], "normals": cloud[:, 3:], "vertices": mesh.vertices.copy(),
+            "faces": mesh.faces.copy(), "face_normals": mesh.face_normals.copy(),
+            "vertex_normals": mesh.vertex_normals.copy()}
+
+
+def _cases(part):
+    """(file name, writer(path, value), expected entity and field) for every kind of numeric
+    field of every format: points and normals of clouds, vertices of meshes, the STL facet
+    normals and the OBJ normals a mesh reader would drop."""
+    pts, nrm = part["points"], part["normals"]
+    v, f, fn, vn = part["vertices"], part["faces"], part["face_normals"], part["vertex_normals"]
+    cases = []
+    cloud = np.concatenate([pts, nrm], axis=1)
+    names = XYZ + ("nx", "ny", "nz")
+    for c, name in enumerate(names):
+        i = 5 + c
+
+        def xyz(path, value, i=i, c=c):
+            a = cloud.copy()
+            a[i, c] = value
+            np.savetxt(path, a, header="a real model's points and normals")
+        cases.append(("scan.xyz", xyz, f"point {i} (line {i + 2}), {name}"))
+
+        def npy(path, value, i=i, c=c):
+            a = cloud.copy()
+            a[i, c] = value
+            np.save(path, a)
+        cases.append(("scan.npy", npy, f"point {i}, {name}"))
+
+        for binary in (False, True):
+            def ply(path, value, i=i, c=c, binary=binary):
+                a = cloud.copy()
+                a[i, c] = value
+                _ply(path, dict(zip(names, a.T)), binary=binary)
+            cases.append((f"scan_{'bin' if binary else 'ascii'}.ply", ply,
+                          f"vertex {i}, {name}"))
+    for c, name in enumerate(XYZ):
+        i = 3 + c
+
+        def ply_mesh(path, value, i=i, c=c):
+            a = v.copy()
+            a[i, c] = value
+            _ply(path, dict(zip(XYZ, a.T)), faces=f, binary=True)
+        cases.append(("mesh.ply", ply_mesh, f"vertex {i}, {name}"))
+
+        for writer, suffix, at in ((_stl_binary, "bin", ""), (_stl_ascii, "ascii", "line")):
+            k = 2 + c
+
+            def stl_normal(path, value, k=k, c=c, writer=writer):
+                n = fn.copy()
+                n[k, c] = value
+                writer(path, v, f, n)
+            line = f" (line {2 + 7 * k})" if at else ""
+            cases.append((f"mesh_{suffix}.stl", stl_normal, f"facet {k}{line}, normal {name}"))
+
+            def stl_vertex(path, value, k=k, c=c, writer=writer):
+                a = v.copy()
+                a[f[k, 1], c] = value                 # the facet's corner 1
+                writer(path, a, f, fn)
+            first = int(np.flatnonzero((f == f[k, 1]).any(axis=1))[0])   # first facet using it
+            corner = int(np.flatnonzero(f[first] == f[k, 1])[0])
+            line = f" (line {2 + 7 * first + 2 + corner})" if at else ""
+            uses = int((f == f[k, 1]).sum())      # a binary STL repeats it in every facet
+            more = f" (and {uses - 1} more)" if uses > 1 and not at else ""
+            cases.append((f"mesh_{suffix}.stl", stl_vertex,
+                          f"facet {first}{line}, vertex {corner} {name}{more}"))
+
+        def obj_vertex(path, value, i=i, c=c):
+            a = v.copy()
+            a[i, c] = value
+            _obj(path, a, f, vn)
+        cases.append(("mesh.obj", obj_vertex, f"vertex {i} (line {i + 1}), {name}"))
+
+        def obj_normal(path, value, i=i, c=c):
+            a = vn.copy()
+            a[i, c] = value
+            _obj(path, v, f, a)
+        cases.append(("mesh.obj", obj_normal,
+                      f"vertex normal {i} (line {len(v) + i + 1}), {name}"))
+    return cases
+
+
+def test_non_finite_numbers_of_scans_and_meshes_are_named(real_part, tmp_path):
+    cases = _cases(real_part)
+    for name, write, where in cases:
+        path = tmp_path / name
+        write(path, 0.25)                         # finite: the file reads
+        pts, normals = PC.read_point_cloud(path, n_points=32)
+        assert np.isfinite(pts).all()
+        if name.startswith("scan"):               # its normals too (ASCII PLY included)
+            assert normals is not None and np.isfinite(normals).all(), name
+        for spelled, value in NON_FINITE.items():
+            write(path, value)
+            with pytest.raises(PC.PointCloudInputError) as info:
+                PC.read_point_cloud(path, n_points=32)
+            message = str(info.value)
+            # a record the reader scans as text is named by the file's own token
+            raw = name in ("mesh.obj", "mesh_ascii.stl")
+            spelled_as = _token(value) if raw else spelled
+            assert message == f"{path}: non-finite number {spelled_as} in {where}", (name,
+                                                                                    message)
+            assert isinstance(info.value, CADFormatError)

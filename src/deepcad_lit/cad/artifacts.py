@@ -14,11 +14,9 @@ import os
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-import h5py
 import numpy as np
 
-from . import macro as M
-from .errors import CADFormatError
+from . import h5io
 
 if TYPE_CHECKING:
     from .render import Framing
@@ -28,19 +26,9 @@ VECTOR_DATASETS = ("out_vec", "vec")
 
 
 def read_vector_file(path: str | os.PathLike) -> np.ndarray:
-    """The (N, 17) int64 vector of an h5 file (dataset ``out_vec`` or ``vec``)."""
-    path = os.fspath(path)
-    try:
-        with h5py.File(path, "r") as f:
-            name = next((d for d in VECTOR_DATASETS if d in f), None)
-            if name is None:
-                raise CADFormatError(f"no dataset {' or '.join(VECTOR_DATASETS)}", path)
-            vec = np.asarray(f[name][()])
-    except OSError as e:
-        raise CADFormatError(f"cannot read vector file ({e})", path) from e
-    if vec.ndim != 2 or vec.shape[1] != M.N_COLS:
-        raise CADFormatError(f"vector of shape {vec.shape}, expected (N, {M.N_COLS})", path)
-    return vec.astype(np.int64)
+    """The (N, 17) int64 vector of an h5 file (dataset ``out_vec`` or ``vec``; finite values,
+    :func:`deepcad_lit.cad.h5io.vector_values`)."""
+    return h5io.read_vector_file(path, VECTOR_DATASETS)
 
 
 def export_model(payload: str, n_points: int, seed: int, step: bool = True, stl: bool = True,

@@ -27,12 +27,13 @@ Anything else is a CADFormatError naming the file and the reason: other features
 (``NewComponentFeatureOperation`` too), other curve types, taper angles, other extent
 definitions (to an entity, through all), start extents off the profile plane, and sketches
 that do not hold together (a curve naming a point its sketch lacks, a profile curve naming a
-curve the sketch lacks -- ``SingleSketchExtrude_Invalid.json`` is such a file).
+curve the sketch lacks -- ``SingleSketchExtrude_Invalid.json`` is such a file), and a number
+anywhere in the file that is NaN or infinite (naming the entity and the field, as
+``json_io.check_finite_numbers`` does for both kinds of JSON).
 """
 
 from __future__ import annotations
 
-import math
 import os
 from typing import Any
 
@@ -40,8 +41,8 @@ import numpy as np
 
 from . import macro as M
 from .errors import CADError, CADFormatError
-from .json_io import (parse_json, parse_plane, parse_point, parse_profile,   # shared with
-                      read_json_document)                                  # the DeepCAD reader
+from .json_io import (check_finite_numbers, number, parse_json, parse_plane,   # shared with
+                      parse_point, parse_profile, read_json_document)     # the DeepCAD reader
 from .sequence import CADSequence, Extrude
 
 DISTANCE_EXTENT = "DistanceExtentDefinition"
@@ -86,13 +87,10 @@ def _distance(extent: dict | None, which: str, label: str,
     kind = extent.get("type", DISTANCE_EXTENT)
     if kind not in kinds:
         raise CADFormatError(f"{label}: unsupported {which} definition {kind!r}")
-    taper = float(extent.get("taper_angle", {}).get("value", 0.0))
+    taper = number(extent.get("taper_angle", {}).get("value", 0.0), f"{label}: {which} taper")
     if abs(taper) > TAPER_TOL:
         raise CADFormatError(f"{label}: {which} has taper angle {taper:.6g} rad")
-    value = float(extent["distance"]["value"])
-    if not math.isfinite(value):
-        raise CADFormatError(f"{label}: {which} distance {value}")
-    return value
+    return number(extent["distance"]["value"], f"{label}: {which} distance")
 
 
 def _symmetric_extent(extent: dict, label: str) -> float:
@@ -180,6 +178,7 @@ def parse_fusion360(data: dict[str, Any], name: str | None = None) -> CADSequenc
     try:
         if not isinstance(data, dict):
             raise CADFormatError("top level is not an object")
+        check_finite_numbers(data)
         entities = data["entities"]
         extrudes: list[Extrude] = []
         checked: set[str] = set()

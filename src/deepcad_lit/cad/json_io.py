@@ -2,7 +2,10 @@
 
 :func:`load_json` gives the model in its own units, its loops and profiles in canonical order,
 each extrusion of n profiles split into n sketch-extrude pairs (the 2nd..nth of a new body
-become joins). Every problem is a CADFormatError naming the file and the reason.
+become joins). Every problem is a CADFormatError naming the file and the reason; a number that
+is NaN or infinite anywhere in the document (JSON's ``NaN``, ``Infinity``, ``-Infinity``, or a
+literal too large for a float) is one, naming the entity and the field
+(:func:`check_finite_numbers`).
 """
 
 from __future__ import annotations
@@ -10,6 +13,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import sys
 from typing import Any
 
 import numpy as np
@@ -21,15 +25,93 @@ from .plane import SketchPlane
 from .sequence import CADSequence, Extrude
 
 
+# --- numbers --------------------------------------------------------------------------
+
+def _json_number(value: float) -> str:
+    """A non-finite float as JSON writes it: NaN, Infinity, -Infinity."""
+    if math.isnan(value):
+        return "NaN"
+    return "Infinity" if value > 0 else "-Infinity"
+
+
+def _non_finite(value: Any) -> str | None:
+    """How a JSON value is a number that is not finite (its JSON spelling), else None.
+    Integers too large for a float count: every reader turns them into one."""
+    if isinstance(value, bool):
+        return None
+    if isinstance(value, float):
+        return None if math.isfinite(value) else _json_number(value)
+    if isinstance(value, int) and abs(value) > sys.float_info.max:
+        return f"an integer of {len(str(abs(value)))} digits (infinite as a float)"
+    return None
+
+
+def _entity_label(entity_id: str, entity: Any) -> str:
+    """``Sketch 'Sketch 1' (entity FZ3...)``, as much of it as the entity says."""
+    if not isinstance(entity, dict):
+        return f"entity {entity_id}"
+    kind, name = entity.get("type", "entity"), entity.get("name")
+    return f"{kind} {name!r} (entity {entity_id})" if name else f"{kind} (entity {entity_id})"
+
+
+def _field(path: list, kinds: list) -> str:
+    """``profiles.JGR.loops[0].profile_curves[2].radius`` of the keys and indices in
+    ``path``, with the type of the innermost typed object on the way (``(Arc3D)``)."""
+    text = ""
+    for key in path:
+        text += f"[{key}]" if isinstance(key, int) else (f".{key}" if text else str(key))
+    return text + (f" ({kinds[-1]})" if kinds else "")
+
+
+def check_finite_numbers(data: Any, name: str | None = None) -> None:
+    """A CADFormatError for the first number of a parsed JSON document (DeepCAD or Fusion
+    360) that is NaN or infinite, naming the file (``name``), the entity (its type, name and
+    id, for numbers under ``entities``; else the top-level key) and the field (its path in
+    the entity), e.g. ``non-finite number NaN in Sketch 'Sketch 1' (entity FZ3...), field
+    profiles.JGR.loops[0].profile_curves[2].radius (Arc3D)``."""
+    def walk(value: Any, path: list, kinds: list, where: str) -> None:
+        if isinstance(value, dict):
+            kind = value.get("type")
+            inner = kinds + [kind] if isinstance(kind, str) and path else kinds
+            for key, item in value.items():
+                walk(item, path + [key], inner, where)
+        elif isinstance(value, list):
+            for i, item in enumerate(value):
+                walk(item, path + [i], kinds, where)
+        else:
+            bad = _non_finite(value)
+            if bad is not None:
+                raise CADFormatError(f"non-finite number {bad} in {where}, field "
+                                     f"{_field(path, kinds)}", name)
+
+    if not isinstance(data, dict):
+        return
+    for key, value in data.items():
+        if key == "entities" and isinstance(value, dict):
+            for entity_id, entity in value.items():
+                walk(entity, [], [], _entity_label(str(entity_id), entity))
+        else:
+            walk(value, [key], [], "the document")
+
+
+def number(value: Any, what: str) -> float:
+    """``float(value)``, which must be finite: a CADFormatError naming ``what`` where it is
+    not (a string such as ``"nan"`` passes :func:`check_finite_numbers`)."""
+    x = float(value)
+    if not math.isfinite(x):
+        raise CADFormatError(f"non-finite number {_json_number(x)} in {what}")
+    return x
+
+
 def parse_point(d: dict, keys: str = "xyz") -> np.ndarray:
-    """A JSON point {x, y, z} as an array of the named coordinates."""
-    return np.array([float(d[k]) for k in keys], dtype=np.float64)
+    """A JSON point {x, y, z} as an array of the named coordinates (finite)."""
+    return np.array([number(d[k], f"coordinate {k}") for k in keys], dtype=np.float64)
 
 
 def _arc(c: dict) -> Arc:
     start, end, center = parse_point(c["start_point"], "xy"), parse_point(c["end_point"], "xy"), parse_point(c["center_point"], "xy")
-    radius = float(c["radius"])
-    a0, a1 = float(c["start_angle"]), float(c["end_angle"])
+    radius = number(c["radius"], "radius")
+    a0, a1 = number(c["start_angle"], "start_angle"), number(c["end_angle"], "end_angle")
     sweep = abs(a1 - a0)
     if not (radius > 0 and 0 < sweep < 2 * math.pi + 1e-9):
         raise CADFormatError(f"arc {c.get('curve')} with radius {radius}, sweep {sweep}")
@@ -53,7 +135,7 @@ def _curve(c: dict) -> Curve:
     if kind == "Arc3D":
         return _arc(c)
     if kind == "Circle3D":
-        radius = float(c["radius"])
+        radius = number(c["radius"], "radius")
         if not radius > 0:
             raise CADFormatError(f"circle {c.get('curve')} of radius {radius}")
         return Circle(parse_point(c["center_point"], "xy"), radius)
@@ -90,8 +172,9 @@ def _extrudes(data: dict, ext: dict) -> list[Extrude]:
     if type_name not in M.EXTENT_TYPES:
         raise CADFormatError(f"unsupported extent type {type_name!r}")
     operation, extent_type = M.EXTRUDE_OPERATIONS.index(op_name), M.EXTENT_TYPES.index(type_name)
-    e1 = float(ext["extent_one"]["distance"]["value"])
-    e2 = float(ext["extent_two"]["distance"]["value"]) if extent_type == M.TWO_SIDED else 0.0
+    e1 = number(ext["extent_one"]["distance"]["value"], "extent_one.distance.value")
+    e2 = (number(ext["extent_two"]["distance"]["value"], "extent_two.distance.value")
+          if extent_type == M.TWO_SIDED else 0.0)
     refs = ext["profiles"]      # an extrusion of no profile adds nothing (as in the release)
     out = []
     for k, ref in enumerate(refs):
@@ -105,6 +188,7 @@ def _extrudes(data: dict, ext: dict) -> list[Extrude]:
 def parse_json(data: dict[str, Any], name: str | None = None) -> CADSequence:
     """A DeepCAD JSON document (already parsed) as a CADSequence in model units."""
     try:
+        check_finite_numbers(data)
         extrudes: list[Extrude] = []
         for item in data["sequence"]:
             if item["type"] == "ExtrudeFeature":

@@ -895,20 +895,8 @@ RENDER_SUFFIXES = (".step", ".stp", ".h5", ".json")
 
 
 def _vector_from_h5(path: str) -> np.ndarray:
-    import h5py
-
-    try:
-        with h5py.File(path, "r") as f:
-            key = next((k for k in ("vec", "out_vec") if k in f), None)
-            if key is None:
-                raise KeyError(f"no dataset 'vec' or 'out_vec' (has {sorted(f.keys())})")
-            vec = np.asarray(f[key][()])
-    except (OSError, KeyError) as e:
-        raise CADFormatError(f"cannot read vector ({e})", path) from e
-    from . import macro as M
-    if vec.ndim != 2 or vec.shape[1] != M.N_COLS:
-        raise CADFormatError(f"vector of shape {vec.shape}, expected (N, {M.N_COLS})", path)
-    return vec.astype(np.int64)
+    from .h5io import read_vector_file
+    return read_vector_file(path, ("vec", "out_vec"))
 
 
 def _import_step(path: str):

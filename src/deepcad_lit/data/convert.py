@@ -108,6 +108,7 @@ def vec_path(out: str | os.PathLike, mid: str) -> Path:
 _OVER_LIMIT = re.compile(r"^\d+ (?P<what>.+?) > \d+$")
 _CURVE_NAME = re.compile(r"^(?P<kind>arc|circle) \S+ ")
 _PARENTHESIS = re.compile(r"\s*\(.*\)")
+NON_FINITE = "non-finite number"        # how json_io.check_finite_numbers' reasons start
 _NUMBER = re.compile(r"(?<![\w.])[-+]?\d+(\.\d*)?([eE][-+]?\d+)?(?!\w)")
 
 
@@ -115,10 +116,13 @@ def reason_group(reason: str) -> str:
     """The group of a skip reason for the report: the reason without its particulars.
 
     ``"17 rows in a loop > 15"`` -> ``"over the limits: rows in a loop"``; ``"70 rows > 60"``
-    -> ``"over the limits: rows in all"``; elsewhere parenthesised details are dropped, a
-    curve's entity id is dropped and numbers become ``#``
-    (``"malformed JSON (missing key 'x')"`` -> ``"malformed JSON"``).
+    -> ``"over the limits: rows in all"``; ``"non-finite number NaN in Sketch ..., field ..."``
+    -> ``"non-finite number"`` (the full reason names the entity and the field); elsewhere
+    parenthesised details are dropped, a curve's entity id is dropped and numbers become
+    ``#`` (``"malformed JSON (missing key 'x')"`` -> ``"malformed JSON"``).
     """
+    if reason.startswith(NON_FINITE):
+        return NON_FINITE
     m = _OVER_LIMIT.match(reason)
     if m:
         what = m["what"]

@@ -32,13 +32,17 @@ normal (the supplement's noisy setting, a = 0.02); random rotation about a rando
 
 Readers (:func:`read_point_cloud`): ``.ply`` (points or a mesh), ``.xyz`` (text, 3 or 6
 columns), ``.npy`` ((N, 3) or (N, 6)), ``.stl`` / ``.obj`` meshes (sampled by area). Bad input
-raises :class:`PointCloudInputError` naming the file and the reason.
+raises :class:`PointCloudInputError` (a CADFormatError) naming the file and the reason; a
+number of the file that is NaN or infinite -- a coordinate, a normal, any property of a PLY
+element, an STL facet's normal, an OBJ record -- is one, naming the point / vertex / facet and
+the field (the mesh readers would otherwise drop or recompute some of them silently).
 """
 
 from __future__ import annotations
 
 import logging
 import os
+import re
 import shutil
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
@@ -49,6 +53,7 @@ import h5py
 import numpy as np
 
 from deepcad_lit.cad import macro as M
+from deepcad_lit.cad.errors import CADFormatError
 from deepcad_lit.progress import progress_bar
 
 log = logging.getLogger(__name__)
@@ -61,12 +66,13 @@ MIN_POINTS = 16                 # fewer than this is not a cloud the encoder can
 _STR = h5py.string_dtype("utf-8")
 
 
-class PointCloudInputError(ValueError):
-    """A point-cloud or mesh file that cannot be used, with the file and the reason."""
+class PointCloudInputError(CADFormatError):
+    """A point-cloud or mesh file that cannot be used, with the file and the reason (a
+    CADFormatError, so a ValueError)."""
 
     def __init__(self, path: str | os.PathLike, reason: str):
-        self.path, self.reason = str(path), reason
-        super().__init__(f"{path}: {reason}")
+        self.path = str(path)
+        super().__init__(reason, str(path))
 
 
 def cache_path(root: str | os.PathLike, source: str = "json", n_points: int = N_POINTS
@@ -328,13 +334,114 @@ MESH_FORMATS = (".stl", ".obj")
 FORMATS = POINT_FORMATS + MESH_FORMATS
 
 
+def _spelled(value: float) -> str:
+    return "NaN" if np.isnan(value) else ("Infinity" if value > 0 else "-Infinity")
+
+
+def _check_finite(values: np.ndarray, path, what: str, columns: Sequence[str],
+                  rows: Sequence[str] | None = None) -> None:
+    """A PointCloudInputError naming the first non-finite value of ``values`` (N, C): ``what``
+    and its index (or ``rows[i]``), the column's name; how many more there are."""
+    bad = np.argwhere(~np.isfinite(values))
+    if len(bad):
+        i, c = (int(k) for k in bad[0])
+        where = rows[i] if rows is not None else f"{what} {i}"
+        more = f" (and {len(bad) - 1} more)" if len(bad) > 1 else ""
+        raise PointCloudInputError(path, f"non-finite number {_spelled(values[i, c])} in "
+                                         f"{where}, {columns[c]}{more}")
+
+
+XYZ = ("x", "y", "z")
+NORMAL_NAMES = ("nx", "ny", "nz")
+_NON_FINITE_TOKEN = re.compile(r"[-+]?(nan|inf|infinity)", re.IGNORECASE)
+_OBJ_RECORDS = {"v": ("vertex", ("x", "y", "z", "w", "r", "g", "b")),
+                "vn": ("vertex normal", XYZ), "vt": ("texture coordinate", ("u", "v", "w")),
+                "vp": ("parameter-space vertex", ("u", "v", "w"))}
+_STL_DTYPE = np.dtype([("normal", "<f4", 3), ("vertices", "<f4", (3, 3)), ("attr", "<u2")])
+
+
+def _token_non_finite(token: str) -> bool:
+    if _NON_FINITE_TOKEN.fullmatch(token):
+        return True
+    try:
+        return not np.isfinite(float(token))     # e.g. 1e999: infinite as a float
+    except ValueError:
+        return False
+
+
+def _check_obj_numbers(path: Path) -> None:
+    """Every number of an OBJ's v / vn / vt / vp records (trimesh drops some of them)."""
+    counts: dict[str, int] = {}
+    with open(path, encoding="utf-8", errors="replace") as f:
+        for line_no, line in enumerate(f, 1):
+            tokens = line.split()
+            if not tokens or tokens[0] not in _OBJ_RECORDS:
+                continue
+            kind, names = _OBJ_RECORDS[tokens[0]]
+            index = counts.get(tokens[0], 0)
+            counts[tokens[0]] = index + 1
+            for k, tok in enumerate(tokens[1:]):
+                if _token_non_finite(tok):
+                    field = names[k] if k < len(names) else f"value {k + 1}"
+                    raise PointCloudInputError(path, f"non-finite number {tok} in {kind} "
+                                                     f"{index} (line {line_no}), {field}")
+
+
+def _check_stl_numbers(path: Path) -> None:
+    """Every number of an STL file, binary or ASCII: each facet's normal (which trimesh
+    recomputes where it is not finite) and its three vertices."""
+    data = path.read_bytes()
+    n = int.from_bytes(data[80:84], "little") if len(data) >= 84 else -1
+    if n >= 0 and len(data) == 84 + 50 * n:                     # binary
+        facets = np.frombuffer(data, _STL_DTYPE, count=n, offset=84)
+        _check_finite(facets["normal"], path, "facet", [f"normal {c}" for c in XYZ])
+        corners = [f"vertex {k} {c}" for k in range(3) for c in XYZ]
+        _check_finite(facets["vertices"].reshape(n, 9), path, "facet", corners)
+        return
+    facet = -1
+    for line_no, line in enumerate(data.decode("utf-8", errors="replace").splitlines(), 1):
+        tokens = line.split()
+        if tokens[:2] == ["facet", "normal"]:
+            facet, corner, values, names = facet + 1, -1, tokens[2:], [f"normal {c}" for c in XYZ]
+        elif tokens[:1] == ["vertex"]:
+            corner += 1
+            values, names = tokens[1:], [f"vertex {corner} {c}" for c in XYZ]
+        else:
+            continue
+        for k, tok in enumerate(values):
+            if _token_non_finite(tok):
+                field = names[k] if k < len(names) else f"value {k + 1}"
+                raise PointCloudInputError(path, f"non-finite number {tok} in facet "
+                                                 f"{max(facet, 0)} (line {line_no}), {field}")
+
+
+def _ply_columns(data) -> dict[str, np.ndarray]:
+    """The properties of one parsed PLY element by name: trimesh gives a structured array
+    for a binary file, a dict of (n, 1) arrays for an ASCII one."""
+    if isinstance(data, dict):
+        return {str(k): np.asarray(v) for k, v in data.items()}
+    names = getattr(getattr(data, "dtype", None), "names", None) or ()
+    return {name: np.asarray(data[name]) for name in names}
+
+
+def _check_ply_numbers(loaded, path: Path) -> None:
+    """Every numeric property of every element of a PLY file (as trimesh parsed it)."""
+    raw = getattr(loaded, "metadata", {}).get("_ply_raw", {}) or {}
+    for element, content in raw.items():
+        data = content.get("data") if isinstance(content, dict) else None
+        for name, column in _ply_columns(data).items():
+            if column.dtype.kind != "f" or not len(column):
+                continue                 # integers (and index lists) are always finite
+            column = column.reshape(len(column), -1)
+            _check_finite(column, path, element, [name] * column.shape[1])
+
+
 def _sample_mesh(mesh, n_points: int, seed: int, path) -> tuple[np.ndarray, np.ndarray]:
     import trimesh
 
     if len(mesh.faces) == 0:
         raise PointCloudInputError(path, "a mesh with no faces")
-    if not np.isfinite(mesh.vertices).all():
-        raise PointCloudInputError(path, "the mesh has non-finite (NaN or inf) vertices")
+    _check_finite(np.asarray(mesh.vertices, np.float64), path, "vertex", XYZ)
     if not mesh.area > 0:
         raise PointCloudInputError(path, "the mesh has zero surface area")
     pts, faces = trimesh.sample.sample_surface(mesh, int(n_points), seed=seed)
@@ -402,8 +509,14 @@ def read_point_cloud(path: str | os.PathLike, n_points: int = N_POINTS, seed: in
     if path.stat().st_size == 0:
         raise PointCloudInputError(path, "empty file")
     normals: np.ndarray | None
+    if ext == ".stl":
+        _check_stl_numbers(path)
+    elif ext == ".obj":
+        _check_obj_numbers(path)
     if ext in MESH_FORMATS or ext == ".ply":
         loaded = _load_trimesh(path)
+        if ext == ".ply":
+            _check_ply_numbers(loaded, path)
         if isinstance(loaded, trimesh.Trimesh) and len(loaded.faces):
             pts, normals = _sample_mesh(loaded, n_points, seed, path)
             _check_points(pts, path, min_points)
@@ -418,14 +531,18 @@ def read_point_cloud(path: str | os.PathLike, n_points: int = N_POINTS, seed: in
     elif ext == ".xyz":
         try:
             text = path.read_text(encoding="utf-8", errors="strict")
-            rows = [line.replace(",", " ").split() for line in text.splitlines()
-                    if line.strip() and not line.lstrip().startswith("#")]
+            numbered = [(k, line.replace(",", " ").split())
+                        for k, line in enumerate(text.splitlines(), 1)
+                        if line.strip() and not line.lstrip().startswith("#")]
+            rows = [r for _, r in numbered]
+            labels = [f"point {i} (line {k})" for i, (k, _) in enumerate(numbered)]
             if not rows:
                 raise PointCloudInputError(path, "no points in the file")
             widths = {len(r) for r in rows}
             if len(widths) != 1:
                 raise PointCloudInputError(path, f"rows of {sorted(widths)} columns")
             array = np.array(rows, dtype=np.float64)
+            _check_finite(array, path, "point", XYZ + NORMAL_NAMES, labels)
         except UnicodeDecodeError as e:
             raise PointCloudInputError(path, "not a text file") from e
         except ValueError as e:
@@ -441,8 +558,7 @@ def read_point_cloud(path: str | os.PathLike, n_points: int = N_POINTS, seed: in
         pts, normals = _as_points(array, path)
     _check_points(pts, path, min_points)
     if normals is not None:
-        if not np.isfinite(normals).all():
-            raise PointCloudInputError(path, "non-finite (NaN or inf) normals")
+        _check_finite(normals, path, "point", NORMAL_NAMES)
         length = np.linalg.norm(normals, axis=1, keepdims=True)
         normals = np.where(length > 0, normals / np.where(length > 0, length, 1), 0.0)
     rng = np.random.default_rng(seed)
@@ -457,9 +573,10 @@ def read_point_cloud(path: str | os.PathLike, n_points: int = N_POINTS, seed: in
 def _ply_normals(cloud) -> np.ndarray | None:
     """The vertex normals of a point-cloud PLY (nx, ny, nz properties), if it has them."""
     try:
-        vertex = cloud.metadata.get("_ply_raw", {}).get("vertex", {}).get("data")
-        if vertex is not None and all(k in vertex.dtype.names for k in ("nx", "ny", "nz")):
-            return np.stack([vertex[k] for k in ("nx", "ny", "nz")], axis=1).astype(np.float64)
+        vertex = _ply_columns(cloud.metadata.get("_ply_raw", {}).get("vertex", {}).get("data"))
+        if all(k in vertex for k in NORMAL_NAMES):
+            return np.stack([vertex[k].reshape(-1) for k in NORMAL_NAMES],
+                            axis=1).astype(np.float64)
     except (AttributeError, TypeError):
         pass
     return None
@@ -468,8 +585,7 @@ def _ply_normals(cloud) -> np.ndarray | None:
 def _check_points(pts: np.ndarray, path, min_points: int) -> None:
     if len(pts) == 0:
         raise PointCloudInputError(path, "no points in the file")
-    if not np.isfinite(pts).all():
-        raise PointCloudInputError(path, "non-finite (NaN or inf) coordinates")
+    _check_finite(pts, path, "point", XYZ)
     if len(pts) < min_points:
         raise PointCloudInputError(path, f"{len(pts)} points; at least {min_points} needed")
     if not np.ptp(pts, axis=0).max() > 0:

@@ -42,6 +42,7 @@ import numpy as np
 
 from ..cad import CADFormatError, macro as M
 from ..cad.atomic import atomic_path
+from ..cad.h5io import vector_values
 from ..cad.sequence import release_rows
 
 #: The scoring protocols; the first is the tables' (the release's).
@@ -191,16 +192,13 @@ def read_prediction(path: str | os.PathLike, datasets: tuple[str, ...] = ("out_v
                 arrays[name] = np.asarray(f[key][()])
     except (OSError, KeyError) as e:
         raise CADFormatError(f"cannot read result file ({e})", str(path)) from e
-    for name, vec in arrays.items():
-        if vec.ndim != 2 or vec.shape[1] != M.N_COLS:
-            raise CADFormatError(f"{name} of shape {vec.shape}, expected (N, {M.N_COLS})",
-                                 str(path))
+    # shape and values (a NaN or an infinity of a float dataset is named by row and column)
+    arrays = {name: vector_values(vec, str(path), name) for name, vec in arrays.items()}
     if isinstance(mid, bytes):
         mid = mid.decode()
     empty = np.zeros((0, M.N_COLS), np.int64)
-    return Prediction(str(mid) if mid else id_from_filename(path),
-                      arrays["out_vec"].astype(np.int64),
-                      arrays.get("gt_vec", empty).astype(np.int64), path, attrs)
+    return Prediction(str(mid) if mid else id_from_filename(path), arrays["out_vec"],
+                      arrays.get("gt_vec", empty), path, attrs)
 
 
 def prediction_files(folder: str | os.PathLike) -> list[Path]:

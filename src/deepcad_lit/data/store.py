@@ -27,6 +27,7 @@ import h5py
 import numpy as np
 
 from deepcad_lit.cad import CADFormatError, macro as M, read_vec
+from deepcad_lit.cad.h5io import vector_values
 from deepcad_lit.cad.atomic import TMP_PREFIX
 
 VEC_DIR = "cad_vec"              # the release's folder of vector files
@@ -161,6 +162,10 @@ class PackedStore(VectorStore):
     def _validate_all(self, source: str) -> None:
         """:func:`validate_vector` for every vector at once (so ``get`` is only a slice)."""
         vecs, lengths = self._vecs, self._lengths
+        if vecs.dtype.kind not in "iub":         # a float store: NaN / inf pass every compare
+            bad = np.flatnonzero(~np.isfinite(vecs.astype(np.float64)).all(axis=(1, 2)))
+            if len(bad):
+                vector_values(vecs[bad[0]], self._where(bad[0]), "vecs")    # raises, naming it
         bad_len = np.flatnonzero((lengths < 1) | (lengths > M.MAX_TOTAL_LEN))
         if len(bad_len):
             raise CADFormatError(f"vector of {lengths[bad_len[0]]} rows, expected "
