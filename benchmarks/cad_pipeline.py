@@ -199,34 +199,53 @@ def interleaved(ways: dict, items: list) -> tuple[dict, dict]:
     return seconds, ok
 
 
-def to_vectors(paths):
+def interleaved_rates(prefix: str, ways: dict, items: list) -> tuple[dict, dict]:
+    """:func:`interleaved` over ``items``, as figures: per way its rate (``{prefix}_rate`` for
+    ``ours``, ``{prefix}_{way}_rate`` for the others) and its time over ours'
+    (``{prefix}_ratio`` for ``plain``, ``{prefix}_{way}_ratio`` for the others); and the
+    successes per way."""
+    secs, ok = interleaved(ways, items)
+    figures = {}
+    for name in ways:
+        tag = prefix if name == "ours" else f"{prefix}_{name}"
+        figures[f"{tag}_rate"] = len(items) / secs[name]
+        if name != "ours":
+            figures[f"{prefix}_ratio" if name == "plain" else f"{tag}_ratio"] = (
+                secs[name] / secs["ours"])
+    return figures, ok
+
+
+def print_with_all_cores(line: str, figures: dict, args, paths, stage: str, key: str, unit: str,
+                         who: str = "ours on all", tail: str = "") -> None:
+    """``line``, then unless ``--no-all-cores`` the rate of ``stage`` on all cores (the figure
+    ``{key}_rate_all``), then ``tail``."""
+    if not args.no_all_cores:
+        figures[f"{key}_rate_all"] = all_cores(stage, paths, args.workers)
+        line += f"   {who} {args.workers} cores {figures[f'{key}_rate_all']:7.1f} {unit}/s"
+    print(line + tail)
+
+
+def each_or_none(fn, items, errors) -> list:
+    """``fn`` of each item, None where it raises one of ``errors`` (the stages below)."""
     out = []
-    for p in paths:
+    for item in items:
         try:
-            out.append(load_json(p).to_vector("release"))
-        except CADFormatError:
+            out.append(fn(item))
+        except errors:
             out.append(None)
     return out
+
+
+def to_vectors(paths):
+    return each_or_none(lambda p: load_json(p).to_vector("release"), paths, CADFormatError)
 
 
 def to_solids(vecs):
-    out = []
-    for v in vecs:
-        try:
-            out.append(build_solid(v))
-        except (InvalidSolidError, CADFormatError):
-            out.append(None)
-    return out
+    return each_or_none(build_solid, vecs, (InvalidSolidError, CADFormatError))
 
 
 def to_points(solids):
-    out = []
-    for s in solids:
-        try:
-            out.append(sample_points(s, N_POINTS, seed=0))
-        except InvalidSolidError:
-            out.append(None)
-    return out
+    return each_or_none(lambda s: sample_points(s, N_POINTS, seed=0), solids, InvalidSolidError)
 
 
 def timed(stage, items):
@@ -315,46 +334,32 @@ def main() -> None:
     vecs, t0, t1 = timed(to_vectors, paths)
     converted = [v for v in vecs if v is not None]
     figures["json2vec_rate"] = len(paths) / (t1 - t0)
-    line = f"JSON -> vector : one core {figures['json2vec_rate']:7.1f} files/s"
-    if not args.no_all_cores:
-        figures["json2vec_rate_all"] = all_cores("json", paths, args.workers)
-        line += f"   all {args.workers} cores {figures['json2vec_rate_all']:7.1f} files/s"
-    print(line + f"   ({len(converted)} converted)")
+    print_with_all_cores(f"JSON -> vector : one core {figures['json2vec_rate']:7.1f} files/s",
+                         figures, args, paths, "json", "json2vec", "files", who="all",
+                         tail=f"   ({len(converted)} converted)")
 
-    secs, ok = interleaved({"ours": build_solid, "plain": plain_solid}, converted)
-    figures.update(vec2solid_rate=len(converted) / secs["ours"],
-                   vec2solid_plain_rate=len(converted) / secs["plain"],
-                   vec2solid_ratio=secs["plain"] / secs["ours"],
-                   vec2solid_valid=ok["ours"], vec2solid_plain_valid=ok["plain"],
+    rates, ok = interleaved_rates("vec2solid", {"ours": build_solid, "plain": plain_solid},
+                                  converted)
+    figures.update(rates, vec2solid_valid=ok["ours"], vec2solid_plain_valid=ok["plain"],
                    vec2solid_models=len(converted))
-    line = (f"vector -> solid: one core ours {figures['vec2solid_rate']:7.1f} shapes/s, plain "
-            f"{figures['vec2solid_plain_rate']:7.1f}: x{figures['vec2solid_ratio']:.2f} "
-            f"(valid {ok['ours']} / {ok['plain']} of {len(converted)})")
-    if not args.no_all_cores:
-        figures["vec2solid_rate_all"] = all_cores("solid", paths, args.workers)
-        line += f"   ours on all {args.workers} cores {figures['vec2solid_rate_all']:7.1f} shapes/s"
-    print(line)
+    print_with_all_cores(
+        f"vector -> solid: one core ours {figures['vec2solid_rate']:7.1f} shapes/s, plain "
+        f"{figures['vec2solid_plain_rate']:7.1f}: x{figures['vec2solid_ratio']:.2f} "
+        f"(valid {ok['ours']} / {ok['plain']} of {len(converted)})",
+        figures, args, paths, "solid", "vec2solid", "shapes")
 
     solids = [s for s in to_solids(converted) if s is not None]
     with tempfile.TemporaryDirectory() as tmp:
-        secs, ok = interleaved({"ours": lambda s: sample_points(s, N_POINTS, seed=0),
-                                "plain": plain_points,
-                                "release_file": lambda s: release_file_points(s, folder=tmp)},
-                               solids)
-    n = len(solids)
-    figures.update(points_rate=n / secs["ours"], points_plain_rate=n / secs["plain"],
-                   points_ratio=secs["plain"] / secs["ours"],
-                   points_release_file_rate=n / secs["release_file"],
-                   points_release_file_ratio=secs["release_file"] / secs["ours"],
-                   points_models=n)
-    line = (f"solid -> {N_POINTS} pts: one core ours {figures['points_rate']:7.1f} clouds/s, plain "
-            f"{figures['points_plain_rate']:7.1f}: x{figures['points_ratio']:.2f}  (the release's "
-            f"ASCII-file route {figures['points_release_file_rate']:.1f}: "
-            f"x{figures['points_release_file_ratio']:.2f})")
-    if not args.no_all_cores:
-        figures["points_rate_all"] = all_cores("points", paths, args.workers)
-        line += f"   ours on all {args.workers} cores {figures['points_rate_all']:7.1f} clouds/s"
-    print(line)
+        rates, _ = interleaved_rates(
+            "points", {"ours": lambda s: sample_points(s, N_POINTS, seed=0), "plain": plain_points,
+                       "release_file": lambda s: release_file_points(s, folder=tmp)}, solids)
+    figures.update(rates, points_models=len(solids))
+    print_with_all_cores(
+        f"solid -> {N_POINTS} pts: one core ours {figures['points_rate']:7.1f} clouds/s, plain "
+        f"{figures['points_plain_rate']:7.1f}: x{figures['points_ratio']:.2f}  (the release's "
+        f"ASCII-file route {figures['points_release_file_rate']:.1f}: "
+        f"x{figures['points_release_file_ratio']:.2f})",
+        figures, args, paths, "points", "points", "clouds")
 
     if args.accuracy_models:
         mean_x, max_x, noise = accuracy(solids, args.accuracy_models)

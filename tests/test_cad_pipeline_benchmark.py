@@ -58,6 +58,19 @@ def test_interleaved_counts_failures_and_times_each_way(bench):
     assert all(v >= 0 for v in seconds.values())
 
 
+
+def test_interleaved_rates_name_each_way_s_figures(bench, monkeypatch):
+    """Rates per way, times over ours', in the order of the JSON line."""
+    seconds = {"ours": 2.0, "plain": 3.0, "release_file": 8.0}
+    successes = {"ours": 4, "plain": 3, "release_file": 4}
+    monkeypatch.setattr(bench, "interleaved", lambda ways, items: (seconds, successes))
+    ways = {"ours": None, "plain": None, "release_file": None}
+    figures, ok = bench.interleaved_rates("points", ways, [0] * 4)
+    assert list(figures.items()) == [("points_rate", 2.0), ("points_plain_rate", 4 / 3),
+                                     ("points_ratio", 1.5), ("points_release_file_rate", 0.5),
+                                     ("points_release_file_ratio", 4.0)]
+    assert ok == {"ours": 4, "plain": 3, "release_file": 4}
+
 @pytest.mark.slow
 def test_the_last_line_is_the_json_of_the_figures(deepcad_json_dir):
     out = subprocess.run([sys.executable, str(SCRIPT), "--json-dir", str(deepcad_json_dir),
