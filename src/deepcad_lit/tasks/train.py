@@ -310,22 +310,14 @@ def run(cfg: DictConfig) -> dict:
 
     metrics, best = fit_and_test(cfg, trainer, model, datamodule, ckpt)
 
-    rep = model.representation
-    result = {
+    head = {
         "method": cfg.get("method"),
         "experiment": _choice(cfg, "experiment"),
-        "representation": rep.name,
+        "representation": model.representation.name,
         "augment": bool(cfg.data.get("augment", False)),
         "seed": cfg.get("seed"),
-        "best_checkpoint": best or None,
-        **_progress(trainer, best),
-        "parameters": sum(p.numel() for p in model.net.parameters()),
-        "metrics": metrics,
     }
-    if trainer.is_global_zero:
-        write_json(output_dir / METRICS_NAME, result)
-        log.info("metrics: %s -> %s", metrics, output_dir / METRICS_NAME)
-    return result
+    return write_metrics(trainer, model, output_dir, head, best, metrics)
 
 
 def fit_and_test(cfg: DictConfig, trainer: L.Trainer, model: L.LightningModule,
@@ -352,6 +344,20 @@ def fit_and_test(cfg: DictConfig, trainer: L.Trainer, model: L.LightningModule,
         metrics.update({k: _scalar(v) for k, v in trainer.callback_metrics.items()
                         if k.startswith("test/")})
     return metrics, best
+
+
+def write_metrics(trainer: L.Trainer, model: L.LightningModule, output_dir: Path,
+                  head: dict[str, Any], best: str, metrics: dict[str, Any],
+                  **after_best: Any) -> dict[str, Any]:
+    """The run's ``metrics.json`` (written by the main process, atomically): ``head``, the
+    best checkpoint, ``after_best``, the epochs and steps of the fit, the network's
+    parameters, ``metrics``. Returns it."""
+    result = {**head, "best_checkpoint": best or None, **after_best, **_progress(trainer, best),
+              "parameters": sum(p.numel() for p in model.net.parameters()), "metrics": metrics}
+    if trainer.is_global_zero:
+        write_json(output_dir / METRICS_NAME, result)
+        log.info("metrics: %s -> %s", metrics, output_dir / METRICS_NAME)
+    return result
 
 
 def _progress(trainer: L.Trainer, best: str) -> dict[str, int | None]:

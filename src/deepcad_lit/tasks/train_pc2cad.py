@@ -29,8 +29,7 @@ from omegaconf import DictConfig, OmegaConf, open_dict
 
 from deepcad_lit.lit import precision
 
-from .train import (METRICS_NAME, _progress, fit_and_test, instantiate_list, resume_checkpoint,
-                    write_json)
+from .train import fit_and_test, instantiate_list, resume_checkpoint, write_metrics
 
 log = logging.getLogger(__name__)
 
@@ -102,7 +101,7 @@ def run(cfg: DictConfig) -> dict:
     metrics, best = fit_and_test(cfg, trainer, model, datamodule, resume_checkpoint(cfg),
                                  after_fit=lambda: trainer.save_checkpoint(final))
 
-    result = {
+    head = {
         "method": cfg.get("method") or "PointNet++ -> DeepCAD",
         "ae_ckpt": model.hparams["ae_ckpt"],
         "ae_sha256": model.hparams["ae_sha256"],
@@ -110,16 +109,10 @@ def run(cfg: DictConfig) -> dict:
         "train_models": len(datamodule.split_ids.get("train", [])),
         "dropped_points": dict(datamodule.dropped_points),
         "seed": cfg.get("seed"),
-        "best_checkpoint": best or None,
-        "final_checkpoint": str(final) if final is not None and final.is_file() else None,
-        **_progress(trainer, best),
-        "parameters": sum(p.numel() for p in model.net.parameters()),
-        "metrics": metrics,
     }
-    if trainer.is_global_zero:
-        write_json(output_dir / METRICS_NAME, result)
-        log.info("metrics: %s -> %s", metrics, output_dir / METRICS_NAME)
-    return result
+    final_checkpoint = str(final) if final is not None and final.is_file() else None
+    return write_metrics(trainer, model, output_dir, head, best, metrics,
+                         final_checkpoint=final_checkpoint)
 
 
 __all__ = ["run", "build_datamodule", "point_options"]
