@@ -90,7 +90,8 @@ SEED0_VECTORS_SHA256 = {
 def _vectors_sha256(n: int) -> str:
     vecs = [parse_json(P.generate_model(P.model_rng(0, i)), f"model {i}").to_vector("release")
             for i in range(n)]
-    return hashlib.sha256(np.ascontiguousarray(np.concatenate(vecs), dtype="<i8").tobytes()).hexdigest()
+    data = np.ascontiguousarray(np.concatenate(vecs), dtype="<i8")
+    return hashlib.sha256(data.tobytes()).hexdigest()
 
 
 def test_first_200_models_of_seed_0_are_the_recorded_ones():

@@ -33,7 +33,8 @@ def cpuinfo(tmp_path, monkeypatch):
 def test_name_flags_and_units_of_the_first_cpu(cpuinfo):
     cpuinfo(CPUINFO)
     assert machine.cpu_name() == "Intel(R) Xeon(R) Platinum 8481C CPU @ 2.70GHz"
-    assert machine.cpu_flags() == {"fpu", "sse2", "avx2", "avx512f", "avx512_bf16", "amx_bf16", "amx_tile"}
+    assert machine.cpu_flags() == {"fpu", "sse2", "avx2", "avx512f", "avx512_bf16", "amx_bf16",
+                                   "amx_tile"}
     assert machine.cpu_bf16_units() == "AMX"          # AMX before AVX512-BF16 where both are there
 
 

@@ -44,19 +44,22 @@ are this package's internals, shared between its modules; the names below are it
 """
 
 from .dataset import ModelResult, generate_dataset, generate_one, split_ids
-from .distributions import (BASE_EXTENT_PROBS, BASE_FRAME_PROBS, GENERATOR_VERSION, LOG10_SIZE_MEAN,
-                            LOG10_SIZE_RANGE, LOG10_SIZE_STD, MAX_TRIES, N_EXTRUDE_PROBS, P_BASE_HOLES,
-                            P_BELOW_SAME_FRAME, P_CHILD_CUT, P_CHILD_HOLES, P_CHILD_JOIN, P_FRAME_OBLIQUE,
-                            P_FRAME_TURNED, P_INTERSECT, P_NEGATIVE_BASE, P_NEW_BODY_OP, P_TOP_CAP,
-                            SHAPE_PROBS, STANDARD_FRAMES)
-from .model import Draw, draw_model, finalize_model, generate_model, model_id, model_rng, sample_model
+from .distributions import (BASE_EXTENT_PROBS, BASE_FRAME_PROBS, GENERATOR_VERSION,
+                            LOG10_SIZE_MEAN, LOG10_SIZE_RANGE, LOG10_SIZE_STD, MAX_TRIES,
+                            N_EXTRUDE_PROBS, P_BASE_HOLES, P_BELOW_SAME_FRAME, P_CHILD_CUT,
+                            P_CHILD_HOLES, P_CHILD_JOIN, P_FRAME_OBLIQUE, P_FRAME_TURNED,
+                            P_INTERSECT, P_NEGATIVE_BASE, P_NEW_BODY_OP, P_TOP_CAP, SHAPE_PROBS,
+                            STANDARD_FRAMES)
+from .model import (Draw, draw_model, finalize_model, generate_model, model_id, model_rng,
+                    sample_model)
 from .part import Feature, Prism, extent_semantics
 from .sketch import Curve, Frame, Region
-from .statistics import (SEQ_LEN_BINS, curve_shares, format_comparison, histograms, reference_statistics,
-                         vector_statistics)
+from .statistics import (SEQ_LEN_BINS, curve_shares, format_comparison, histograms,
+                         reference_statistics, vector_statistics)
 
 __all__ = [
-    "generate_model", "sample_model", "finalize_model", "draw_model", "Draw", "model_rng", "model_id",
+    "generate_model", "sample_model", "finalize_model", "draw_model", "Draw", "model_rng",
+    "model_id",
     "generate_dataset", "generate_one", "split_ids", "ModelResult", "extent_semantics",
     "vector_statistics", "reference_statistics", "histograms", "curve_shares", "format_comparison",
     "SEQ_LEN_BINS", "Frame", "Region", "Curve", "Feature", "Prism",

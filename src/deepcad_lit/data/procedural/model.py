@@ -15,7 +15,8 @@ from deepcad_lit.cad.solid import build_solid
 
 from .additive import boss_on_cap, boss_on_side, flange, rib_across
 from .base import base
-from .distributions import MAX_TRIES, N_EXTRUDE_PROBS, P_CHILD_CUT, P_CHILD_JOIN, P_INTERSECT, P_NEW_BODY_OP
+from .distributions import (MAX_TRIES, N_EXTRUDE_PROBS, P_CHILD_CUT, P_CHILD_JOIN, P_INTERSECT,
+                            P_NEW_BODY_OP)
 from .document import _box_json, _document
 from .part import _Part
 from .sketch import _pick

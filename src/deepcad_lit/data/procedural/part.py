@@ -12,7 +12,8 @@ import numpy as np
 from deepcad_lit.cad import macro as M
 from deepcad_lit.cad.solid import extent_range
 
-from .distributions import LOG10_SIZE_MEAN, LOG10_SIZE_RANGE, LOG10_SIZE_STD, P_CHILD_HOLES, P_TOP_CAP
+from .distributions import (LOG10_SIZE_MEAN, LOG10_SIZE_RANGE, LOG10_SIZE_STD, P_CHILD_HOLES,
+                            P_TOP_CAP)
 from .profiles import _region
 from .sketch import Frame, Region, _Grid
 

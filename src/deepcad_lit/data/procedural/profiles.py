@@ -12,8 +12,9 @@ import numpy as np
 from deepcad_lit.cad import macro as M
 
 from .distributions import SHAPE_PROBS
-from .sketch import (Curve, Region, _circle_loop, _Clearance, _corner_loop, _d_loop, _Degenerate,
-                     _finish_region, _Grid, _map_loop, _pick, _rot2, _sector_loop, _slot_loop, _arch_loop)
+from .sketch import (Curve, Region, _arch_loop, _circle_loop, _Clearance, _corner_loop, _d_loop,
+                     _Degenerate, _finish_region, _Grid, _map_loop, _pick, _rot2, _sector_loop,
+                     _slot_loop)
 
 
 @dataclass
