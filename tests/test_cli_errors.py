@@ -132,7 +132,7 @@ def test_file_that_is_not_a_checkpoint(procedural_root, tmp_path):
     error, fix = user_error(["task=reconstruct", f"ckpt={fake}", "data=deepcad",
                              f"data.root={procedural_root}", "data.num_workers=0",
                              f"hydra.run.dir={tmp_path / 'run'}"])
-    assert error.startswith(f"cannot read checkpoint {fake}")
+    assert error.startswith(f"ckpt={fake} is not a checkpoint (not a file torch writes")
     assert "task=train" in fix
 
 

@@ -1,6 +1,7 @@
 """The LightningModule that trains the DeepCAD autoencoder.
 
-It receives the network (``deepcad_lit.models.CADTransformer``) and partial optimizer /
+It receives the network (``deepcad_lit.models.CADTransformer``, the paper's, or
+``ReleaseCADTransformer``, the release's: ``net_config["arch"]``) and partial optimizer /
 scheduler constructors (Hydra ``_partial_: true``), trains with eq. 3 and scores every stage
 with the project's metrics on RELEASE vectors: the network's argmax output is a vector of its
 representation (``ours``, ``rel``, ``trans``, ``arcmid``, ``regr``), mapped back by
@@ -31,7 +32,7 @@ import torch
 from ..cad import macro
 from ..data.variants import get_representation
 from ..metrics import CommandAccuracy, ParameterAccuracy
-from ..models import CADLoss, CADTransformer, LossMasks
+from ..models import CADLoss, CADNetwork, LossMasks, build_network
 
 
 class StepOutput(NamedTuple):
@@ -57,7 +58,7 @@ class CADAutoencoder(L.LightningModule):
         net_config: the network's constructor arguments (filled in from ``net``).
     """
 
-    def __init__(self, net: CADTransformer | None = None,
+    def __init__(self, net: CADNetwork | None = None,
                  optimizer: Callable[..., torch.optim.Optimizer] | None = None,
                  scheduler: Callable[..., Any] | None = None, representation: str = "ours",
                  beta: float = 2.0, tolerance: float = 3, net_config: Mapping | None = None,
@@ -70,7 +71,7 @@ class CADAutoencoder(L.LightningModule):
         if net is None:
             if net_config is None:
                 raise ValueError("CADAutoencoder needs a network (net) or its net_config")
-            net = CADTransformer(**net_config)
+            net = build_network(net_config)
         self.hparams["net_config"] = dict(net.config)
         self.net = net
         self.representation = get_representation(representation)
@@ -88,6 +89,15 @@ class CADAutoencoder(L.LightningModule):
         self.test_acc_cmd, self.test_acc_param = CommandAccuracy(), ParameterAccuracy(tolerance)
         self.test_acc_cmd_strict = CommandAccuracy()
         self.test_acc_param_strict = ParameterAccuracy(tolerance)
+
+    @classmethod
+    def from_release(cls, path) -> "CADAutoencoder":
+        """The module of a DeepCAD release autoencoder file (``ckpt_epoch1000.pth``, read
+        with ``weights_only=True``): the ``release`` architecture, in eval mode, fp32.
+        ``encode(command, args)`` gives z (B, 256), ``net.decode(z)`` the logits and
+        ``reconstruct(command, args)`` the release's vectors (B, 60, 17)."""
+        from .checkpoints import expect, release_autoencoder_module
+        return release_autoencoder_module(expect(path, ("release_autoencoder",), "path"))
 
     # --- the network -----------------------------------------------------------------
     def forward(self, command: torch.Tensor, args: torch.Tensor):

@@ -4,6 +4,8 @@ Both record the autoencoder checkpoint they were trained against (its path and i
 so that sampling or reconstructing later needs only their own checkpoint: the autoencoder is
 found again from the recorded path (or one given explicitly) and checked against the hash, so
 a checkpoint retrained in place is caught rather than silently decoding with other weights.
+An autoencoder is a checkpoint of ``task=train`` or the DeepCAD release's ``ckpt_epoch*.pth``
+(:func:`load_autoencoder`).
 """
 
 from __future__ import annotations
@@ -47,9 +49,26 @@ class AutoencoderRef:
         return cls(str(path.resolve()), file_sha256(path))
 
 
+def load_autoencoder(path: str | os.PathLike, device: str | torch.device = "cpu",
+                     option: str = "ckpt", task: str | None = None) -> CADAutoencoder:
+    """The CADAutoencoder of an autoencoder checkpoint of this project or of the release's
+    ``ckpt_epoch*.pth`` (recognised by its keys, :mod:`.checkpoints`), loaded with
+    ``weights_only=True``. Any other file: a CheckpointError that says what it is and that
+    ``option`` needs an autoencoder."""
+    from .checkpoints import AUTOENCODERS, expect, release_autoencoder_module
+
+    ckpt = expect(path, AUTOENCODERS, option, task)
+    if ckpt.kind == "release_autoencoder":
+        return release_autoencoder_module(ckpt).to(device)
+    return CADAutoencoder.load_from_checkpoint(str(path), map_location=device,
+                                               weights_only=True)
+
+
 def load_frozen_autoencoder(path: str | os.PathLike, sha256: str | None = None,
-                            device: str | torch.device = "cpu") -> CADAutoencoder:
-    """The autoencoder of a checkpoint, in eval mode with gradients off.
+                            device: str | torch.device = "cpu", option: str = "ae_ckpt",
+                            task: str | None = None) -> CADAutoencoder:
+    """The autoencoder of a checkpoint (:func:`load_autoencoder`: this project's or the
+    release's), in eval mode with gradients off.
 
     ``sha256``: the hash the caller was trained against; a different file raises
     :class:`AutoencoderMismatchError` naming both.
@@ -63,15 +82,11 @@ def load_frozen_autoencoder(path: str | os.PathLike, sha256: str | None = None,
             raise AutoencoderMismatchError(
                 f"{path}: sha256 {actual[:12]}... is not the autoencoder this model was "
                 f"trained against ({sha256[:12]}...); pass the original with ae_ckpt=PATH")
-    try:
-        model = CADAutoencoder.load_from_checkpoint(str(path), map_location=device)
-    except (KeyError, TypeError, RuntimeError) as e:
-        raise ValueError(f"{path}: not an autoencoder checkpoint ({type(e).__name__}: {e})"
-                         ) from e
+    model = load_autoencoder(path, device, option, task)
     model.eval()
     model.requires_grad_(False)
     return model
 
 
-__all__ = ["AutoencoderRef", "AutoencoderMismatchError", "file_sha256",
+__all__ = ["AutoencoderRef", "AutoencoderMismatchError", "file_sha256", "load_autoencoder",
            "load_frozen_autoencoder"]

@@ -59,19 +59,23 @@ class LatentGANModule(L.LightningModule):
             if critic_config is None:
                 raise ValueError("LatentGANModule needs a critic or its critic_config")
             critic = LatentCritic(**critic_config)
-        if generator.d_z != critic.net[0].in_features:
+        if generator.d_z != critic.d_z:
             raise ValueError(f"generator makes {generator.d_z}-d latents, the critic reads "
-                             f"{critic.net[0].in_features}")
-        self.hparams["generator_config"] = {
-            "d_noise": generator.d_noise, "d_z": generator.d_z,
-            "d_hidden": generator.net[0].out_features,
-            "n_hidden": sum(isinstance(m, torch.nn.LeakyReLU) for m in generator.net)}
-        self.hparams["critic_config"] = {
-            "d_z": critic.net[0].in_features, "d_hidden": critic.net[0].out_features,
-            "n_hidden": sum(isinstance(m, torch.nn.LeakyReLU) for m in critic.net)}
+                             f"{critic.d_z}")
+        self.hparams["generator_config"] = dict(generator.config)
+        self.hparams["critic_config"] = dict(critic.config)
         self.generator, self.critic = generator, critic
         self.register_buffer("iterations_done", torch.zeros((), dtype=torch.long))
         self.register_buffer("critic_steps", torch.zeros((), dtype=torch.long))
+
+    @classmethod
+    def from_release(cls, path) -> "LatentGANModule":
+        """The module of a DeepCAD release latent GAN file (``ckpt_epoch200000.pth``, read
+        with ``weights_only=True``), in eval mode, fp32: ``forward(noise)`` gives z
+        (B, 256), ``critic(z)`` the scores (B,). The file names no autoencoder (``ae_ckpt``
+        is empty)."""
+        from .checkpoints import expect, release_gan_module
+        return release_gan_module(expect(path, ("release_gan",), "path"))
 
     @property
     def d_z(self) -> int:

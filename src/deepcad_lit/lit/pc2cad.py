@@ -60,6 +60,9 @@ class PointCloudEncoderModule(L.LightningModule):
                  acc_every_n_epochs: int = 5, tolerance: float = 3,
                  net_config: Mapping | None = None, ae=None):
         super().__init__()
+        if ae is None:                    # an autoencoder: task=train's or the release's
+            from .checkpoints import AUTOENCODERS, expect
+            expect(ae_ckpt, AUTOENCODERS, "ae_ckpt")
         ref = AutoencoderRef.of(ae_ckpt)
         if ae_sha256 is not None and ae_sha256 != ref.sha256:
             # the recorded hash rules: load_frozen_autoencoder raises, naming both

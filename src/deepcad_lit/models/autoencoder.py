@@ -51,12 +51,8 @@ def valid_rows(command: torch.Tensor, eos_idx: int = macro.EOS_IDX) -> torch.Ten
 
 
 class Packing:
-    """The valid rows of a padded (B, L) batch, packed into T = mask.sum() rows.
-
-    The encoder's linear layers, norms and dropouts run on the packed rows only (the real
-    models average ~15 of 60 rows, so this is ~4x less work); attention scatters them back into
-    the padded layout for the fused kernel.
-    """
+    """The chosen rows of a padded (B, L) batch, packed into T = mask.sum() rows: the rows
+    the decoder's last block computes in training (those the loss scores)."""
 
     def __init__(self, mask: torch.Tensor):
         self.mask = mask                                          # (B, L) bool
@@ -64,12 +60,6 @@ class Packing:
         self.index = mask.flatten().nonzero().squeeze(1)          # (T,) flat row positions
         self.batch_index = self.index // mask.shape[1]            # (T,) the model of each row
         self.counts = mask.sum(dim=1)                             # (B,) rows per model
-
-    def pad(self, x: torch.Tensor) -> torch.Tensor:
-        """(T, c) -> (B, L, c), zeros at the padding."""
-        batch, length = self.shape
-        out = x.new_zeros(batch * length, x.shape[-1]).index_copy(0, self.index, x)
-        return out.view(batch, length, -1)
 
     def unpad(self, x: torch.Tensor) -> torch.Tensor:
         """(B, L, c) -> (T, c)."""
@@ -84,8 +74,9 @@ class Packing:
 class LengthGroups:
     """The valid rows of a padded (B, L) batch, packed into T rows, for the encoder.
 
-    Like :class:`Packing`, but attention pads each group of models of similar length to its
-    own longest model, not the batch's: the models are sorted by length and split into
+    The encoder's linear layers, norms and dropouts run on the packed rows only (the real
+    models average ~15 of 60 rows, so this is ~4x less work). Attention pads each group of
+    models of similar length to its own longest model: the models are sorted by length and split into
     ``n_groups`` groups, and the packed rows are ordered group by group. Attention costs
     ~B L^2; the real models average ~15 rows of up to 60, so padding everything to the
     longest one did ~4x the work. Results are the same: padding keys are masked either way.
@@ -186,17 +177,11 @@ class SelfAttention(nn.Module):
         self.qkv = nn.Linear(d_model, 3 * d_model)
         self.out = nn.Linear(d_model, d_model)
 
-    def forward(self, x: torch.Tensor, packing: Packing | LengthGroups | None = None
-                ) -> torch.Tensor:
-        """x (B, L, d), or packed rows (T, d) with their ``packing`` (keys limited to the
-        model's own valid rows) -> the same shape."""
+    def forward(self, x: torch.Tensor, groups: LengthGroups | None = None) -> torch.Tensor:
+        """x (B, L, d) (every key attended), or packed rows (T, d) with their ``groups``
+        (keys limited to the model's own rows) -> the same shape."""
         qkv = self.qkv(x)
-        if isinstance(packing, LengthGroups):
-            y = packing.attend(qkv, self._attend)
-        elif packing is not None:
-            y = packing.unpad(self._attend(packing.pad(qkv), packing.mask))
-        else:
-            y = self._attend(qkv, None)
+        y = self._attend(qkv, None) if groups is None else groups.attend(qkv, self._attend)
         return self.out(y)
 
     def _attend(self, qkv: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
@@ -206,7 +191,8 @@ class SelfAttention(nn.Module):
         q, k, v = (qkv.view(batch, length, 3, self.n_heads, d // self.n_heads)
                    .permute(2, 0, 3, 1, 4))
         key_mask = None if mask is None else mask[:, None, None, :]
-        if q.dtype == torch.bfloat16 and q.device.type == "cpu" and torch.is_grad_enabled():
+        if q.device.type == "cpu" and torch.is_grad_enabled() and (
+                q.dtype == torch.bfloat16 or (self.training and self.attn_dropout)):
             y = self._math_attention(q, k, v, key_mask)
         else:
             y = F.scaled_dot_product_attention(
@@ -220,8 +206,10 @@ class SelfAttention(nn.Module):
 
         For training in bf16 on the CPU: there torch's fused kernel computes its backward ~5x
         slower than these matmuls (60 rows are too few for its tiling), while the matmuls run
-        on the CPU's bf16 units. fp32, and inference in any precision, keep the fused kernel
-        (faster there).
+        on the CPU's bf16 units. Also for training with dropout on the attention weights on
+        the CPU (the fused kernel has no CPU dropout path; its fallback is this same math).
+        fp32 without attention dropout, and inference in any precision, keep the fused
+        kernel (faster there).
         """
         scores = (q @ k.transpose(-1, -2)) * (q.shape[-1] ** -0.5)
         if key_mask is not None:
@@ -248,7 +236,7 @@ class TransformerBlock(nn.Module):
         self.norm_ff = nn.LayerNorm(d_model)
         self.drop = Dropout(dropout)
 
-    def forward(self, x: torch.Tensor, packing: Packing | LengthGroups | None = None,
+    def forward(self, x: torch.Tensor, groups: LengthGroups | None = None,
                 cond: torch.Tensor | None = None, keep: Packing | None = None) -> torch.Tensor:
         """x (B, L, d) or packed (T, d); cond (B, d_cond) -> the shape of x.
 
@@ -257,7 +245,7 @@ class TransformerBlock(nn.Module):
         ``keep``: return only these rows, packed (T, d). Everything after the attention works
         row by row, so the rows nobody reads need not go through it.
         """
-        a = self.attn(x, packing)
+        a = self.attn(x, groups)
         shared = cond is not None and x.shape[0] != cond.shape[0]
         if shared and keep is None and not (self.training and self.drop.p):
             # without dropout the rows stay the same for every model until z is added:
@@ -277,59 +265,21 @@ class TransformerBlock(nn.Module):
         return self.norm_ff(x + self.drop(self.ff(x)))
 
 
-class CADTransformer(nn.Module):
-    """The autoencoder: (command (B, L), args (B, L, n)) -> z (B, d_z) -> logits.
-
-    Args:
-        n_args: parameters per row; from the representation (16 for the release vector).
-        d_model, n_heads, n_layers_enc, n_layers_dec, dim_ff, dropout: Transformer sizes.
-        d_z: latent size.
-        arg_embed_dim: size of one parameter's embedding (paper 256, release 64).
-        n_commands, max_len, n_arg_classes: the format (6, 60, 257).
-        quantized: False for the regression representation (Alt-Regr).
-        discrete_args: indices of the discrete parameters (regression only: they keep a
-            classification head).
-        n_discrete_classes: classes of a discrete parameter (regression only).
-        attn_dropout: dropout on the attention weights (see ``SelfAttention``).
+class CADNetwork(nn.Module):
+    """What every autoencoder network of this package shares: the heads, decoding and
+    prediction. A subclass builds ``command_head`` (d -> n_commands) and ``args_head``
+    (d -> n_args * n_out), sets ``config`` (its constructor's arguments, ``arch`` among them),
+    ``n_args``, ``max_len``, ``quantized``, ``n_arg_classes``, ``discrete_args``,
+    ``n_discrete_classes`` and ``n_out``, and implements ``encode(command, args) -> z`` and
+    ``decode_hidden(z, rows=None) -> hidden``.
     """
 
-    def __init__(self, n_args: int = macro.N_ARGS, d_model: int = 256, n_heads: int = 8,
-                 n_layers_enc: int = 4, n_layers_dec: int = 4, dim_ff: int = 512,
-                 dropout: float = 0.1, d_z: int = 256, arg_embed_dim: int = 256,
-                 n_commands: int = macro.N_COMMANDS, max_len: int = macro.MAX_TOTAL_LEN,
-                 n_arg_classes: int = macro.ARGS_N_CLASSES, quantized: bool = True,
-                 discrete_args: tuple[int, ...] | list[int] = (),
-                 n_discrete_classes: int = N_DISCRETE_CLASSES, attn_dropout: float = 0.0):
-        super().__init__()
-        # the constructor's arguments: enough to rebuild this network (a checkpoint keeps them)
-        self.config = dict(
-            n_args=n_args, d_model=d_model, n_heads=n_heads, n_layers_enc=n_layers_enc,
-            n_layers_dec=n_layers_dec, dim_ff=dim_ff, dropout=dropout, d_z=d_z,
-            arg_embed_dim=arg_embed_dim, n_commands=n_commands, max_len=max_len,
-            n_arg_classes=n_arg_classes, quantized=quantized,
-            discrete_args=[int(i) for i in discrete_args],
-            n_discrete_classes=n_discrete_classes, attn_dropout=attn_dropout)
-        self.n_args, self.max_len, self.quantized = n_args, max_len, quantized
-        self.n_arg_classes = n_arg_classes
-        self.discrete_args = tuple(int(i) for i in discrete_args)
-        self.n_discrete_classes = n_discrete_classes
-        self.embedding = CommandEmbedding(n_args, d_model, arg_embed_dim, n_commands, max_len,
-                                          n_arg_classes, quantized, dropout)
-        self.encoder = nn.ModuleList(
-            TransformerBlock(d_model, n_heads, dim_ff, dropout, attn_dropout=attn_dropout)
-            for _ in range(n_layers_enc))
-        self.bottleneck = nn.Linear(d_model, d_z)
-        self.decoder_queries = nn.Parameter(torch.randn(max_len, d_model))
-        self.decoder = nn.ModuleList(
-            TransformerBlock(d_model, n_heads, dim_ff, dropout, d_cond=d_z,
-                             attn_dropout=attn_dropout)
-            for _ in range(n_layers_dec))
-        self.command_head = nn.Linear(d_model, n_commands)
-        self.n_out = n_arg_classes if quantized else 1 + n_discrete_classes
-        self.args_head = nn.Linear(d_model, n_args * self.n_out)
+    arch = ""                       # the name of the architecture (config["arch"])
+    command_head: nn.Linear
+    args_head: nn.Linear
 
     @classmethod
-    def from_representation(cls, representation, **kwargs) -> "CADTransformer":
+    def from_representation(cls, representation, **kwargs) -> "CADNetwork":
         """Size the network for a representation (a name or a ``data.variants`` object):
         its n_args, whether it is quantised, its discrete parameters."""
         if isinstance(representation, str):
@@ -338,37 +288,13 @@ class CADTransformer(nn.Module):
         return cls(n_args=representation.n_args, quantized=representation.quantized,
                    discrete_args=tuple(representation.discrete_args), **kwargs)
 
-    # --- encoder ---------------------------------------------------------------------
     def encode(self, command: torch.Tensor, args: torch.Tensor) -> torch.Tensor:
-        """command (B, L) int, args (B, L, n) (int levels, or float for regression) -> z (B, d_z).
+        raise NotImplementedError
 
-        Only the non-padding rows are embedded and encoded (packed, see ``LengthGroups``):
-        padding rows are masked out of attention and of the mean, so they would change
-        nothing. Attention pads each group of models of similar length (16 models a group,
-        at most 8 groups) to that group's longest model.
-        """
-        mask = valid_rows(command)
-        groups = LengthGroups(mask, n_groups=min(8, max(1, len(command) // 16)))
-        positions = groups.index % command.shape[1]
-        x = self.embedding(command.flatten()[groups.index],
-                           args.reshape(-1, args.shape[-1])[groups.index], positions)
-        for block in self.encoder:
-            x = block(x, groups)
-        return torch.tanh(self.bottleneck(groups.mean(x)))
-
-    # --- decoder ---------------------------------------------------------------------
     def decode_hidden(self, z: torch.Tensor, rows: torch.Tensor | None = None) -> torch.Tensor:
-        """z (B, d_z) -> the last decoder block's output (B, L, d); given rows (B, L) bool,
-        only those rows, packed (T, d) in row-major order (``out[rows]`` of the full result):
-        training reads only the rows the loss scores, and the last block's work after its
-        attention is row by row."""
-        x = self.decoder_queries.unsqueeze(0)        # (1, L, d): expanded by the first block
-        last = len(self.decoder) - 1
-        keep = None if rows is None else Packing(rows)
-        for i, block in enumerate(self.decoder):
-            x = block(x, cond=z, keep=keep if i == last else None)
-        return x
+        raise NotImplementedError
 
+    # --- heads -----------------------------------------------------------------------
     def command_logits(self, hidden: torch.Tensor) -> torch.Tensor:
         """(..., d) -> (..., n_commands)."""
         return self.command_head(hidden)
@@ -460,3 +386,89 @@ class CADTransformer(nn.Module):
                           device=hidden.device)
         args[used] = values
         return command, args
+
+
+class CADTransformer(CADNetwork):
+    """The autoencoder as the paper describes it (``arch="paper"``): (command (B, L), args
+    (B, L, n)) -> z (B, d_z) -> logits. The release's network is ``models.release``.
+
+    Args:
+        n_args: parameters per row; from the representation (16 for the release vector).
+        d_model, n_heads, n_layers_enc, n_layers_dec, dim_ff, dropout: Transformer sizes.
+        d_z: latent size.
+        arg_embed_dim: size of one parameter's embedding (paper 256, release 64).
+        n_commands, max_len, n_arg_classes: the format (6, 60, 257).
+        quantized: False for the regression representation (Alt-Regr).
+        discrete_args: indices of the discrete parameters (regression only: they keep a
+            classification head).
+        n_discrete_classes: classes of a discrete parameter (regression only).
+        attn_dropout: dropout on the attention weights (see ``SelfAttention``).
+    """
+
+    arch = "paper"
+
+    def __init__(self, n_args: int = macro.N_ARGS, d_model: int = 256, n_heads: int = 8,
+                 n_layers_enc: int = 4, n_layers_dec: int = 4, dim_ff: int = 512,
+                 dropout: float = 0.1, d_z: int = 256, arg_embed_dim: int = 256,
+                 n_commands: int = macro.N_COMMANDS, max_len: int = macro.MAX_TOTAL_LEN,
+                 n_arg_classes: int = macro.ARGS_N_CLASSES, quantized: bool = True,
+                 discrete_args: tuple[int, ...] | list[int] = (),
+                 n_discrete_classes: int = N_DISCRETE_CLASSES, attn_dropout: float = 0.0):
+        super().__init__()
+        # the constructor's arguments: enough to rebuild this network (a checkpoint keeps them)
+        self.config = dict(
+            arch=self.arch, n_args=n_args, d_model=d_model, n_heads=n_heads,
+            n_layers_enc=n_layers_enc, n_layers_dec=n_layers_dec, dim_ff=dim_ff, dropout=dropout, d_z=d_z,
+            arg_embed_dim=arg_embed_dim, n_commands=n_commands, max_len=max_len,
+            n_arg_classes=n_arg_classes, quantized=quantized,
+            discrete_args=[int(i) for i in discrete_args],
+            n_discrete_classes=n_discrete_classes, attn_dropout=attn_dropout)
+        self.n_args, self.max_len, self.quantized = n_args, max_len, quantized
+        self.n_arg_classes = n_arg_classes
+        self.discrete_args = tuple(int(i) for i in discrete_args)
+        self.n_discrete_classes = n_discrete_classes
+        self.embedding = CommandEmbedding(n_args, d_model, arg_embed_dim, n_commands, max_len,
+                                          n_arg_classes, quantized, dropout)
+        self.encoder = nn.ModuleList(
+            TransformerBlock(d_model, n_heads, dim_ff, dropout, attn_dropout=attn_dropout)
+            for _ in range(n_layers_enc))
+        self.bottleneck = nn.Linear(d_model, d_z)
+        self.decoder_queries = nn.Parameter(torch.randn(max_len, d_model))
+        self.decoder = nn.ModuleList(
+            TransformerBlock(d_model, n_heads, dim_ff, dropout, d_cond=d_z,
+                             attn_dropout=attn_dropout)
+            for _ in range(n_layers_dec))
+        self.command_head = nn.Linear(d_model, n_commands)
+        self.n_out = n_arg_classes if quantized else 1 + n_discrete_classes
+        self.args_head = nn.Linear(d_model, n_args * self.n_out)
+
+    # --- encoder ---------------------------------------------------------------------
+    def encode(self, command: torch.Tensor, args: torch.Tensor) -> torch.Tensor:
+        """command (B, L) int, args (B, L, n) (int levels, or float for regression) -> z (B, d_z).
+
+        Only the non-padding rows are embedded and encoded (packed, see ``LengthGroups``):
+        padding rows are masked out of attention and of the mean, so they would change
+        nothing. Attention pads each group of models of similar length (16 models a group,
+        at most 8 groups) to that group's longest model.
+        """
+        mask = valid_rows(command)
+        groups = LengthGroups(mask, n_groups=min(8, max(1, len(command) // 16)))
+        positions = groups.index % command.shape[1]
+        x = self.embedding(command.flatten()[groups.index],
+                           args.reshape(-1, args.shape[-1])[groups.index], positions)
+        for block in self.encoder:
+            x = block(x, groups)
+        return torch.tanh(self.bottleneck(groups.mean(x)))
+
+    # --- decoder ---------------------------------------------------------------------
+    def decode_hidden(self, z: torch.Tensor, rows: torch.Tensor | None = None) -> torch.Tensor:
+        """z (B, d_z) -> the last decoder block's output (B, L, d); given rows (B, L) bool,
+        only those rows, packed (T, d) in row-major order (``out[rows]`` of the full result):
+        training reads only the rows the loss scores, and the last block's work after its
+        attention is row by row."""
+        x = self.decoder_queries.unsqueeze(0)        # (1, L, d): expanded by the first block
+        last = len(self.decoder) - 1
+        keep = None if rows is None else Packing(rows)
+        for i, block in enumerate(self.decoder):
+            x = block(x, cond=z, keep=keep if i == last else None)
+        return x

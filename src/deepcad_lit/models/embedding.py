@@ -7,7 +7,10 @@
   "unused" = -1 is class 0 of 257) is embedded by ONE shared matrix W_b (``arg_embed_dim`` x 257;
   the paper's 256, the release's 64), the ``n_args`` embeddings are concatenated and projected to
   d by W_a (d x n_args*arg_embed_dim);
-- ``e_pos = W_pos delta_i``: a learned vector per row index.
+- ``e_pos = W_pos delta_i``: a learned vector per row index;
+- the release's network adds ``e_group = W_group delta_g``, a learned vector per group (the
+  running count of EXT rows up to and including the row), and keeps class 0 ("unused") of
+  W_b at zero (``padding_idx``): ``n_groups`` and ``padding_idx``.
 
 Speed: ``W_a flat(W_b delta_p)`` is linear in the one-hot vectors, so it equals
 ``sum_j T[j, p_j]`` with the table ``T[j] = W_a[:, j] W_b`` (n_args x 257 x d). Building T costs
@@ -27,6 +30,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from ..cad import macro
+
 
 class CommandEmbedding(nn.Module):
     """Embed a batch of command rows.
@@ -40,28 +45,39 @@ class CommandEmbedding(nn.Module):
         n_arg_classes: classes per quantised parameter (256 levels + "unused").
         quantized: False for the regression representation (float parameters).
         dropout: dropout on the summed embedding.
+        n_positions: rows of the positional table (default max_len; the release's 62).
+        n_groups: rows of the group table (0: no group embedding; the release's 32).
+        padding_idx: a class of W_b held at zero, no gradient (the release's 0, "unused").
     """
 
     def __init__(self, n_args: int, d_model: int, arg_embed_dim: int, n_commands: int,
-                 max_len: int, n_arg_classes: int, quantized: bool = True, dropout: float = 0.1):
+                 max_len: int, n_arg_classes: int, quantized: bool = True, dropout: float = 0.1,
+                 n_positions: int | None = None, n_groups: int = 0,
+                 padding_idx: int | None = None):
         super().__init__()
         self.n_args, self.n_arg_classes, self.quantized = n_args, n_arg_classes, quantized
+        self.padding_idx = padding_idx
         self.command = nn.Embedding(n_commands, d_model)
         if quantized:
-            self.arg = nn.Embedding(n_arg_classes, arg_embed_dim)          # W_b, shared
+            self.arg = nn.Embedding(n_arg_classes, arg_embed_dim,             # W_b, shared
+                                    padding_idx=padding_idx)
             self.arg_proj = nn.Linear(n_args * arg_embed_dim, d_model)     # W_a
             offsets = torch.arange(n_args) * n_arg_classes
             self.register_buffer("arg_offsets", offsets, persistent=False)
         else:
             self.arg_proj = nn.Linear(n_args, d_model)
-        self.pos = nn.Embedding(max_len, d_model)
+        self.pos = nn.Embedding(n_positions or max_len, d_model)
+        self.group = nn.Embedding(n_groups, d_model) if n_groups else None
         self.dropout = nn.Dropout(dropout)
 
     def arg_table(self) -> torch.Tensor:
         """T (n_args * n_arg_classes, d): row ``j * 257 + c`` is parameter j at class c."""
         d = self.arg_proj.out_features
         w_a = self.arg_proj.weight.view(d, self.n_args, -1).transpose(0, 1)   # (n_args, d, E)
-        table = torch.matmul(self.arg.weight, w_a.transpose(1, 2))            # (n_args, C, d)
+        w_b = self.arg.weight
+        if self.padding_idx is not None:     # as nn.Embedding's padding row: zero, no gradient
+            w_b = w_b.index_fill(0, torch.tensor([self.padding_idx], device=w_b.device), 0.0)
+        table = torch.matmul(w_b, w_a.transpose(1, 2))                        # (n_args, C, d)
         return table.reshape(self.n_args * self.n_arg_classes, d)
 
     def embed_args(self, args: torch.Tensor) -> torch.Tensor:
@@ -77,10 +93,26 @@ class CommandEmbedding(nn.Module):
         return out.view(*args.shape[:-1], -1)
 
     def forward(self, command: torch.Tensor, args: torch.Tensor,
-                positions: torch.Tensor | None = None) -> torch.Tensor:
+                positions: torch.Tensor | None = None, groups: torch.Tensor | None = None
+                ) -> torch.Tensor:
         """command (...) int, args (..., n_args), positions (...) int row indices
-        (default: the last axis of command is the row axis) -> (..., d)."""
+        (default: the last axis of command is the row axis), groups (...) int (with a group
+        table only; default: counted along the last axis of command) -> (..., d)."""
         if positions is None:
             positions = torch.arange(command.shape[-1], device=command.device)
         e = self.command(command.long()) + self.embed_args(args) + self.pos(positions)
+        if self.group is not None:
+            if groups is None:
+                groups = extrusion_groups(command)
+            e = e + self.group(groups)
         return self.dropout(e)
+
+
+def extrusion_groups(command: torch.Tensor, ext_idx: int = macro.EXT_IDX) -> torch.Tensor:
+    """(..., L) int -> (..., L) int64: the count of EXT rows up to and including each row
+    (the release's group index of a row; format.md section 8).
+
+    >>> extrusion_groups(torch.tensor([[4, 0, 5, 4, 2, 5, 3]])).tolist()
+    [[0, 0, 1, 1, 1, 2, 2]]
+    """
+    return (command == ext_idx).long().cumsum(dim=-1)

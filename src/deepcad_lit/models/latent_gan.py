@@ -14,6 +14,10 @@ Decisions the supplement leaves open, and ours:
 - The generator's output is linear, not tanh: the autoencoder's z lies in (-1, 1) (tanh), but a
   saturating output slows a Wasserstein critic's signal; the critic learns the box from the
   data. Decoding clips nothing: the decoder accepts any z.
+
+The release's GAN (format.md section 8; ``conf/model/latent_gan_release.yaml``) is the same
+classes with ``n_hidden=3``, ``slope=0.01`` and ``tanh=True``; its state-dict keys are ours
+with ``main.`` for ``net.`` (:func:`state_dict_from_release`, :func:`state_dict_to_release`).
 """
 
 from __future__ import annotations
@@ -22,26 +26,31 @@ import torch
 from torch import nn
 
 
-def mlp(d_in: int, d_hidden: int, n_hidden: int, d_out: int, slope: float = 0.2
-        ) -> nn.Sequential:
-    """``n_hidden`` Linear + LeakyReLU layers of ``d_hidden``, then a linear layer to d_out."""
+def mlp(d_in: int, d_hidden: int, n_hidden: int, d_out: int, slope: float = 0.2,
+        tanh: bool = False) -> nn.Sequential:
+    """``n_hidden`` Linear + LeakyReLU layers of ``d_hidden``, then a linear layer to d_out
+    (and a tanh)."""
     layers: list[nn.Module] = []
     d = d_in
     for _ in range(n_hidden):
         layers += [nn.Linear(d, d_hidden), nn.LeakyReLU(slope)]
         d = d_hidden
     layers.append(nn.Linear(d, d_out))
+    if tanh:
+        layers.append(nn.Tanh())
     return nn.Sequential(*layers)
 
 
 class LatentGenerator(nn.Module):
-    """noise (B, d_noise) -> latent (B, d_z)."""
+    """noise (B, d_noise) -> latent (B, d_z). ``config``: the constructor's arguments."""
 
     def __init__(self, d_noise: int = 64, d_z: int = 256, d_hidden: int = 512,
-                 n_hidden: int = 4):
+                 n_hidden: int = 4, slope: float = 0.2, tanh: bool = False):
         super().__init__()
         self.d_noise, self.d_z = d_noise, d_z
-        self.net = mlp(d_noise, d_hidden, n_hidden, d_z)
+        self.config = dict(d_noise=d_noise, d_z=d_z, d_hidden=d_hidden, n_hidden=n_hidden,
+                           slope=float(slope), tanh=bool(tanh))
+        self.net = mlp(d_noise, d_hidden, n_hidden, d_z, slope, tanh)
 
     def forward(self, noise: torch.Tensor) -> torch.Tensor:
         return self.net(noise)
@@ -57,11 +66,14 @@ class LatentGenerator(nn.Module):
 
 class LatentCritic(nn.Module):
     """latent (B, d_z) -> score (B,): higher = more like the data (a WGAN critic: no
-    sigmoid)."""
+    sigmoid). ``config``: the constructor's arguments."""
 
-    def __init__(self, d_z: int = 256, d_hidden: int = 512, n_hidden: int = 4):
+    def __init__(self, d_z: int = 256, d_hidden: int = 512, n_hidden: int = 4,
+                 slope: float = 0.2):
         super().__init__()
-        self.net = mlp(d_z, d_hidden, n_hidden, 1)
+        self.d_z = d_z
+        self.config = dict(d_z=d_z, d_hidden=d_hidden, n_hidden=n_hidden, slope=float(slope))
+        self.net = mlp(d_z, d_hidden, n_hidden, 1, slope)
 
     def forward(self, z: torch.Tensor) -> torch.Tensor:
         return self.net(z).squeeze(-1)
@@ -80,4 +92,30 @@ def gradient_penalty(critic: nn.Module, real: torch.Tensor, fake: torch.Tensor,
     return ((norm - 1) ** 2).mean(), norm.mean()
 
 
-__all__ = ["LatentGenerator", "LatentCritic", "gradient_penalty", "mlp"]
+# --- the release's checkpoints ---------------------------------------------------------
+
+def mlp_config(state: dict[str, torch.Tensor]) -> dict:
+    """d_in, d_hidden, n_hidden and d_out of a release MLP state dict (``main.<i>.weight``)."""
+    weights = sorted((int(k.split(".")[1]), v) for k, v in state.items()
+                     if k.startswith("main.") and k.endswith(".weight"))
+    if not weights:
+        raise ValueError("no main.<i>.weight tensors: not a release GAN network")
+    return dict(d_in=weights[0][1].shape[1], d_hidden=weights[0][1].shape[0],
+                n_hidden=len(weights) - 1, d_out=weights[-1][1].shape[0])
+
+
+def state_dict_from_release(state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """A release ``netG_state_dict`` / ``netD_state_dict`` -> ours (``main.`` -> ``net.``)."""
+    bad = [k for k in state if not k.startswith("main.")]
+    if bad:
+        raise ValueError(f"not keys of the release's GAN: {', '.join(bad[:5])}")
+    return {"net." + k[len("main."):]: v for k, v in state.items()}
+
+
+def state_dict_to_release(state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """Ours -> the release's (``net.`` -> ``main.``)."""
+    return {"main." + k[len("net."):]: v for k, v in state.items()}
+
+
+__all__ = ["LatentGenerator", "LatentCritic", "gradient_penalty", "mlp", "mlp_config",
+           "state_dict_from_release", "state_dict_to_release"]

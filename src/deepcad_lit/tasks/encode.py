@@ -49,10 +49,15 @@ def encode_split(model, datamodule, split: str = "train", device: str = "cpu",
 
 
 def ensure_latents(ae_ckpt: str | os.PathLike, datamodule, split: str = "train",
-                   device: str = "cpu", overwrite: bool = False, progress: bool = True
+                   device: str = "cpu", overwrite: bool = False, progress: bool = True,
+                   option: str = "ae_ckpt", task: str | None = None
                    ) -> tuple[Path, AutoencoderRef]:
-    """The latents file of ``split`` for this checkpoint and data, computed if missing or
-    stale. Returns (path, the checkpoint's reference)."""
+    """The latents file of ``split`` for this checkpoint (of task=train, or the release's
+    ``.pth``) and data, computed if missing or stale. Returns (path, the checkpoint's
+    reference). A file that is no autoencoder: a CheckpointError naming ``option``."""
+    from deepcad_lit.lit.checkpoints import AUTOENCODERS, expect
+
+    expect(ae_ckpt, AUTOENCODERS, option, task)
     ref = AutoencoderRef.of(ae_ckpt)
     path = latents_path(ae_ckpt, split)
     datamodule.prepare_data()
@@ -67,7 +72,8 @@ def ensure_latents(ae_ckpt: str | os.PathLike, datamodule, split: str = "train",
             log.info("%s is stale (another checkpoint or split); recomputing", path)
         except Exception as e:                       # a corrupt cache is recomputed
             log.warning("%s: %s; recomputing", path, e)
-    model = load_frozen_autoencoder(ae_ckpt, device=device).to(device)
+    model = load_frozen_autoencoder(ae_ckpt, device=device, option=option,
+                                    task=task).to(device)
     t0 = time.perf_counter()
     ids, z = encode_split(model, datamodule, split, device, progress)
     write_latents(path, Latents(ids, z, ref.sha256, split, model.representation.name))
@@ -84,7 +90,7 @@ def run(cfg: DictConfig) -> dict:
     datamodule = instantiate(cfg.data)
     path, ref = ensure_latents(cfg.ckpt, datamodule, cfg.get("split", "train"),
                                cfg.get("device") or "cpu", bool(cfg.get("overwrite", False)),
-                               bool(cfg.get("progress", True)))
+                               bool(cfg.get("progress", True)), option="ckpt", task="encode")
     latents = read_latents(path)
     print(f"{len(latents.ids)} latents ({latents.z.shape[1]}-d) of the {latents.split} split "
           f"-> {path}")

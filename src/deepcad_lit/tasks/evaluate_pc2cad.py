@@ -89,7 +89,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         warm_up()
     out_dir = Path(cfg.paths.output_dir)
     device = cfg.get("device") or "cpu"
-    model = load_model(cfg.ckpt, cfg.get("ae_ckpt"), device)
+    model = load_model(cfg.ckpt, cfg.get("ae_ckpt"), device, task="evaluate_pc2cad")
     gt_json = default_gt_json(cfg)
     noises = [float(x) for x in (OmegaConf.to_container(cfg.noise)
                                  if OmegaConf.is_list(cfg.noise) else [cfg.noise])]

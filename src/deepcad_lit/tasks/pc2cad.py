@@ -247,18 +247,18 @@ def report(items: list[Input], seconds: float) -> dict[str, Any]:
                        **it.outputs} for it in items]}
 
 
-def load_model(ckpt: str | os.PathLike, ae_ckpt: str | None = None, device: str = "cpu"):
-    """The PointCloudEncoderModule of a checkpoint, in eval mode (``ae_ckpt``: where its
-    autoencoder is now, if it moved)."""
+def load_model(ckpt: str | os.PathLike, ae_ckpt: str | None = None, device: str = "cpu",
+               task: str = "pc2cad"):
+    """The PointCloudEncoderModule of a checkpoint of task=train_pc2cad, in eval mode
+    (``ae_ckpt``: where its autoencoder is now, if it moved); loaded with
+    ``weights_only=True``. Any other file: a CheckpointError saying what it is."""
+    from deepcad_lit.lit.checkpoints import expect
     from deepcad_lit.lit.pc2cad import PointCloudEncoderModule
 
-    ckpt = Path(ckpt)
-    if not ckpt.is_file():
-        raise FileNotFoundError(f"ckpt {ckpt} does not exist (a checkpoint of "
-                                "task=train_pc2cad)")
+    found = expect(ckpt, ("pc2cad",), "ckpt", task)
     kwargs = {"ae_ckpt": str(ae_ckpt)} if ae_ckpt else {}
-    model = PointCloudEncoderModule.load_from_checkpoint(str(ckpt), map_location=device,
-                                                         **kwargs)
+    model = PointCloudEncoderModule.load_from_checkpoint(str(found.path), map_location=device,
+                                                         weights_only=True, **kwargs)
     return model.eval()
 
 

@@ -258,24 +258,14 @@ def _decode_valid(model, command, args, gts: list[np.ndarray], mids: list[str],
     return out, attrs
 
 
-def load_model(ckpt: str | os.PathLike, device: str = "cpu"):
-    """The autoencoder LightningModule of a checkpoint (its network rebuilt from its config),
-    loaded as torch loads by default (``weights_only``). A UsageError names a file that is
-    missing or is not an autoencoder checkpoint."""
-    from deepcad_lit.lit.autoencoder import CADAutoencoder
-    from .train import read_checkpoint
+def load_model(ckpt: str | os.PathLike, device: str = "cpu", task: str = "reconstruct"):
+    """The autoencoder LightningModule of a checkpoint of task=train or of the release's
+    ``ckpt_epoch*.pth`` (its network rebuilt from its config or its tensors), loaded with
+    ``weights_only=True``. A CheckpointError (a UsageError) names a file that is missing or
+    is not an autoencoder, and what it is."""
+    from deepcad_lit.lit.frozen import load_autoencoder
 
-    path = Path(ckpt)
-    if not path.is_file():
-        raise UsageError(f"checkpoint {path} does not exist",
-                         "ckpt=PATH of a checkpoint that task=train wrote "
-                         "(<run dir>/checkpoints/*.ckpt)")
-    hp = read_checkpoint(path).get("hyper_parameters") or {}
-    if "net_config" not in hp:
-        raise UsageError(f"{path} is not an autoencoder checkpoint (its hyperparameters have "
-                         "no net_config)",
-                         "ckpt=PATH of a checkpoint that task=train wrote")
-    return CADAutoencoder.load_from_checkpoint(str(path), map_location=device)
+    return load_autoencoder(ckpt, device, "ckpt", task)
 
 
 def run(cfg: DictConfig, out: str | os.PathLike | None = None) -> dict:

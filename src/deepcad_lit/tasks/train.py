@@ -230,6 +230,41 @@ def check_checkpoint_fits(path: str | os.PathLike, net_config: Mapping,
     return state
 
 
+def start_from_release(model, path: str | os.PathLike) -> bool:
+    """Load the weights of a DeepCAD release autoencoder file (``ckpt_path=ckpt_epoch*.pth``)
+    into ``model`` and return True; False for any other file (a checkpoint to resume).
+
+    A release file holds no Lightning state (loops, schedule), so training starts at step 0
+    from its weights (a fine-tuning), with this run's optimizer and schedule. The run's
+    network must be the release's architecture of the same sizes."""
+    from deepcad_lit.lit.checkpoints import kind_of
+    from deepcad_lit.models.release import release_config, state_dict_from_release
+
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception:        # noqa: BLE001 -- not readable: the resume path says why
+        return False
+    if kind_of(state) != "release_autoencoder":
+        return False
+    arch = model.net.config.get("arch", "paper")
+    if arch != "release":
+        raise UsageError(f"ckpt_path={path} is the DeepCAD release's autoencoder; this run's "
+                         f"network is the {arch!r} architecture",
+                         "add model=autoencoder_release (the release's network) to train "
+                         "from its weights")
+    weights = state["model_state_dict"]
+    theirs = release_config(weights)
+    diffs = [f"{k} {v} (this run: {model.net.config.get(k)})" for k, v in theirs.items()
+             if model.net.config.get(k) != v]
+    if diffs:
+        raise UsageError(f"ckpt_path={path} is a release autoencoder of another size: "
+                         f"{', '.join(diffs)}", "model=autoencoder_release with its sizes")
+    model.net.load_state_dict(state_dict_from_release(weights))
+    log.info("ckpt_path=%s: the release's autoencoder; training starts at step 0 from its "
+             "weights (a release file holds no optimizer or loop state to resume)", path)
+    return True
+
+
 def _run_dir_of(ckpt: Path) -> Path | None:
     return ckpt.parent.parent if ckpt.parent.name == "checkpoints" else None
 
@@ -292,6 +327,8 @@ def run(cfg: DictConfig) -> dict:
     if not loggers:                  # logger=none: a learning-rate monitor has nowhere to write
         callbacks = [c for c in callbacks if not isinstance(c, LearningRateMonitor)]
     ckpt = resume_checkpoint(cfg)
+    if ckpt is not None and start_from_release(model, ckpt):
+        ckpt = None                         # new training from the release's weights
     if ckpt is not None:
         state = check_checkpoint_fits(ckpt, model.net.config, model.representation.name)
         if cfg.get("train", True):

@@ -43,7 +43,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     data = hydra.utils.instantiate(cfg.data)
     path, ref = ensure_latents(cfg.ae_ckpt, data, cfg.get("split", "train"),
                                cfg.get("device") or "cpu",
-                               progress=bool(cfg.get("progress", True)))
+                               progress=bool(cfg.get("progress", True)), task="train_lgan")
     latents = LatentDataModule(data, path, ref.sha256, cfg.get("split", "train"),
                                int(cfg.get("lgan_batch_size", 256)), int(cfg.seed or 0))
     with open_dict(cfg):
