@@ -109,3 +109,24 @@ def test_latents_file_round_trip_and_bad_files(tmp_path):
         read_latents(tmp_path / "bad.h5")
     with pytest.raises(FileNotFoundError, match="task=encode"):
         read_latents(tmp_path / "missing.h5")
+
+
+def test_warm_up_in_steps_holds_on_a_slow_machine():
+    """warmup_steps: however few steps the budget's share holds (a slow or busy machine;
+    here the share is ~0), the rate rises linearly over that many of Lightning's steps:
+    base x min(1, (global_step + 1) / warmup_steps)."""
+    model = small_gan(iterations=10**9)
+    seen = []
+
+    class Spy(L.Callback):
+        def on_train_batch_start(self, trainer, pl_module, batch, batch_idx):
+            seen.append((trainer.global_step, trainer.optimizers[1].param_groups[0]["lr"]))
+
+    budget = TimeBudget(minutes=60, warmup=1e-9, final=1.0, warmup_steps=40)
+    trainer = L.Trainer(max_steps=30, logger=False, enable_checkpointing=False,
+                        enable_progress_bar=False, callbacks=[budget, Spy()])
+    data = torch.randn(64, 2)
+    trainer.fit(model, DataLoader(TensorDataset(data), batch_size=16, drop_last=True))
+    for step, lr in seen:
+        assert lr == pytest.approx(2e-4 * min(1.0, (step + 1) / 40)), (step, lr)
+    assert seen[-1][1] < 2e-4 and len({lr for _, lr in seen}) > 5

@@ -6,3 +6,4 @@ time_budget:
   warmup: 0.05
   final: 0.05
   shape_lr: true
+  warmup_steps: 0   # also warm up over at least this many steps (0: the share alone)

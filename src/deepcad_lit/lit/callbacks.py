@@ -43,13 +43,17 @@ class TimeBudget(L.Callback):
         warmup: the share of the budget spent warming up linearly.
         final: the learning rate at the end, a share of the base rate.
         shape_lr: size the schedule to the budget.
+        warmup_steps: also warm up linearly over this many optimizer steps (0: none): the
+            factor is the smaller of the two, so a slow or busy machine, whose share of the
+            budget holds few steps, still warms up over as many steps as a fast one.
     """
 
     def __init__(self, minutes: float | None = None, warmup: float = 0.05, final: float = 0.05,
-                 shape_lr: bool = True):
+                 shape_lr: bool = True, warmup_steps: int = 0):
         super().__init__()
         self.seconds = None if minutes is None else float(minutes) * 60.0
         self.warmup, self.final, self.shape_lr = float(warmup), float(final), bool(shape_lr)
+        self.warmup_steps = int(warmup_steps or 0)
         self.elapsed_before = 0.0          # seconds spent by earlier runs (from a checkpoint)
         self._start: float | None = None
         self._base_lrs: list[list[float]] | None = None
@@ -79,7 +83,9 @@ class TimeBudget(L.Callback):
                     g["initial_lr"] = lr
         log.info("time budget: %.1f min (%.1f used before); learning rate %s",
                  self.seconds / 60, self.elapsed_before / 60,
-                 f"warm-up over {self.warmup:.0%} of it, cosine decay to {self.final:g}x"
+                 f"warm-up over {self.warmup:.0%} of it"
+                 + (f" and at least {self.warmup_steps} steps" if self.warmup_steps else "")
+                 + f", cosine decay to {self.final:g}x"
                  if self._shaping else "as the model schedules it")
 
     def on_train_batch_start(self, trainer: L.Trainer, pl_module: L.LightningModule,
@@ -87,6 +93,8 @@ class TimeBudget(L.Callback):
         if not (self.active and self._shaping):
             return
         factor = budget_lr_factor(self.fraction(), self.warmup, self.final)
+        if self.warmup_steps:
+            factor = min(factor, max(trainer.global_step + 1, 1) / self.warmup_steps)
         for opt, base in zip(trainer.optimizers, self._base_lrs):
             for g, lr in zip(opt.param_groups, base):
                 g["lr"] = lr * factor
