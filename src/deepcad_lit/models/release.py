@@ -181,31 +181,27 @@ class ReleaseCADTransformer(CADNetwork):
 
 # --- the release's state-dict keys -------------------------------------------------------
 
-# (this module's name, the release's), as regular expressions over whole names; \1 = layer
+# a block's parts: (this module's name in the block, the release's in its layer)
+_BLOCK_KEYS = ((r"attn\.qkv\.weight", r"self_attn.in_proj_weight"),
+               (r"attn\.qkv\.bias", r"self_attn.in_proj_bias"),
+               (r"attn\.out\.(weight|bias)", r"self_attn.out_proj.\2"),
+               (r"cond\.(weight|bias)", r"linear_global.\2"),
+               (r"ff\.0\.(weight|bias)", r"linear1.\2"),
+               (r"ff\.3\.(weight|bias)", r"linear2.\2"),
+               (r"norm([12])\.(weight|bias)", r"norm\2.\3"))
+
+# (this module's name, the release's), as regular expressions over whole names
 RELEASE_KEYS: tuple[tuple[str, str], ...] = (
     (r"embedding\.command\.weight", r"encoder.embedding.command_embed.weight"),
     (r"embedding\.arg\.weight", r"encoder.embedding.arg_embed.weight"),
     (r"embedding\.arg_proj\.(weight|bias)", r"encoder.embedding.embed_fcn.\1"),
     (r"embedding\.group\.weight", r"encoder.embedding.group_embed.weight"),
     (r"embedding\.pos\.weight", r"encoder.embedding.pos_encoding.pos_embed.weight"),
-    (r"encoder\.(\d+)\.attn\.qkv\.weight", r"encoder.encoder.layers.\1.self_attn.in_proj_weight"),
-    (r"encoder\.(\d+)\.attn\.qkv\.bias", r"encoder.encoder.layers.\1.self_attn.in_proj_bias"),
-    (r"encoder\.(\d+)\.attn\.out\.(weight|bias)",
-     r"encoder.encoder.layers.\1.self_attn.out_proj.\2"),
-    (r"encoder\.(\d+)\.ff\.0\.(weight|bias)", r"encoder.encoder.layers.\1.linear1.\2"),
-    (r"encoder\.(\d+)\.ff\.3\.(weight|bias)", r"encoder.encoder.layers.\1.linear2.\2"),
-    (r"encoder\.(\d+)\.norm([12])\.(weight|bias)", r"encoder.encoder.layers.\1.norm\2.\3"),
+    *((rf"{stack}\.(\d+)\.{ours}", rf"{stack}.{stack}.layers.\1.{theirs}")
+      for stack in ("encoder", "decoder") for ours, theirs in _BLOCK_KEYS),
     (r"encoder_norm\.(weight|bias)", r"encoder.encoder.norm.\1"),
     (r"bottleneck\.(weight|bias)", r"bottleneck.bottleneck.0.\1"),
     (r"decoder_pos\.weight", r"decoder.embedding.PE.pos_embed.weight"),
-    (r"decoder\.(\d+)\.attn\.qkv\.weight", r"decoder.decoder.layers.\1.self_attn.in_proj_weight"),
-    (r"decoder\.(\d+)\.attn\.qkv\.bias", r"decoder.decoder.layers.\1.self_attn.in_proj_bias"),
-    (r"decoder\.(\d+)\.attn\.out\.(weight|bias)",
-     r"decoder.decoder.layers.\1.self_attn.out_proj.\2"),
-    (r"decoder\.(\d+)\.cond\.(weight|bias)", r"decoder.decoder.layers.\1.linear_global.\2"),
-    (r"decoder\.(\d+)\.ff\.0\.(weight|bias)", r"decoder.decoder.layers.\1.linear1.\2"),
-    (r"decoder\.(\d+)\.ff\.3\.(weight|bias)", r"decoder.decoder.layers.\1.linear2.\2"),
-    (r"decoder\.(\d+)\.norm([12])\.(weight|bias)", r"decoder.decoder.layers.\1.norm\2.\3"),
     (r"decoder_norm\.(weight|bias)", r"decoder.decoder.norm.\1"),
     (r"command_head\.(weight|bias)", r"decoder.fcn.command_fcn.\1"),
     (r"args_head\.(weight|bias)", r"decoder.fcn.args_fcn.\1"),
