@@ -62,7 +62,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
              len(latents.latents.ids), latents.split, data.root, ref.path, ref.sha256[:12])
     trainer.fit(model=model, datamodule=latents, ckpt_path=resume_checkpoint(cfg))
     final = output_dir / "checkpoints" / FINAL_NAME
-    trainer.save_checkpoint(final)
+    trainer.save_checkpoint(final, weights_only=False)   # whole: a resume can start from it
 
     metrics = {k: _scalar(v) for k, v in trainer.callback_metrics.items()}
     result = {"method": cfg.get("method") or "l-GAN", "checkpoint": str(final),

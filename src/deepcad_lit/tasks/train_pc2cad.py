@@ -98,8 +98,9 @@ def run(cfg: DictConfig) -> dict:
     # the weights as training left them: Lightning writes last.ckpt only when a best one
     # is saved, so after the last improvement of the monitor it stops following the run
     final = output_dir / "checkpoints" / FINAL_NAME if cfg.get("train", True) else None
-    metrics, best = fit_and_test(cfg, trainer, model, datamodule, resume_checkpoint(cfg),
-                                 after_fit=lambda: trainer.save_checkpoint(final))
+    metrics, best = fit_and_test(  # the final checkpoint whole (weights_only=False: resumable)
+        cfg, trainer, model, datamodule, resume_checkpoint(cfg),
+        after_fit=lambda: trainer.save_checkpoint(final, weights_only=False))
 
     head = {
         "method": cfg.get("method") or "PointNet++ -> DeepCAD",
