@@ -246,3 +246,34 @@ def test_evaluate_ae_from_a_checkpoint(data_root, reference_dir, cache_dir, tmp_
     metrics = json.loads((run_dir / "metrics.json").read_text())
     assert metrics["models"] == N_MODELS and metrics["gt_points"] == {"json": N_MODELS}
     assert 0 <= metrics["acc_cmd"] <= 1 and metrics["invalid"] <= N_MODELS
+
+
+def test_evaluate_gen_builds_by_the_release_rules_and_counts_strict_beside(models, data_root,
+                                                                         cache_dir, tmp_path):
+    """Generated shapes with a sketch after their last extrusion (what a decoder often
+    makes): built by the release's rules they are the models themselves (COV 100 %, every one
+    valid), read strictly every one is invalid; both counts in metrics.json and the table
+    (issue 19, item 7)."""
+    from test_protocol import _dangling
+
+    generated = tmp_path / "generated"
+    for mid, vec, _ in models:
+        write_vec(generated / f"{mid.replace('/', '_')}.h5", _dangling(vec))
+    run_dir = tmp_path / "run"
+    proc = _cli("task=evaluate_gen", f"generated={generated}", f"reference={data_root}",
+                "reference_points=vec", f"n_reference={N_MODELS}", f"n_generated={N_MODELS}",
+                "repeats=1", f"n_points={GEN_POINTS}", f"cache_dir={cache_dir}", run_dir=run_dir)
+    metrics = json.loads((run_dir / "metrics.json").read_text())
+    assert metrics["protocol"] == "release"
+    assert metrics["cov_pct"] == 100.0 and metrics["jsd_x1e2"] == 0.0
+    assert metrics["valid_share"] == 1.0 and metrics["generated_invalid"] == 0
+    assert metrics["valid_share_strict"] == 0.0
+    assert metrics["generated_invalid_strict"] == N_MODELS
+    assert metrics["generated_invalid_by_reason_strict"] == {
+        "sketch rows after the last extrusion": N_MODELS}
+    table = (run_dir / "table.md").read_text()
+    assert "| valid % | valid % (strict) |" in table.splitlines()[0]
+    line = next(ln for ln in proc.stdout.splitlines() if ln.startswith("| DeepCAD |"))
+    assert line.startswith("| DeepCAD | 100.00 | 0.00 | 0.00 |") and line.endswith(
+        "| 100.0 | 0.0 |")
+    assert "valid (strict)" in table and "release's rules" in table

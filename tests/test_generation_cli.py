@@ -134,3 +134,118 @@ def test_export_model_on_real_vectors(deepcad_json_dir, tmp_path):
         assert import_step(str(tmp_path / f"{mid}.step")).volume > 0
         assert (tmp_path / f"{mid}.stl").stat().st_size > 84
         assert Image.open(tmp_path / f"{mid}.png").size == (64, 64)
+
+
+# --- the protocol of generation (issue 19, item 7), no network needed ---------------------------
+
+class _Decoded:
+    """A stand-in for the latent GAN and its autoencoder: "decodes" draw i into the given
+    vector i (mod their number), so what generate() builds is known."""
+
+    def __init__(self, vectors):
+        from deepcad_lit.cad import macro as M
+        self.vectors = [M.pad_vector(v) for v in vectors]
+
+    def sample(self, n, generator=None):
+        import torch
+        return torch.arange(n, dtype=torch.float32)[:, None]
+
+    def decode_vectors(self, z):
+        import torch
+        return torch.as_tensor(np.stack([self.vectors[int(i) % len(self.vectors)]
+                                         for i in z[:, 0]]))
+
+
+@pytest.fixture(scope="module")
+def decoded(deepcad_json_dir):
+    """Four "decoded" real models: whole; with a dangling sketch after its last extrusion;
+    with a segment that does not start with SOL; another whole one."""
+    from deepcad_lit.cad import macro as M
+    from test_protocol import _dangling
+
+    vecs = list(convert_vectors(sorted(deepcad_json_dir.glob("*.json"))[:12]).values())
+    good, other = vecs[0], vecs[1]
+    two = next(v for v in vecs if (v[:, 0] == M.EXT_IDX).sum() >= 2)    # two extrusions
+    ext = int(np.flatnonzero(two[:, 0] == M.EXT_IDX)[0])
+    curve = next(r for r in two if r[0] in M.CURVE_COMMANDS)
+    no_sol = np.insert(two, ext + 1, curve, axis=0)       # the 2nd segment starts with a curve
+    return [good, _dangling(good), no_sol, other]
+
+
+def test_generate_builds_by_the_release_rules_with_the_strict_count_beside(decoded, tmp_path):
+    from build123d import import_step
+
+    from deepcad_lit.cad.artifacts import read_vector_file
+    from deepcad_lit.cad.errors import UsageError
+    from deepcad_lit.tasks.generate import generate
+
+    stub = _Decoded(decoded)
+    out = tmp_path / "release"
+    report = generate(stub, stub, out, 4, workers=1, stl=False, gallery_n=4, progress=False)
+    assert report["protocol"] == "release" and "release" in report["protocol_label"]
+    assert (report["drawn"], report["valid"]) == (4, 3)
+    assert "does not start with SOL" in report["failures"]["000002"]
+    strict = report["strict"]
+    assert strict["protocol"] == "strict" and "strict" in strict["protocol_label"]
+    assert (strict["valid"], strict["invalid"]) == (2, 2)
+    assert strict["valid_share"] == 0.5
+    assert strict["failures"]["000001"] == "sketch rows after the last extrusion"
+    assert "curve before any SOL" in strict["failures"]["000002"]
+    # the dangling sketch's model: its decoded rows kept in out_vec, its solid the model's
+    np.testing.assert_array_equal(read_vector_file(out / "models" / "000001.h5"), decoded[1])
+    volume = import_step(str(out / "models" / "000000.step")).volume
+    assert import_step(str(out / "models" / "000001.step")).volume == pytest.approx(volume)
+    assert json.loads((out / "report.json").read_text())["strict"]["valid"] == 2
+
+    # protocol=strict: the rows as decoded, nothing beside
+    strict_out = tmp_path / "strict"
+    s = generate(stub, stub, strict_out, 4, workers=1, stl=False, step=False, gallery_n=0,
+                 progress=False, protocol="strict")
+    assert (s["protocol"], s["valid"]) == ("strict", 2) and "strict" not in s
+    assert s["failures"]["000001"] == "sketch rows after the last extrusion"
+    assert not (strict_out / "models" / "000001.png").exists()
+    # a folder goes on with the protocol it was built by
+    with pytest.raises(UsageError, match="built by the release protocol"):
+        generate(stub, stub, out, 4, workers=1, progress=False, protocol="strict")
+    with pytest.raises(UsageError, match="protocol='lenient'"):
+        generate(stub, stub, tmp_path / "x", 4, workers=1, progress=False, protocol="lenient")
+
+
+def test_generate_and_the_main_job_report_both_counts(decoded, tmp_path, monkeypatch, capsys):
+    """task=generate as the CLI composes it (protocol=release by default, the strict count
+    printed beside), and the main job's summary and report.md lines."""
+    from omegaconf import open_dict
+    from test_train_cli import compose_run
+
+    from deepcad_lit.tasks import generate as G
+    from deepcad_lit.tasks import main
+
+    stub = _Decoded(decoded)
+    monkeypatch.setattr(G, "load_generator", lambda *a, **k: (stub, stub))
+    out = tmp_path / "gen"
+    cfg = compose_run(["task=generate", "ckpt=unused.ckpt", f"out={out}", "n=4", "workers=1",
+                       "stl=false", "step=false", "progress=false"], tmp_path / "run")
+    assert cfg.protocol == "release"
+    report = G.run(cfg)
+    printed = capsys.readouterr().out
+    assert "3 valid (75.0%, release protocol)" in printed
+    assert "strict (the decoded rows as they are): 2 valid (50.0%)" in printed
+    bad = compose_run(["task=generate", "ckpt=unused.ckpt", f"out={out}", "protocol=lenient"],
+                      tmp_path / "run")
+    from deepcad_lit.cad.errors import UsageError
+    with pytest.raises(UsageError):
+        G.run(bad)
+
+    result = {"autoencoder": {"global_step": 1, "metrics": {}, "best_checkpoint": "ae.ckpt"},
+              "gan": {"train": {"iterations": 7, "checkpoint": "lgan.ckpt"},
+                      "generate": report},
+              "machine": main.machine(), "data": "d", "finished": "now", "seconds": 60.0,
+              "stage_seconds": {"latent GAN + generate": 1.0}, "curves": {}}
+    summary = "\n".join(main.summary_lines(tmp_path, result))
+    assert "3 of 4 generated models valid (release protocol; strict: 2)" in summary
+    main_cfg = compose_run([], tmp_path / "run")
+    with open_dict(main_cfg):
+        del main_cfg["hydra"]                    # the job's config, as the main job gets it
+    md = main.write_markdown(tmp_path, main_cfg, result).read_text()
+    assert "3 valid (75.00 %, release protocol); strict (the decoded rows as they are): 2 " \
+           "valid (50.00 %)" in md

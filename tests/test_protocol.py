@@ -315,3 +315,70 @@ def test_an_older_result_file_cut_at_its_own_eos_is_recognised(tmp_path):
     new = read_prediction(tmp_path / "0000_new.h5")
     assert not new.cut_at_own_eos and new.attrs["out_rows"] == "raw"
     assert Counter(new.out_vec[:, 0].tolist())[M.EOS_IDX] == M.MAX_TOTAL_LEN - 3
+
+
+# --- generation: decoded latents built by the release's rules, the strict count beside ------
+
+def _dangling(v: np.ndarray) -> np.ndarray:
+    """A real model with its first loop repeated after its last extrusion (a dangling
+    sketch, what a decoder often makes)."""
+    body = v[: int(np.flatnonzero(v[:, 0] == M.EOS_IDX)[0])]
+    sols = np.flatnonzero(body[:, 0] == M.SOL_IDX)
+    ends = np.flatnonzero(np.isin(body[:, 0], [M.SOL_IDX, M.EXT_IDX]))
+    stop = ends[ends > sols[0]][0]
+    return np.concatenate([body, body[sols[0]:stop], M.eos_row()[None]])
+
+
+def test_generated_rows_by_either_protocol():
+    from deepcad_lit.cad.sequence import generated_rows, strict_reason
+
+    good = vec(SOL, CIRCLE, EXT, EOS)
+    padded = M.pad_vector(vec(SOL, CIRCLE, EXT, EOS, SOL, LINES, EXT))   # rows after EOS
+    for v in (good, padded, vec(SOL, CIRCLE, EXT)):                      # ... or no EOS
+        for protocol in ("release", "strict"):
+            np.testing.assert_array_equal(generated_rows(v, protocol), good)
+        assert strict_reason(v) is None                  # one reading: one verdict
+    dangling = vec(SOL, CIRCLE, EXT, SOL, LINES, EOS)
+    np.testing.assert_array_equal(generated_rows(dangling, "release"), good)
+    np.testing.assert_array_equal(generated_rows(dangling, "strict"), dangling)
+    assert strict_reason(dangling) == "sketch rows after the last extrusion"
+    empty_loop = vec(SOL, SOL, CIRCLE, EXT, EOS)
+    np.testing.assert_array_equal(generated_rows(empty_loop, "release"), good)
+    assert "empty profile or loop" in strict_reason(empty_loop)
+    no_sol = vec(SOL, CIRCLE, EXT, CIRCLE, EXT, EOS)
+    with pytest.raises(CADFormatError, match="does not start with SOL"):
+        generated_rows(no_sol, "release", "g.h5")
+    assert "curve before any SOL" in strict_reason(no_sol)
+    with pytest.raises(ValueError, match="protocol"):
+        generated_rows(good, "lenient")
+
+
+def test_the_strict_verdict_without_a_second_build_is_the_built_one(deepcad_json_dir):
+    """What the strict count beside the release's relies on: a generated vector is valid
+    read strictly iff it reads the release's rows and they build. Checked against real
+    builds of real models, whole, with a dangling sketch, with an empty loop, without EOS."""
+    from conftest import convert_vectors
+
+    from deepcad_lit.cad import InvalidSolidError, build_solid
+    from deepcad_lit.cad.sequence import generated_rows, strict_reason
+
+    def builds(v) -> bool:
+        try:
+            build_solid(v)
+            return True
+        except (CADFormatError, InvalidSolidError):
+            return False
+
+    vecs = list(convert_vectors(sorted(deepcad_json_dir.glob("*.json"))[:12]).values())[:5]
+    cases = []
+    for v in vecs:
+        sol = int(np.flatnonzero(v[:, 0] == M.SOL_IDX)[0])
+        cases += [v, _dangling(v), v[:-1], np.insert(v, sol, SOL, axis=0)]
+    seen = Counter()
+    for v in cases:
+        release_ok = builds(generated_rows(v, "release"))
+        strict_ok = builds(generated_rows(v, "strict"))
+        reason = strict_reason(v)
+        assert strict_ok == (reason is None and release_ok)
+        seen[(release_ok, strict_ok)] += 1
+    assert seen[(True, False)] >= 5 and seen[(True, True)] >= 5      # both kinds were there

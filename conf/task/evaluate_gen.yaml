@@ -8,6 +8,9 @@ generated: null         # folder of h5 files, dataset out_vec or vec, one genera
 ckpt: null              # or a latent GAN checkpoint: draw n_pool shapes from it
 ae_ckpt: null           # the autoencoder (null: the one the GAN names), for baseline (a)
 n_pool: null            # shapes drawn for each set (null: n_generated x repeats)
+protocol: release       # release: generated shapes built by the release's rules (sketch rows
+                        # after the last extrusion dropped), strict valid % beside it;
+                        # strict: the decoded rows as they are
 baselines: false        # also (a) uniform z decoded, (b) a random sample of training models
 novelty: true           # novelty against the reference data's train split
 reference: null         # data folder (split file + cad_vec/ or vectors.h5); null: data.root

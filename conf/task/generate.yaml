@@ -9,6 +9,8 @@ ae_ckpt: null          # null: the autoencoder the GAN checkpoint names (its has
 n: 1000
 out: null
 valid_only: false      # true: draw until n models are valid (at most n x max_draw_factor)
+protocol: release      # release: built by the release's rules (sketch rows after the last
+                       # extrusion dropped), the strict count beside; strict: as decoded
 max_draw_factor: 4.0
 batch: 256             # latents decoded at once
 device: cpu

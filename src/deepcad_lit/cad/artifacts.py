@@ -32,15 +32,21 @@ def read_vector_file(path: str | os.PathLike) -> np.ndarray:
 
 
 def export_model(payload: str, n_points: int, seed: int, step: bool = True, stl: bool = True,
-                 png: bool = True, size: int = 256) -> np.ndarray:
+                 png: bool = True, size: int = 256, protocol: str | None = None) -> np.ndarray:
     """Build the solid of the vector file ``payload`` and write ``<stem>.step``,
     ``<stem>.stl`` and ``<stem>.png`` beside it (as asked); return ``n_points`` points on its
-    surface (normalised units). Raises CADFormatError / InvalidSolidError naming the file."""
+    surface (normalised units). ``protocol``: None builds the file's vector as it is;
+    ``"release"`` / ``"strict"`` read a generated vector by that protocol first
+    (:func:`deepcad_lit.cad.sequence.generated_rows`). Raises CADFormatError /
+    InvalidSolidError naming the file."""
     from .points import sample_points
     from .solid import build_solid, export_step, export_stl
 
     path = Path(payload)
     vec = read_vector_file(path)
+    if protocol is not None:
+        from .sequence import generated_rows
+        vec = generated_rows(vec, protocol, str(path))
     solid = build_solid(vec, str(path))
     if step:
         export_step(solid, path.with_suffix(".step"))

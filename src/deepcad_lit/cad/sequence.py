@@ -319,3 +319,60 @@ def release_rows(vec: np.ndarray, name: str | None = None) -> np.ndarray:
     rows.append(M.eos_row())
     return np.stack(rows).astype(np.int64)
 
+
+
+#: How a generated (decoded) vector is read into a solid: ``release`` (the release's rules,
+#: the default) or ``strict`` (its rows as they are).
+GENERATION_PROTOCOLS: tuple[str, ...] = ("release", "strict")
+
+
+def generated_rows(vec: np.ndarray, protocol: str = "release", name: str | None = None
+                   ) -> np.ndarray:
+    """The vector whose solid a generated model (a decoded latent: no ground truth to cut
+    at) is built from, ending in one EOS row, by ``protocol``:
+
+    - ``release``: the decoded rows before their first EOS (what the release's ``test.py``
+      saves of a decoded latent, ``out_vec[:seq_len]``; a vector with no EOS, which it
+      skips, is read whole here), then :func:`release_rows`: sketch rows after the last
+      extrusion dropped, a loop with no curve dropped, a segment that does not start with
+      SOL a CADFormatError (naming ``name``);
+    - ``strict``: the rows up to and including the first EOS as they are (the solid builder
+      rejects a dangling sketch, an empty loop...).
+
+    Where the two differ, the strict vector does not build (it holds what release_rows
+    drops, which the decoder rejects): see :func:`strict_reason`.
+    """
+    vec = np.asarray(vec)
+    if vec.ndim != 2 or vec.shape[1] != M.N_COLS:
+        raise CADFormatError(f"vector of shape {vec.shape}, expected (N, {M.N_COLS})", name)
+    if protocol not in GENERATION_PROTOCOLS:
+        raise ValueError(f"protocol={protocol!r}: expected one of "
+                         f"{', '.join(GENERATION_PROTOCOLS)}")
+    vec = vec.astype(np.int64)
+    eos = np.flatnonzero(vec[:, 0] == M.EOS_IDX)
+    body = vec[: eos[0]] if len(eos) else vec
+    if protocol == "release":
+        return release_rows(body, name)
+    return np.concatenate([body, M.eos_row()[None]]).astype(np.int64)
+
+
+def strict_reason(vec: np.ndarray, name: str | None = None) -> str | None:
+    """Where the strict reading of a generated vector differs from the release's, the reason
+    it is invalid (the decoder's, e.g. "sketch rows after the last extrusion"); None where
+    the two read the same rows, so the strict verdict is the release's (the solid is the
+    same). The strict vector then never decodes: the rows release_rows drops are rows the
+    decoder rejects (a dangling sketch, an empty loop, a segment without SOL), so no second
+    solid is built to count both."""
+    strict = generated_rows(vec, "strict", name)
+    try:
+        release = generated_rows(vec, "release", name)
+    except CADFormatError:
+        release = None
+    if release is not None and np.array_equal(release, strict):
+        return None
+    try:
+        CADSequence.from_vector(strict, name)
+    except CADFormatError as e:
+        return e.reason
+    # Not reached by the decoder's rules (the docstring's argument); say so rather than guess.
+    raise AssertionError(f"{name}: the strict rows decode although the release rows differ")

@@ -15,6 +15,12 @@ Each model's cloud is sampled once (with ``seed``) and shared by the repeats. A 
 only shapes with a cloud: invalid generated shapes are counted (``generated_invalid_ratio``)
 and skipped, as are reference shapes the kernel rejects.
 
+A generated vector is built by the release's rules (``protocol=release``, the default, as
+``task=generate`` and ``task=evaluate_ae`` do: its rows before the first EOS, sketch rows after
+the last extrusion dropped; :func:`deepcad_lit.cad.sequence.generated_rows`); the strict count
+(the decoded rows as they are) is given beside it, labelled, in ``metrics.json``
+(``generated_invalid_strict``, ``valid_share_strict``) and in the table's last column.
+
 Inputs: ``generated``, a folder of h5 files with dataset ``out_vec`` or ``vec``; the reference
 set: the ``reference_split`` ids of the data root ``reference`` (default the data config's
 root and JSON source), their clouds from the unquantised JSON (``reference_points=json``,
@@ -36,6 +42,7 @@ from omegaconf import DictConfig
 
 from deepcad_lit.cad import CADFormatError
 from deepcad_lit.cad.atomic import write_text
+from deepcad_lit.cad.sequence import generated_rows, strict_reason
 from deepcad_lit.cad.workers import CloudResult, sample_clouds, summarize, warm_up
 
 from deepcad_lit.data.results import find_gt_json, prediction_files, read_prediction
@@ -135,16 +142,60 @@ def choose_subsets(ids: Sequence[str], n: int, repeats: int, seed: int, salt: in
 
 # --- the evaluation ----------------------------------------------------------------------
 
+def sample_generated(generated: Mapping[str, Any], ids: Sequence[str], protocol: str,
+                     **kw: Any) -> dict[str, CloudResult]:
+    """{id: CloudResult} of the generated vectors ``ids``, each built by ``protocol``
+    (:func:`deepcad_lit.cad.sequence.generated_rows`; a vector that protocol reads as no
+    model gets its reason without a build)."""
+    items: dict[str, Any] = {}
+    out: dict[str, CloudResult] = {}
+    for i in ids:
+        try:
+            items[i] = generated_rows(generated[i], protocol, str(i))
+        except CADFormatError as e:
+            out[i] = CloudResult(None, e.reason)
+    out.update(sample_clouds(items, **kw, description="generated"))
+    return {i: out[i] for i in ids}
+
+
+def strict_beside(generated: Mapping[str, Any], clouds: Mapping[str, CloudResult]
+                  ) -> dict[str, Any]:
+    """The strict count of the generated shapes built by the release protocol (``clouds``):
+    a shape is valid by the strict reading where it reads the release's rows and built
+    (:func:`deepcad_lit.cad.sequence.strict_reason`; nothing is built again)."""
+    reasons: dict[str, str] = {}
+    for mid, result in clouds.items():
+        try:
+            reason = strict_reason(generated[mid], str(mid))
+        except CADFormatError as e:
+            reason = e.reason
+        if reason is None and not result.valid:
+            reason = result.reason or "invalid"
+        if reason is not None:
+            reasons[mid] = reason
+    n = len(clouds)
+    by_reason: dict[str, int] = {}
+    for reason in reasons.values():
+        by_reason[reason] = by_reason.get(reason, 0) + 1
+    return {"generated_invalid_strict": len(reasons),
+            "generated_invalid_ratio_strict": len(reasons) / n if n else None,
+            "valid_share_strict": 1 - len(reasons) / n if n else None,
+            "generated_invalid_by_reason_strict": dict(sorted(by_reason.items(),
+                                                              key=lambda kv: -kv[1]))}
+
+
 def evaluate_generation(generated: Mapping[str, Any], reference: Mapping[str, Any],
                         n_reference: int = 1000, n_generated: int = 3000, n_points: int = 2000,
                         repeats: int = 3, seed: int = 0, workers: int | None = None,
                         timeout: float | None = 30.0, cache_dir: str | os.PathLike | None = None,
                         progress: bool = False, device: str = "cpu", jsd_resolution: int = 28,
-                        chunk: int = 64) -> dict[str, Any]:
-    """COV, MMD, JSD of ``generated`` (id -> vector) against ``reference`` (id -> item).
+                        chunk: int = 64, protocol: str = "release") -> dict[str, Any]:
+    """COV, MMD, JSD of ``generated`` (id -> vector, built by ``protocol``: ``release``,
+    the default, or ``strict``) against ``reference`` (id -> item).
 
     Returns ``{"repeats": [per-repeat raw values], "summary": {...}}``; raw values are
-    fractions and unscaled distances, the summary adds the tables' units.
+    fractions and unscaled distances, the summary adds the tables' units, the protocol and,
+    under the release protocol, the strict count beside (:func:`strict_beside`).
     """
     import torch
 
@@ -156,8 +207,7 @@ def evaluate_generation(generated: Mapping[str, Any], reference: Mapping[str, An
     ref_clouds: dict[str, CloudResult] = {}
     t0 = time.perf_counter()
     gen_subsets = choose_subsets(list(generated), n_generated, repeats, seed, 1, gen_clouds,
-                                 lambda ids: sample_clouds({i: generated[i] for i in ids}, **kw,
-                                                           description="generated"))
+                                 lambda ids: sample_generated(generated, ids, protocol, **kw))
     ref_subsets = choose_subsets(list(reference), n_reference, repeats, seed, 2, ref_clouds,
                                  lambda ids: sample_clouds({i: reference[i] for i in ids}, **kw,
                                                            description="reference"))
@@ -208,18 +258,31 @@ def evaluate_generation(generated: Mapping[str, Any], reference: Mapping[str, An
         "generated_invalid_ratio": (gen_summary["invalid"] / gen_summary["models"]
                                     if gen_summary["models"] else None),
         "generated_invalid_by_reason": gen_summary["failures"],
+        "protocol": protocol,
         "reference_available": len(reference), "reference_sampled": ref_summary["models"],
         "reference_invalid": ref_summary["invalid"],
         "reference_invalid_by_reason": ref_summary["failures"],
         "seconds_clouds": cloud_seconds, "seconds_metrics": metric_seconds,
     }
+    if protocol == "release":
+        summary.update(strict_beside(generated, gen_clouds))
     return {"repeats": per_repeat, "summary": summary}
 
 
 # the paper's Table 3 rows (COV %, MMD x 10^2, JSD x 10^2; format.md section 6)
 PAPER_ROWS = {"DeepCAD (paper)": (78.13, 1.45, 3.76), "l-GAN (paper)": (77.73, 1.27, 5.02)}
-FULL_HEADER = "| method | COV % | MMD x10^2 | JSD x10^2 | novelty % | unique % | valid % |"
-FULL_RULE = "|---|---|---|---|---|---|---|"
+FULL_HEADER = ("| method | COV % | MMD x10^2 | JSD x10^2 | novelty % | unique % | valid % | "
+               "valid % (strict) |")
+FULL_RULE = "|---|---|---|---|---|---|---|---|"
+# what the table's valid columns mean, by the protocol the generated shapes were built by
+VALID_NOTES = {
+    "release": "valid = share of the shapes built that gave a solid, by the release's rules "
+               "(sketch rows after the last extrusion dropped, as task=evaluate_ae builds a "
+               "prediction); valid (strict) = the same shapes read as decoded, a sketch after "
+               "the last extrusion invalid.",
+    "strict": "valid = share of the shapes built that gave a solid, read strictly "
+              "(protocol=strict: the decoded rows as they are); no count beside it.",
+}
 
 
 def table_line(method: str, summary: Mapping[str, Any]) -> str:
@@ -233,10 +296,11 @@ def _pct(x: float | None) -> str:
 
 
 def full_line(method: str, s: Mapping[str, Any]) -> str:
-    """A row with novelty, uniqueness and the valid share beside Table 3's figures."""
+    """A row with novelty, uniqueness and the valid share (by the summary's protocol, then
+    the strict one beside it) after Table 3's figures."""
     return (f"| {method} | {s['cov_pct']:.2f} | {s['mmd_x1e2']:.2f} | {s['jsd_x1e2']:.2f} | "
             f"{_pct(s.get('novelty'))} | {_pct(s.get('uniqueness'))} | "
-            f"{_pct(s.get('valid_share'))} |")
+            f"{_pct(s.get('valid_share'))} | {_pct(s.get('valid_share_strict'))} |")
 
 
 def novelty_uniqueness(generated: Mapping[str, np.ndarray],
@@ -300,6 +364,8 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         warm_up()                  # the workers' kernel imports while torch imports here
     out_dir = Path(cfg.paths.output_dir)
     seed = int(cfg.seed)
+    from .generate import check_protocol
+    protocol = check_protocol(str(cfg.get("protocol") or "release"))
     n_pool = int(cfg.get("n_pool") or int(cfg.n_generated) * int(cfg.repeats))
     sets: dict[str, dict[str, Any]] = {}
     ae = None
@@ -362,7 +428,8 @@ def run(cfg: DictConfig) -> dict[str, Any]:
             repeats=int(cfg.repeats), seed=seed, workers=cfg.get("workers"),
             timeout=cfg.get("timeout"), cache_dir=cfg.get("cache_dir"),
             progress=bool(cfg.get("progress", True)), device=cfg.get("device", "cpu"),
-            jsd_resolution=int(cfg.get("jsd_resolution", 28)), chunk=int(cfg.get("chunk", 64)))
+            jsd_resolution=int(cfg.get("jsd_resolution", 28)), chunk=int(cfg.get("chunk", 64)),
+            protocol=protocol)
         s = report["summary"]
         s.update(novelty_uniqueness(vectors, list(train.values()) if train else None))
         s["valid_share"] = (1 - s["generated_invalid_ratio"]
@@ -370,17 +437,21 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         s.update({"method": method, "generated_unreadable": len(unreadable),
                   "reference_from_json": n_json, "per_repeat": report["repeats"]})
         rows[method] = s
-        log.info("%s: generated invalid %d of %d built %s", method, s["generated_invalid"],
-                 s["generated_sampled"], s["generated_invalid_by_reason"] or "")
+        log.info("%s: generated invalid %d of %d built (%s) %s", method,
+                 s["generated_invalid"], s["generated_sampled"], protocol,
+                 s["generated_invalid_by_reason"] or "")
+        if "generated_invalid_strict" in s:
+            log.info("%s: strict, invalid %d of %d %s", method, s["generated_invalid_strict"],
+                     s["generated_sampled"], s["generated_invalid_by_reason_strict"] or "")
 
     lines = [FULL_HEADER, FULL_RULE] + [full_line(m, s) for m, s in rows.items()]
-    lines += [f"| {m} | {c:.2f} | {mm:.2f} | {j:.2f} | - | - | - |"
+    lines += [f"| {m} | {c:.2f} | {mm:.2f} | {j:.2f} | - | - | - | - |"
               for m, (c, mm, j) in PAPER_ROWS.items()]
     note = (f"\nreference: {n_reference} {cfg.get('reference_split', 'test')} shapes of "
             f"{ref_root}; {min(int(cfg.n_generated), n_pool)} generated per repeat from a pool "
             f"of {n_pool}, {cfg.repeats} repeats, {cfg.n_points} points, the release's "
             "protocol (format.md section 5). Novelty against the train split, uniqueness "
-            "within the pool, valid = share of the shapes built that gave a solid. The paper's "
+            f"within the pool, {VALID_NOTES[protocol]} The paper's "
             "rows: 1000 reference / 3000 generated on the full DeepCAD test set.\n")
     table = "\n".join(lines) + "\n" + note
     main = rows[cfg.method]

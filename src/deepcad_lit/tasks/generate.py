@@ -9,7 +9,8 @@ the fault-isolated workers. Writes into ``out`` (default ``<run dir>/generated``
   including the first EOS), attribute ``id``; beside each valid one ``NNNNNN.step``,
   ``NNNNNN.stl`` and ``NNNNNN.png``;
 - ``status.json``: id -> ``"valid"`` or the kernel's reason, updated after every chunk;
-- ``report.json``: counts, the valid share, the failures by class and each failure's reason;
+- ``report.json``: counts, the valid share, the failures by class and each failure's reason,
+  by ``protocol``, and the strict counts beside (``strict``);
 - ``gallery.png``: the first ``gallery_n`` models with captions (id, valid or the reason).
 
 Seeded and resumable: model ``i`` is row ``i % batch`` of the noise of batch ``i // batch``,
@@ -18,6 +19,14 @@ skips those already built (``status.json``); every file is written atomically.
 ``valid_only=true`` keeps drawing until ``n`` models are valid (at most ``max_draws`` = ``n`` x
 ``max_draw_factor`` draws; the report says if the cap was reached); the invalid draws' vectors
 move to ``rejected/``, so ``models/`` holds exactly the valid ones.
+
+Protocol (``protocol``): ``release`` (the default) builds a decoded vector by the release's
+rules, as ``task=evaluate_ae`` does: its rows before the first EOS, sketch rows after the last
+extrusion dropped, a segment that does not start with SOL invalid
+(:func:`deepcad_lit.cad.sequence.generated_rows`); ``strict`` builds the rows as they are (a
+dangling sketch is invalid). The report gives the strict count beside the release's, without
+building twice (:func:`deepcad_lit.cad.sequence.strict_reason`). A rerun must use the
+protocol the folder was built with.
 
 The GAN checkpoint names its autoencoder (path + sha256); ``ae_ckpt=PATH`` points elsewhere
 when the file moved (its hash must still match).
@@ -39,12 +48,21 @@ from omegaconf import DictConfig
 
 from deepcad_lit.cad.artifacts import export_model
 from deepcad_lit.cad.atomic import atomic_path, write_text
+from deepcad_lit.cad.errors import CADFormatError, UsageError
+from deepcad_lit.cad.sequence import GENERATION_PROTOCOLS
 from deepcad_lit.cad.workers import failure_class, sample_clouds, warm_up
 
 log = logging.getLogger(__name__)
 
 STATUS_NAME, REPORT_NAME, GALLERY_NAME = "status.json", "report.json", "gallery.png"
 VALID = "valid"
+#: How reports and tables name the protocols of generation.
+PROTOCOL_LABELS = {
+    "release": "release protocol (sketch rows after the last extrusion dropped, as the "
+               "release builds a decoded vector)",
+    "strict": "strict (the decoded rows as they are: a sketch after the last extrusion is "
+              "invalid)",
+}
 
 
 def model_id(i: int) -> str:
@@ -103,17 +121,69 @@ def _read_status(out: Path) -> dict[str, str]:
         return {}
 
 
+def check_protocol(protocol: str) -> str:
+    """``protocol`` if it is one of generation's, else a UsageError with the fix."""
+    if protocol not in GENERATION_PROTOCOLS:
+        raise UsageError(f"protocol={protocol!r} is not a protocol of generation",
+                         "protocol=release (the release's rules, the default) or "
+                         "protocol=strict")
+    return protocol
+
+
+def _check_resume(out: Path, status: dict[str, str], protocol: str) -> None:
+    """A folder's models were built by one protocol (an earlier report says which; one
+    written before there was a choice: strict); a rerun must use it."""
+    if not status or not (out / REPORT_NAME).is_file():
+        return
+    try:
+        before = json.loads((out / REPORT_NAME).read_text()).get("protocol", "strict")
+    except (OSError, ValueError, AttributeError):
+        return
+    if before != protocol:
+        raise UsageError(f"{out} holds {len(status)} models built by the {before} protocol, "
+                         f"this run asks for {protocol}",
+                         f"protocol={before} to go on with them, or a new out=DIR")
+
+
+def _model_file(out: Path, mid: str) -> Path:
+    """Where a generated model's vector file is: ``models/`` or, rejected, ``rejected/``."""
+    path = out / "models" / f"{mid}.h5"
+    return path if path.exists() else out / "rejected" / f"{mid}.h5"
+
+
+def strict_statuses(out: Path, status: dict[str, str]) -> dict[str, str]:
+    """The strict verdict of every model of ``status`` (verdicts by the release protocol):
+    the same verdict where the strict reading holds the release's rows, else the decoder's
+    reason (:func:`deepcad_lit.cad.sequence.strict_reason`; nothing is built again)."""
+    from deepcad_lit.cad.artifacts import read_vector_file
+    from deepcad_lit.cad.sequence import strict_reason
+
+    strict = {}
+    for mid, verdict in status.items():
+        path = _model_file(out, mid)
+        try:
+            reason = strict_reason(read_vector_file(path), str(path))
+        except CADFormatError:           # no vector to read: the same verdict either way
+            reason = None
+        strict[mid] = verdict if reason is None else reason
+    return strict
+
+
 def generate(gan, ae, out: str | os.PathLike, n: int, seed: int = 0, batch: int = 256,
              valid_only: bool = False, max_draw_factor: float = 4.0, workers: int | None = None,
              timeout: float | None = 30.0, step: bool = True, stl: bool = True,
              png: bool = True, size: int = 256, n_points: int = 2000, gallery_n: int = 64,
-             chunk: int = 64, progress: bool = True) -> dict[str, Any]:
-    """Draw, decode, build and write; returns the report (also ``out/report.json``)."""
+             chunk: int = 64, progress: bool = True, protocol: str = "release"
+             ) -> dict[str, Any]:
+    """Draw, decode, build (by ``protocol``) and write; returns the report (also
+    ``out/report.json``)."""
     out = Path(out)
     models, rejected = out / "models", out / "rejected"
     models.mkdir(parents=True, exist_ok=True)
     status = _read_status(out)
-    job = functools.partial(export_model, step=step, stl=stl, png=png, size=size)
+    _check_resume(out, status, check_protocol(protocol))
+    job = functools.partial(export_model, step=step, stl=stl, png=png, size=size,
+                            protocol=protocol)
     max_draws = int(np.ceil(n * max_draw_factor)) if valid_only else n
     t0 = time.perf_counter()
     decode_s = build_s = 0.0
@@ -177,7 +247,7 @@ def generate(gan, ae, out: str | os.PathLike, n: int, seed: int = 0, batch: int 
         if bar is not None:
             bar.stop()
     report = _report(out, status, n, seed, valid_only, max_draws, time.perf_counter() - t0,
-                     decode_s, build_s)
+                     decode_s, build_s, protocol)
     if gallery_n and png:
         shown = [mid for mid in sorted(status) if not valid_only or status[mid] == VALID]
         report["gallery"] = str(write_gallery(out, shown[:gallery_n], status))
@@ -185,21 +255,34 @@ def generate(gan, ae, out: str | os.PathLike, n: int, seed: int = 0, batch: int 
     return report
 
 
-def _report(out: Path, status: dict[str, str], n: int, seed: int, valid_only: bool,
-            max_draws: int, seconds: float, decode_s: float, build_s: float) -> dict[str, Any]:
+def _counts(status: dict[str, str]) -> dict[str, Any]:
+    """valid, invalid, valid_share, failures_by_class and failures of some verdicts."""
     failures = {mid: r for mid, r in sorted(status.items()) if r != VALID}
     n_valid = len(status) - len(failures)
-    return {
-        "out": str(out), "asked": n, "drawn": len(status), "valid": n_valid,
-        "invalid": len(failures), "valid_share": n_valid / len(status) if status else None,
+    return {"valid": n_valid, "invalid": len(failures),
+            "valid_share": n_valid / len(status) if status else None,
+            "failures_by_class": dict(Counter(failure_class(r) for r in failures.values())
+                                      .most_common()),
+            "failures": failures}
+
+
+def _report(out: Path, status: dict[str, str], n: int, seed: int, valid_only: bool,
+            max_draws: int, seconds: float, decode_s: float, build_s: float,
+            protocol: str = "release") -> dict[str, Any]:
+    counts = _counts(status)
+    report = {
+        "out": str(out), "asked": n, "drawn": len(status), "protocol": protocol,
+        "protocol_label": PROTOCOL_LABELS[protocol], **counts,
         "valid_only": valid_only, "max_draws": max_draws if valid_only else None,
-        "cap_reached": bool(valid_only and n_valid < n),
-        "failures_by_class": dict(Counter(failure_class(r) for r in failures.values())
-                                  .most_common()),
-        "failures": failures, "seed": seed, "seconds": seconds,
+        "cap_reached": bool(valid_only and counts["valid"] < n),
+        "seed": seed, "seconds": seconds,
         "seconds_decode": decode_s, "seconds_build": build_s,
         "models_per_s": len(status) / seconds if seconds > 0 else None,
     }
+    if protocol == "release":         # the strict count beside, labelled
+        report["strict"] = {"protocol": "strict", "protocol_label": PROTOCOL_LABELS["strict"],
+                            **_counts(strict_statuses(out, status))}
+    return report
 
 
 def write_gallery(out: Path, ids: list[str], status: dict[str, str], cols: int = 8) -> Path:
@@ -227,8 +310,9 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         warm_up()
     out = Path(cfg.get("out") or Path(cfg.paths.output_dir) / "generated")
     device = cfg.get("device") or "cpu"
+    protocol = check_protocol(str(cfg.get("protocol") or "release"))
     gan, ae = load_generator(cfg.ckpt, cfg.get("ae_ckpt"), device)
-    report = generate(gan, ae, out, int(cfg.n), seed=int(cfg.seed or 0),
+    report = generate(gan, ae, out, int(cfg.n), seed=int(cfg.seed or 0), protocol=protocol,
                       batch=int(cfg.get("batch", 256)), valid_only=bool(cfg.valid_only),
                       max_draw_factor=float(cfg.get("max_draw_factor", 4.0)),
                       workers=cfg.get("workers"), timeout=cfg.get("timeout"),
@@ -238,7 +322,12 @@ def run(cfg: DictConfig) -> dict[str, Any]:
                       progress=bool(cfg.get("progress", True)))
     share = report["valid_share"]
     print(f"generated {report['drawn']} models into {out / 'models'}: {report['valid']} valid "
-          f"({100 * share:.1f}%)" if share is not None else "generated nothing")
+          f"({100 * share:.1f}%, {protocol} protocol)" if share is not None
+          else "generated nothing")
+    if share is not None and report.get("strict"):
+        t = report["strict"]
+        print(f"strict (the decoded rows as they are): {t['valid']} valid "
+              f"({100 * t['valid_share']:.1f}%)")
     if report["cap_reached"]:
         print(f"valid_only: the cap of {report['max_draws']} draws was reached with "
               f"{report['valid']} of {report['asked']} valid")

@@ -4,7 +4,8 @@
 
 Encodes models ``a`` and ``b`` (ids of the data's store, any split), decodes ``k`` latents
 evenly spaced from z_a to z_b (both ends included: the ends are the two reconstructions), and
-builds each in the fault-isolated workers. Writes into ``out`` (default
+builds each in the fault-isolated workers, by the release's rules as ``task=generate`` does
+(sketch rows after the last extrusion dropped). Writes into ``out`` (default
 ``<run dir>/interpolation``): ``step_NN.h5`` (``out_vec``), ``step_NN.step`` / ``.stl`` /
 ``.png`` for each valid one, and ``strip.png``: the k pictures in a row, captioned with t.
 """
@@ -74,7 +75,8 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         paths[i] = str(path)
     results = sample_clouds(paths, n_points=256, workers=cfg.get("workers"),
                             timeout=cfg.get("timeout"),
-                            job=functools.partial(export_model, size=int(cfg.get("size", 256))),
+                            job=functools.partial(export_model, size=int(cfg.get("size", 256)),
+                                                  protocol="release"),   # as task=generate
                             progress=bool(cfg.get("progress", True)),
                             description="interpolate")
     tiles, frames, captions = [], [], []

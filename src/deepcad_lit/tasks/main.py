@@ -243,9 +243,13 @@ def write_markdown(run_dir: Path, cfg: DictConfig, result: dict[str, Any]) -> Pa
                   f"{rec['summary']['invalid_by_reason'] or 'none'}.", ""]
     if gen:
         g = gen["generate"]
+        strict = g.get("strict")              # the strict count beside the release protocol's
+        beside = (f"; strict (the decoded rows as they are): {strict['valid']} valid "
+                  f"({percent(strict['valid_share'])} %)" if strict else "")
         lines += ["## Random generation (latent GAN)", "",
                   f"{gen['train']['iterations']} generator iterations; {g['drawn']} models "
-                  f"drawn, {g['valid']} valid ({percent(g['valid_share'])} %); failures: "
+                  f"drawn, {g['valid']} valid ({percent(g['valid_share'])} %, "
+                  f"{g.get('protocol', 'strict')} protocol){beside}; failures: "
                   f"{g['failures_by_class'] or 'none'}.", "",
                   f"![generated]({_rel(g['gallery'], run_dir)})" if g.get("gallery") else "",
                   ""]
@@ -282,8 +286,11 @@ def summary_lines(run_dir: Path, result: dict[str, Any]) -> list[str]:
                          f"{percent(t['invalid_ratio'])}%")
     if gen:
         g = gen["generate"]
+        strict = g.get("strict")
+        beside = f"; strict: {strict['valid']}" if strict else ""
         lines.append(f"  latent GAN: {gen['train']['iterations']} iterations; {g['valid']} of "
-                     f"{g['drawn']} generated models valid")
+                     f"{g['drawn']} generated models valid ({g.get('protocol', 'strict')} "
+                     f"protocol{beside})")
     files = [("report", run_dir / "report.md"), ("metrics", run_dir / "metrics.json"),
              ("checkpoint", ae.get("best_checkpoint"))]
     if rec:
