@@ -3,7 +3,9 @@
     .venv/bin/python benchmarks/train_step.py [--threads 2] [--batches 64 256] [--steps 4]
                                               [--precision auto|fp32|bf16] [--loss-steps 200]
 
-Prints, for the paper's configuration: the parameter count; training sequences/s (forward +
+Prints, for the paper's configuration (``ours``) and the release's network
+(``release``, ``model=autoencoder_release``: the same levers, its pre-norm blocks and attention
+dropout): the parameter count; training sequences/s (forward +
 eq. 3 + backward + clipping + Adam step) per batch size; inference sequences/s (encode +
 argmax decode) at batch 256 -- ours in the precision that ``trainer.precision=auto`` picks on
 this machine (bf16-mixed where the CPU has AMX / AVX512-BF16 and a probe finds it faster, see
@@ -20,8 +22,9 @@ noise) and in ours' precision, and prints the losses: bf16 must learn what fp32 
 Batches are real models of ../shared/data (folder 0001: the real length distribution matters,
 the encoder packs the rows and the loss reads only used parameters) or, where it is absent,
 random sequences of random lengths. The last line is one JSON object of the figures
-(``train_ratio_b64``, ``train_ratio_b256``, ``infer_ratio``, ``cpu``, ``native_bf16``,
-``precision``, ...).
+(``train_ratio_b64``, ``train_ratio_b256``, ``infer_ratio``, the release network's
+``train_ratio_release_b64``, ``train_ratio_release_b256``, ``infer_ratio_release``, ``cpu``,
+``native_bf16``, ``precision``, ...).
 """
 
 from __future__ import annotations
@@ -42,7 +45,7 @@ from deepcad_lit.cad import CADError, load_json, macro
 from deepcad_lit.lit import CADAutoencoder
 from deepcad_lit.lit.precision import inference_copy, resolve
 from deepcad_lit.machine import cpu_bf16_units, cpu_name
-from deepcad_lit.models import CADLoss, CADTransformer, valid_rows
+from deepcad_lit.models import CADLoss, CADTransformer, ReleaseCADTransformer, valid_rows
 
 SHARED = Path(os.environ.get("DEEPCAD_SHARED",
                              Path(__file__).resolve().parents[2] / "shared" / "data"))
@@ -235,17 +238,21 @@ def main() -> None:
     print(f"ours runs {precision} ({why}); the baseline runs fp32, as the release trains")
     torch.manual_seed(0)
     ours, base = CADTransformer(), TextbookAutoencoder()
+    release = ReleaseCADTransformer()        # model=autoencoder_release, the same levers
     loss_fn = CADLoss(macro.CMD_ARGS_MASK, beta=2.0)
-    for name, net in (("ours", ours), ("baseline", base)):
+    for name, net in (("ours", ours), ("release", release), ("baseline", base)):
         print(f"{name}: {sum(p.numel() for p in net.parameters()):,} parameters")
-    train = {"ours": TrainStep(ours, loss_fn), "baseline": TrainStep(base, loss_fn)}
+    train = {"ours": TrainStep(ours, loss_fn), "release": TrainStep(release, loss_fn),
+             "baseline": TrainStep(base, loss_fn)}
     figures: dict = {"cpu": cpu, "native_bf16": native_bf16(), "precision": precision,
                      "threads": ns.threads}
 
     def variants(kind: str) -> dict:
-        run = train if kind == "train" else {n: partial(infer_step, net)
-                                             for n, net in (("ours", ours), ("baseline", base))}
+        run = train if kind == "train" else {
+            n: partial(infer_step, net)
+            for n, net in (("ours", ours), ("release", release), ("baseline", base))}
         out = {f"ours {precision}": partial(run["ours"], precision=precision),
+               f"release {precision}": partial(run["release"], precision=precision),
                "baseline fp32": partial(run["baseline"], precision="fp32")}
         if precision != "fp32":
             out["ours fp32"] = partial(run["ours"], precision="fp32")
@@ -258,8 +265,11 @@ def main() -> None:
         rates = interleaved_rates(variants("train"), vecs, batch, ns.steps, rng)
         figures[f"train_ratio_b{batch}"] = _print("train", batch, rates, precision)
         figures[f"train_seq_per_s_b{batch}"] = round(rates[f"ours {precision}"], 1)
+        figures[f"train_ratio_release_b{batch}"] = _ratio(rates, f"release {precision}")
+        figures[f"train_release_seq_per_s_b{batch}"] = round(rates[f"release {precision}"], 1)
     rates = interleaved_rates(variants("infer"), vecs, 256, ns.steps, rng)
     figures["infer_ratio_autocast"] = _print("infer", 256, rates, precision)
+    figures["infer_ratio_release"] = _ratio(rates, f"release {precision}")
     best = "ours bf16 weights" if "ours bf16 weights" in rates else f"ours {precision}"
     figures["infer_mode"] = best
     figures["infer_ratio"] = round(rates[best] / rates["baseline fp32"], 2)
@@ -278,13 +288,18 @@ def main() -> None:
     print(json.dumps(figures))
 
 
+def _ratio(rates: dict[str, float], name: str) -> float:
+    return round(rates[name] / rates["baseline fp32"], 2)
+
+
 def _print(what: str, batch: int, rates: dict[str, float], precision: str) -> float:
     """Print one line of rates; return ours (in ``precision``) over the fp32 baseline."""
-    ratio = rates[f"ours {precision}"] / rates["baseline fp32"]
+    ratio = _ratio(rates, f"ours {precision}")
     line = ", ".join(f"{name} {r:7.1f} seq/s" for name, r in rates.items())
-    print(f"{what} batch {batch:4d}: {line}  (ours {precision} / baseline fp32: x{ratio:.2f})",
+    print(f"{what} batch {batch:4d}: {line}  (ours {precision} / baseline fp32: x{ratio:.2f}, "
+          f"release {precision} / baseline fp32: x{_ratio(rates, f'release {precision}'):.2f})",
           flush=True)
-    return round(ratio, 2)
+    return ratio
 
 
 if __name__ == "__main__":

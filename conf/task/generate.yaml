@@ -2,10 +2,14 @@
 # Random models from the latent GAN: vectors (out_vec), STEP, STL and PNG per valid model,
 # status.json, report.json and gallery.png in `out` (null: <run dir>/generated).
 #   python -m deepcad_lit task=generate ckpt=LGAN.ckpt n=1000 out=DIR [valid_only=true]
+#   python -m deepcad_lit task=generate ckpt=ckpt_epoch200000.pth ae=ckpt_epoch1000.pth
 task_name: generate
 entry: deepcad_lit.tasks.generate.run
-ckpt: ???              # a latent GAN checkpoint (task=train_lgan: checkpoints/lgan.ckpt)
-ae_ckpt: null          # null: the autoencoder the GAN checkpoint names (its hash must match)
+ckpt: ???              # a latent GAN checkpoint (task=train_lgan: checkpoints/lgan.ckpt), or
+                       # the release's ckpt_epoch200000.pth
+ae_ckpt: null          # null: the autoencoder the GAN checkpoint names (its hash must match);
+                       # required for a release GAN file (it names none)
+ae: null               # the same as ae_ckpt (ae=ckpt_epoch1000.pth)
 n: 1000
 out: null
 valid_only: false      # true: draw until n models are valid (at most n x max_draw_factor)

@@ -372,7 +372,8 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     unreadable: list[tuple[str, str]] = []
     if cfg.get("ckpt"):
         from .generate import load_generator, write_generated
-        gan, ae = load_generator(cfg.ckpt, cfg.get("ae_ckpt"), cfg.get("device", "cpu"))
+        gan, ae = load_generator(cfg.ckpt, cfg.get("ae_ckpt"), cfg.get("device", "cpu"),
+                                 task="evaluate_gen")
         generated = decode_gan(gan, ae, n_pool, seed)
         folder = out_dir / "generated"
         for mid, vec in generated.items():
@@ -408,7 +409,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     if cfg.get("baselines"):
         if ae is None and cfg.get("ae_ckpt"):
             from deepcad_lit.lit.frozen import load_frozen_autoencoder
-            ae = load_frozen_autoencoder(cfg.ae_ckpt)
+            ae = load_frozen_autoencoder(cfg.ae_ckpt, task="evaluate_gen")
         if ae is not None:
             sets["(a) uniform z, decoded"] = decode_uniform(ae, n_pool, seed)
         else:

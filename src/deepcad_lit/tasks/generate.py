@@ -82,23 +82,31 @@ def write_generated(path: str | os.PathLike, mid: str, vec: np.ndarray) -> Path:
 
 
 def load_generator(ckpt: str | os.PathLike, ae_ckpt: str | os.PathLike | None = None,
-                   device: str = "cpu"):
-    """(the LatentGANModule, its frozen CADAutoencoder) of a GAN checkpoint."""
+                   device: str = "cpu", task: str = "generate"):
+    """(the LatentGANModule, its frozen CADAutoencoder) of a GAN checkpoint: one of
+    task=train_lgan (it names its autoencoder; ``ae_ckpt`` overrides where it is now) or the
+    release's ``ckpt_epoch*.pth`` (it names none: ``ae_ckpt`` is then required). Any other
+    file: a CheckpointError saying what it is."""
+    from deepcad_lit.lit.checkpoints import GANS, CheckpointError, expect, release_gan_module
     from deepcad_lit.lit.frozen import load_frozen_autoencoder
     from deepcad_lit.lit.latent_gan import LatentGANModule
 
-    ckpt = Path(ckpt)
-    if not ckpt.is_file():
-        raise FileNotFoundError(f"GAN checkpoint {ckpt} does not exist (task=train_lgan "
-                                "writes <run dir>/checkpoints/lgan.ckpt)")
-    try:
-        gan = LatentGANModule.load_from_checkpoint(str(ckpt), map_location=device)
-    except (KeyError, TypeError, RuntimeError) as e:
-        raise ValueError(f"{ckpt}: not a latent GAN checkpoint ({type(e).__name__}: {e})"
-                         ) from e
+    found = expect(ckpt, GANS, "ckpt", task)
+    if found.kind == "release_gan":
+        if not ae_ckpt:
+            raise CheckpointError(
+                f"ckpt={found.path} is the DeepCAD release's latent GAN, which does not name "
+                "the autoencoder whose latents it makes",
+                "ae_ckpt=PATH (or ae=PATH) of that autoencoder: the release's "
+                "ckpt_epoch1000.pth, or a checkpoint of task=train")
+        gan = release_gan_module(found).to(device)
+        sha256 = None
+    else:
+        gan = LatentGANModule.load_from_checkpoint(str(found.path), map_location=device,
+                                                   weights_only=True)
+        sha256 = gan.hparams.ae_sha256 or None       # where it is now must be the same file
     gan.eval().requires_grad_(False)
-    ae = load_frozen_autoencoder(ae_ckpt or gan.hparams.ae_ckpt, gan.hparams.ae_sha256 or None,
-                                 device)
+    ae = load_frozen_autoencoder(ae_ckpt or gan.hparams.ae_ckpt, sha256, device, task=task)
     if ae.net.config["d_z"] != gan.d_z:
         raise ValueError(f"{ckpt}: the GAN makes {gan.d_z}-d latents, the autoencoder "
                          f"decodes {ae.net.config['d_z']}-d ones")
@@ -311,7 +319,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     out = Path(cfg.get("out") or Path(cfg.paths.output_dir) / "generated")
     device = cfg.get("device") or "cpu"
     protocol = check_protocol(str(cfg.get("protocol") or "release"))
-    gan, ae = load_generator(cfg.ckpt, cfg.get("ae_ckpt"), device)
+    gan, ae = load_generator(cfg.ckpt, cfg.get("ae_ckpt") or cfg.get("ae"), device)
     report = generate(gan, ae, out, int(cfg.n), seed=int(cfg.seed or 0), protocol=protocol,
                       batch=int(cfg.get("batch", 256)), valid_only=bool(cfg.valid_only),
                       max_draw_factor=float(cfg.get("max_draw_factor", 4.0)),

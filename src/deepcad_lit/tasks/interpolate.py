@@ -50,7 +50,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         warm_up()
     k = int(cfg.get("k", 8))
     out = Path(cfg.get("out") or Path(cfg.paths.output_dir) / "interpolation")
-    model = load_frozen_autoencoder(cfg.ckpt)
+    model = load_frozen_autoencoder(cfg.ckpt, option="ckpt", task="interpolate")
     datamodule = instantiate(cfg.data)
     datamodule.prepare_data()
     datamodule.setup("test")
