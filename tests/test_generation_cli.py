@@ -39,10 +39,22 @@ def _data(root: Path) -> list[str]:
 def main_run(tmp_path_factory) -> tuple[Path, Path]:
     base = tmp_path_factory.mktemp("gen")
     data_root, run = base / "proc", base / "main"
-    _cli(*_data(data_root), "data.batch_size=8", "model=autoencoder_tiny", "budget=0.6",
-         "shares.autoencoder=0.5", "shares.gan=0.1", "n_reconstruct=4", "n_generate=4",
-         "model.scheduler=null", "logger=csv", run_dir=run)
+    proc = _cli(*_data(data_root), "data.batch_size=8", "model=autoencoder_tiny", "budget=0.6",
+                "shares.autoencoder=0.5", "shares.gan=0.1", "n_reconstruct=4", "n_generate=4",
+                "model.scheduler=null", "logger=csv", run_dir=run)
+    (base / "console.txt").write_text(proc.stdout + proc.stderr)
     return data_root, run
+
+
+def test_the_main_job_console_has_no_warning_a_user_cannot_act_on(main_run):
+    """No Python warning and no Lightning remark about weights_only reach the console (the
+    checkpoints load with weights_only=True, as the README says)."""
+    import re
+    _, run = main_run
+    console = (run.parent / "console.txt").read_text()
+    assert "weights_only" not in console, console[-3000:]
+    warnings = [line for line in console.splitlines() if re.search(r"\w+Warning\b", line)]
+    assert not warnings, "\n".join(warnings)
 
 
 def test_the_main_job_writes_its_report(main_run):

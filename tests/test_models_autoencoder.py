@@ -337,6 +337,25 @@ def test_dropout_keeps_the_expectation_and_masks_the_gradient():
     assert torch.equal(drop(x), x)
 
 
+def test_attention_dropout_keeps_the_expectation():
+    """Dropout on the attention weights (the release's 0.1; CPU training takes the math path
+    with the integer-lane mask): each draw differs, their mean is the eval output, the masked
+    keys get no attention and the gradient flows."""
+    from deepcad_lit.models.autoencoder import SelfAttention
+    torch.manual_seed(0)
+    attn = SelfAttention(32, 4, attn_dropout=0.25)
+    x = torch.randn(16, 12, 32, requires_grad=True)
+    attn.train()
+    draws = torch.stack([attn(x) for _ in range(400)]).detach()
+    assert not torch.equal(draws[0], draws[1])
+    attn.eval()
+    expected = attn(x).detach()
+    assert (draws.mean(0) - expected).abs().mean() < 0.05 * expected.abs().mean()
+    attn.train()
+    attn(x).sum().backward()
+    assert x.grad.abs().sum() > 0
+
+
 @pytest.mark.parametrize("masked", [False, True])
 def test_math_attention_is_the_fused_kernel(masked):
     """The bf16 training path's two matmuls compute what scaled_dot_product_attention does

@@ -215,9 +215,13 @@ class SelfAttention(nn.Module):
         if key_mask is not None:
             scores = scores.masked_fill(~key_mask, float("-inf"))
         weights = torch.softmax(scores, dim=-1, dtype=torch.float32).to(v.dtype)
-        if self.training and self.attn_dropout:
-            weights = F.dropout(weights, self.attn_dropout)
-        return weights @ v
+        if not (self.training and self.attn_dropout):
+            return weights @ v
+        if weights.device.type != "cpu" or weights.dtype not in _LANES:
+            return F.dropout(weights, self.attn_dropout) @ v
+        # the cheaper CPU mask (keep_mask), its 1 / keep scaling applied to the (smaller) output
+        keep, prob = keep_mask(weights.shape, self.attn_dropout, weights.dtype, weights.device)
+        return ((weights * keep) @ v).mul_(1.0 / prob)
 
 
 class TransformerBlock(nn.Module):
