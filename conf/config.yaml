@@ -7,7 +7,7 @@ defaults:
   - paths: default
   - hydra: default
   - data: procedural
-  - model: autoencoder
+  - model: autoencoder_release    # the release's network; model=autoencoder: the paper's
   - trainer: cpu
   - callbacks: default
   - logger: default

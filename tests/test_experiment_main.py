@@ -84,7 +84,9 @@ def test_main_job_and_benchmark_train_the_same_autoencoder(monkeypatch, tmp_path
         assert cfg.callbacks.time_budget.warmup == 0.05
         assert cfg.callbacks.time_budget.final == 0.05
         assert cfg.callbacks.time_budget.shape_lr is True
-        assert cfg.model.net.d_model == 256                # the paper's network
+        assert cfg.model.net._target_.startswith(                 # the release's network
+            "deepcad_lit.models.release.ReleaseCADTransformer")
+        assert cfg.model.net.d_model == 256
         assert cfg.test is True and cfg.get("ckpt_path") is None
 
     # and everything the autoencoder's training reads is the same
@@ -122,8 +124,9 @@ def test_the_main_job_reads_its_recipe_from_the_experiment(tmp_path):
 
 def test_the_schedule_follows_a_budget_only(monkeypatch, tmp_path):
     """Without a budget (the paper's experiments: +experiment=ours sets budget=null) the main
-    job keeps the model's own warm-up; task=equal_budget without the recipe keeps it too (its
-    default is unchanged); the recipe under task=train composes with its batch and precision."""
+    job keeps the model's own warm-up; task=equal_budget's default is the main job's recipe
+    (+experiment=main need not be said); the recipe under task=train composes with its batch
+    and precision."""
     run_dir = tmp_path / "run"
     paper = training_cfg(monkeypatch, lambda c, d: main.train_autoencoder(c, d),
                          compose_run(["+experiment=ours"], run_dir), run_dir)
@@ -131,7 +134,10 @@ def test_the_schedule_follows_a_budget_only(monkeypatch, tmp_path):
     assert paper.data.batch_size == 64                     # the main job's, as before
     plain = training_cfg(monkeypatch, lambda c, d: equal_budget.run(c),
                          compose_run(["task=equal_budget", "budget=5.4"], run_dir), run_dir)
-    assert plain.model.scheduler.total_iters == 2000 and plain.data.batch_size == 512
+    recipe = training_cfg(monkeypatch, lambda c, d: equal_budget.run(c),
+                          compose_run(BENCHMARK, run_dir), run_dir)
+    assert _resolved(plain, "model") == _resolved(recipe, "model")
+    assert plain.model.scheduler is None and plain.data.batch_size == 64
     trained = compose_run(["task=train", "+experiment=main"], run_dir)
     assert trained.data.batch_size == 64 and trained.trainer.precision == "32-true"
     assert trained.budget is None

@@ -285,12 +285,19 @@ def test_trainer_presets(preset, key, value, tmp_path):
 
 
 def test_paper_configuration_composes(tmp_path):
-    """The default model is the paper's; the default optimizer Adam 1e-3 with 2000 warm-up
-    steps; the default data batch 512 (task=train: the main job sizes its own run)."""
+    """The default model is the release's network at the paper's sizes (model=autoencoder,
+    the paper's reading, embeds each parameter to 256); the default optimizer Adam 1e-3 with
+    2000 warm-up steps; the default data batch 512 (task=train: the main job sizes its own
+    run)."""
     cfg = compose_run(["task=train"], tmp_path)
     net = cfg.model.net
+    assert net._target_.startswith("deepcad_lit.models.release.ReleaseCADTransformer")
     assert (net.d_model, net.n_heads, net.n_layers_enc, net.n_layers_dec, net.dim_ff,
-            net.dropout, net.d_z, net.arg_embed_dim) == (256, 8, 4, 4, 512, 0.1, 256, 256)
+            net.dropout, net.attn_dropout, net.d_z, net.arg_embed_dim) == \
+        (256, 8, 4, 4, 512, 0.1, 0.1, 256, 64)
+    paper = compose_run(["task=train", "model=autoencoder"], tmp_path).model.net
+    assert paper._target_.startswith("deepcad_lit.models.autoencoder.CADTransformer")
+    assert (paper.d_model, paper.arg_embed_dim, paper.attn_dropout) == (256, 256, 0.0)
     assert cfg.model.optimizer.lr == 1e-3 and cfg.model.scheduler.total_iters == 2000
     assert cfg.model.beta == 2.0
     assert cfg.data.batch_size == 512

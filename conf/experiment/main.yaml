@@ -4,10 +4,16 @@
 # job; +experiment=main gives any other task the same recipe, e.g. the main job's
 # autoencoder stage (budget 9 x shares.autoencoder 0.6 = 5.4 minutes) measured over seeds:
 #   benchmarks/equal_budget.py --minutes 5.4 --data procedural --seeds 8 +experiment=main
-# (tests/test_experiment_main.py checks that the two configs train the same way). The network
-# and the optimizer are conf/model/autoencoder.yaml's, as in the main job.
+# (tests/test_experiment_main.py checks that the two configs train the same way).
+# The network is the release's (conf/model/autoencoder_release.yaml: pre-norm blocks), Adam
+# 1e-3. Measured over 4 seeds each, two one-thread runs side by side (issue 17's lever table
+# in the README): the paper's post-norm network under this 5% warm-up sat on a plateau of
+# val loss ~6.3 (one seed of four never left it; ACC_cmd min / median 72.7 / 73.9 %); the
+# pre-norm network left it by step 144-173 in every seed (83.0 / 83.6 %). A warm-up of 200
+# steps also ends the post-norm plateau (81.4 / 83.3 %) but costs the pre-norm network
+# (75.2 / 77.6 %), so the warm-up stays 5% of the budget.
 defaults:
-  - override /model: autoencoder
+  - override /model: autoencoder_release
 
 data:
   representation: ours

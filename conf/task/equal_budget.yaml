@@ -5,6 +5,13 @@
 #   python -m deepcad_lit task=equal_budget budget=5.4 data=procedural +experiment=main
 #     (the main job's autoencoder stage, its recipe conf/experiment/main.yaml)
 #   (benchmarks/equal_budget.py prints the rows and one JSON line)
+# Its default recipe is the main job's (conf/experiment/main.yaml, read here: batch 64, fp32,
+# the release's network, the learning rate shaped to the budget); an experiment on the command
+# line (+experiment=NAME) comes after it.
+defaults:
+  - /experiment/main
+  - _self_
+
 task_name: equal_budget
 entry: deepcad_lit.tasks.equal_budget.run
 budget: 30              # minutes of training (validation included)
