@@ -47,7 +47,7 @@ from deepcad_lit.cad.workers import CloudResult, sample_clouds, summarize, warm_
 
 from deepcad_lit.data.results import find_gt_json, prediction_files, read_prediction
 
-from .evaluate_ae import default_gt_json
+from .evaluate_ae import default_gt_json, percent
 
 log = logging.getLogger(__name__)
 
@@ -291,16 +291,12 @@ def table_line(method: str, summary: Mapping[str, Any]) -> str:
             f"{summary['jsd_x1e2']:.2f} |")
 
 
-def _pct(x: float | None) -> str:
-    return "-" if x is None else f"{100 * x:.1f}"
-
-
 def full_line(method: str, s: Mapping[str, Any]) -> str:
     """A row with novelty, uniqueness and the valid share (by the summary's protocol, then
     the strict one beside it) after Table 3's figures."""
     return (f"| {method} | {s['cov_pct']:.2f} | {s['mmd_x1e2']:.2f} | {s['jsd_x1e2']:.2f} | "
-            f"{_pct(s.get('novelty'))} | {_pct(s.get('uniqueness'))} | "
-            f"{_pct(s.get('valid_share'))} | {_pct(s.get('valid_share_strict'))} |")
+            f"{percent(s.get('novelty'), 1)} | {percent(s.get('uniqueness'), 1)} | "
+            f"{percent(s.get('valid_share'), 1)} | {percent(s.get('valid_share_strict'), 1)} |")
 
 
 def novelty_uniqueness(generated: Mapping[str, np.ndarray],

@@ -51,6 +51,7 @@ from deepcad_lit.cad.atomic import atomic_path, write_text
 from deepcad_lit.cad.errors import CADFormatError, UsageError
 from deepcad_lit.cad.sequence import GENERATION_PROTOCOLS
 from deepcad_lit.cad.workers import failure_class, sample_clouds, warm_up
+from deepcad_lit.progress import progress_bar
 
 log = logging.getLogger(__name__)
 
@@ -205,15 +206,7 @@ def generate(gan, ae, out: str | os.PathLike, n: int, seed: int = 0, batch: int 
             cache[b] = decode_batch(gan, ae, b, batch, seed)
         return cache[b][i % batch]
 
-    bar = task = None
-    if progress:
-        from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,
-                                   TimeElapsedColumn)
-        bar = Progress(TextColumn("[bold]generate"), BarColumn(), MofNCompleteColumn(),
-                       TextColumn("valid {task.fields[valid]}"), TimeElapsedColumn())
-        bar.start()
-        task = bar.add_task("generate", total=n, valid=0)
-    try:
+    with progress_bar("generate", n, enabled=progress, counters={"valid": 0}) as update:
         while True:
             n_valid = sum(v == VALID for v in status.values())
             goal_left = (n - n_valid) if valid_only else (n - len(status))
@@ -247,13 +240,8 @@ def generate(gan, ae, out: str | os.PathLike, n: int, seed: int = 0, batch: int 
                     for p in models.glob(f"{mid}.*"):
                         os.replace(p, rejected / p.name)
             write_text(out / STATUS_NAME, json.dumps(status, indent=0, sort_keys=True))
-            if bar is not None:
-                n_valid = sum(v == VALID for v in status.values())
-                bar.update(task, completed=n_valid if valid_only else len(status),
-                           valid=n_valid)
-    finally:
-        if bar is not None:
-            bar.stop()
+            n_valid = sum(v == VALID for v in status.values())
+            update(completed=n_valid if valid_only else len(status), valid=n_valid)
     report = _report(out, status, n, seed, valid_only, max_draws, time.perf_counter() - t0,
                      decode_s, build_s, protocol)
     if gallery_n and png:
