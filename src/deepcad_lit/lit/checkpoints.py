@@ -59,6 +59,10 @@ class CheckpointError(UsageError, ValueError):
     """A checkpoint that is missing, unreadable, or not of the kind an option takes."""
 
 
+class MissingCheckpointError(CheckpointError, FileNotFoundError):
+    """A checkpoint path with no file."""
+
+
 @dataclass
 class Checkpoint:
     """A checkpoint file as torch read it: its ``kind`` (a key of :data:`KINDS`) and
@@ -102,7 +106,7 @@ def read_checkpoint(path: str | os.PathLike, option: str = "ckpt") -> Checkpoint
     """
     path = Path(path)
     if not path.is_file():
-        raise CheckpointError(f"{option}={path}: no such file",
+        raise MissingCheckpointError(f"{option}={path}: no such file",
                               f"{option}=PATH of an existing checkpoint")
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
@@ -372,6 +376,7 @@ def _save(payload: dict, out: str | os.PathLike) -> Path:
     return out
 
 
-__all__ = ["KINDS", "AUTOENCODERS", "GANS", "Checkpoint", "CheckpointError", "kind_of",
+__all__ = ["KINDS", "AUTOENCODERS", "GANS", "Checkpoint", "CheckpointError",
+           "MissingCheckpointError", "kind_of",
            "read_checkpoint", "expect", "release_autoencoder_module", "release_gan_module",
            "import_release", "export_release_autoencoder", "export_release_gan"]
