@@ -112,6 +112,7 @@ def test_an_option_names_what_it_was_given_and_what_it_needs(files, task, option
     assert e.value.fix.startswith(f"{option}=PATH of ")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("args,kind,says", [
     (["task=train_lgan", "ae_ckpt={latent_gan}"], "latent_gan",
      "is a latent GAN checkpoint (task=train_lgan); ae_ckpt of task=train_lgan needs an "

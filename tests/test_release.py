@@ -147,6 +147,7 @@ def _tiny_release_run(data_root: Path, out: Path, steps: int = 6) -> list[str]:
             "test=false", f"hydra.run.dir={out}"]
 
 
+@pytest.mark.slow
 def test_trained_release_architecture_exports_and_reads_back(procedural_root, tmp_path):
     """`+experiment=ours model=autoencoder_release` trains real steps and writes a checkpoint;
     export_release (a fresh process) writes the release's format, with the Adam moments in
@@ -221,12 +222,14 @@ def test_reconstruct_and_generate_take_release_files(weights, tmp_path):
         proc.stderr, proc.stderr
 
 
+@pytest.mark.slow
 def test_release_file_as_training_start(weights, procedural_root, tmp_path):
     """ckpt_path=<the release .pth> starts training from its weights (step 0) with the
     release's architecture; with the paper's network the run is refused, naming the fix."""
     proc = run_cli(["task=train", "data=deepcad", f"data.root={procedural_root}",
-                    "data.num_workers=0", f"ckpt_path={weights / 'ckpt_epoch1000.pth'}",
-                    f"hydra.run.dir={tmp_path / 'paper'}"], debug=False)
+                    "data.num_workers=0", "model=autoencoder",
+                    f"ckpt_path={weights / 'ckpt_epoch1000.pth'}",
+                    f"hydra.run.dir={tmp_path / 'paper'}"], debug=False, timeout=300)
     assert proc.returncode == 2 and "model=autoencoder_release" in proc.stderr, proc.stderr
     run = tmp_path / "release"
     cli(["task=train", "data=deepcad", f"data.root={procedural_root}", "data.batch_size=4",
@@ -242,6 +245,7 @@ def test_release_file_as_training_start(weights, procedural_root, tmp_path):
     assert state["global_step"] == 1
 
 
+@pytest.mark.slow
 def test_export_of_another_architecture_names_the_one_it_needs(procedural_root, tmp_path):
     run = tmp_path / "paper"
     cli(["task=train", "data=deepcad", f"data.root={procedural_root}", "data.batch_size=4",
