@@ -20,10 +20,9 @@ data:
   augment: false
   batch_size: 64         # more steps in a short budget than the paper's 512
 trainer:
-  precision: 32-true     # not auto: one bf16-mixed run of the main job (its warm-up reaches
-                         # lr 1e-3 in ~20 steps) stalled at val loss 6.4 from step 57 (ACC_cmd
-                         # 38%), where fp32 runs learn; until that is understood the user's
-                         # job trains in fp32
+  precision: 32-true     # not auto: the one bf16-mixed run that stalled (at val loss 6.4)
+                         # was of the former post-norm network; bf16 with the release's
+                         # network is not yet measured across seeds (no bf16 CPU was at hand)
   gradient_clip_val: 1.0
   check_val_every_n_epoch: 1   # validation after every epoch (~29 steps at batch 64 on the
                                # procedural data: fine enough for the plateau's end)
