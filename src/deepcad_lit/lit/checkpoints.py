@@ -107,7 +107,7 @@ def read_checkpoint(path: str | os.PathLike, option: str = "ckpt") -> Checkpoint
     path = Path(path)
     if not path.is_file():
         raise MissingCheckpointError(f"{option}={path}: no such file",
-                              f"{option}=PATH of an existing checkpoint")
+                                     f"{option}=PATH of an existing checkpoint")
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:  # noqa: BLE001 -- truncated, not torch's, foreign pickle
