@@ -3,6 +3,7 @@ its bf16 units, and what each reader falls back to where the file says nothing."
 
 from __future__ import annotations
 
+import os
 import platform
 
 import pytest
@@ -67,7 +68,8 @@ def test_describe_names_the_cpu_and_its_units(cpuinfo):
     assert d["cpu"] == "Intel(R) Xeon(R) Platinum 8481C CPU @ 2.70GHz"
     assert d["amx"] is True and d["avx512_bf16"] is True
     assert d["torch"] == torch.__version__ and d["python"] == platform.python_version()
-    assert set(d) == {"cpu", "cores", "amx", "avx512_bf16", "python", "torch", "threads", "cuda"}
+    assert set(d) == {"cpu", "cores", "amx", "avx512_bf16", "python", "torch", "threads", "cuda",
+                      "heap_allocator_tuned"}
 
 
 def test_every_reader_of_the_machine_is_this_module():
@@ -76,3 +78,22 @@ def test_every_reader_of_the_machine_is_this_module():
     from deepcad_lit.tasks import main
     assert main.machine is machine.describe
     assert precision.cpu_bf16_units is machine.cpu_bf16_units
+
+
+def test_keep_freed_memory_applies_once_and_can_be_turned_off():
+    """glibc's allocator keeps large freed blocks (the package's CLI sets it); the environment
+    variable leaves glibc's default. Each case in a fresh process (mallopt is per process)."""
+    import platform
+    import subprocess
+    import sys
+
+    code = ("from deepcad_lit.machine import keep_freed_memory as k, describe; "
+            "a = k(); print(a, k(), describe()['heap_allocator_tuned'])")
+    glibc = platform.system() == "Linux" and platform.libc_ver()[0] == "glibc"
+    on = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                        check=True, env={**os.environ, "DEEPCAD_MALLOC": ""}).stdout.split()
+    assert on == [str(glibc)] * 3
+    off = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True, env={**os.environ, "DEEPCAD_MALLOC": "default"}
+                         ).stdout.split()
+    assert off == ["False"] * 3

@@ -12,6 +12,8 @@ What this entry adds around the job:
   alone. Lightning's product tips ("💡 Tip: ...": records on its ``rank_zero`` loggers, with
   no setting to turn them off) are dropped by a logging filter, and two warnings a user
   cannot act on are ignored by exact message (:data:`QUIET_WARNINGS`).
+- The allocator: :func:`deepcad_lit.machine.keep_freed_memory` (large CPU tensors reuse
+  their pages instead of faulting them in every step; ``DEEPCAD_MALLOC=default`` leaves it).
 - Errors. A mistake in the command (an unknown option or key, a missing value, a path with
   no data, a checkpoint that does not fit, no GPU for ``trainer=gpu``) prints
   ``error: ...`` and ``fix: ...`` on stderr and exits with status 2, with no stack trace.
@@ -34,6 +36,8 @@ import hydra
 from hydra.utils import get_method
 from omegaconf import DictConfig
 
+from deepcad_lit.machine import keep_freed_memory
+
 USAGE_EXIT = 2
 
 # (category, message regex) of warnings that say nothing a user can act on.
@@ -43,6 +47,8 @@ QUIET_WARNINGS = (
     # an epoch shorter than log_every_n_steps: the epoch-level values are logged anyway
     (UserWarning, r"The number of training batches \(\d+\) is smaller than the logging "
                   r"interval"),
+    # the frozen autoencoder inside the point-cloud encoder's module is in eval mode on purpose
+    (UserWarning, r"Found \d+ module\(s\) in eval mode at the start of training"),
 )
 TIP_PREFIX = "💡 Tip:"       # how Lightning starts its advertisements
 TIP_LOGGERS = ("lightning.pytorch.utilities.rank_zero", "lightning.fabric.utilities.rank_zero")
@@ -155,6 +161,7 @@ def check_devices(cfg: DictConfig) -> None:
 def main(cfg: DictConfig):
     global _task_name
     _task_name = cfg.get("task_name")
+    keep_freed_memory()             # large tensors reuse their pages (machine.py says why)
     quiet_console()
     check_devices(cfg)
     return get_method(cfg.entry)(cfg)
