@@ -194,6 +194,48 @@ def test_rotation_and_scale_augmentation():
     np.testing.assert_allclose(np.linalg.norm(out[:, 3:], axis=1), 1.0, atol=1e-6)
 
 
+def test_jitter_anisotropic_scale_and_noise_of_a_random_amplitude():
+    rng = np.random.default_rng(0)
+    nrm = rng.normal(size=(400, 3))
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+    cloud = np.concatenate([rng.uniform(-0.7, 0.7, (400, 3)), nrm], 1)
+    jit = PC.perturb_cloud(cloud, np.random.default_rng(1), jitter=0.01)
+    shift = jit[:, :3] - cloud[:, :3]
+    assert 0.008 < shift.std() < 0.012                    # Gaussian, every coordinate
+    np.testing.assert_array_equal(jit[:, 3:], cloud[:, 3:].astype(np.float32))
+    # per-axis scale: each axis its own factor; the normals by the inverse, renormalised
+    aniso = PC.perturb_cloud(cloud, np.random.default_rng(2), anisotropic=0.1)
+    factors = aniso[:, :3] / cloud[:, :3]
+    assert np.allclose(factors, factors[0], atol=1e-4)
+    assert ((0.9 <= factors[0]) & (factors[0] <= 1.1)).all() and np.ptp(factors[0]) > 1e-3
+    want = cloud[:, 3:] / factors[0]
+    np.testing.assert_allclose(aniso[:, 3:], want / np.linalg.norm(want, axis=1,
+                                                                   keepdims=True), atol=1e-5)
+    # noise along the normal with the cloud's own amplitude in [0, a]: clean to noisy
+    amplitudes = []
+    for seed in range(40):
+        out = PC.perturb_cloud(cloud, np.random.default_rng(seed), noise_up_to=0.02)
+        along = ((out[:, :3] - cloud[:, :3]) * cloud[:, 3:]).sum(1)
+        np.testing.assert_allclose(out[:, :3] - cloud[:, :3], along[:, None] * cloud[:, 3:],
+                                   atol=1e-6)
+        amplitudes.append(np.abs(along).max())
+    assert max(amplitudes) <= 0.02 + 1e-6 and min(amplitudes) < 0.005 < 0.015 < max(amplitudes)
+
+
+def test_subsample_draws_distinct_points_of_a_dense_cloud():
+    cloud = np.random.default_rng(0).uniform(size=(8192, 6)).astype(np.float32)
+    a = PC.subsample_cloud(cloud, 2048, np.random.default_rng(1))
+    b = PC.subsample_cloud(cloud, 2048, np.random.default_rng(2))
+    assert a.shape == (2048, 6) and len({tuple(r) for r in a}) == 2048
+    rows = {tuple(r) for r in cloud}
+    assert all(tuple(r) in rows for r in a)
+    assert len({tuple(r) for r in a} & {tuple(r) for r in b}) < 1024   # other points
+    np.testing.assert_array_equal(PC.subsample_cloud(cloud[:100], 2048,
+                                                     np.random.default_rng(1)), cloud[:100])
+    assert not PC.CloudPerturbation().active
+    assert PC.CloudPerturbation(subsample=2048).active
+
+
 # --- the DataModule ----------------------------------------------------------------------------
 
 def test_datamodule_without_points_is_unchanged(proc):
@@ -237,6 +279,34 @@ def test_datamodule_with_point_clouds(proc, tmp_path):
                         ids=dm.split_ids["train"][:2] + dm.split_ids["test"])
     dm2.setup()
     assert len(dm2.split_ids["train"]) == 2
+
+
+def test_datamodule_draws_a_new_subset_of_a_dense_pool_each_epoch(proc, tmp_path):
+    cache = tmp_path / "pool.h5"
+    opts = {"n": 256, "subsample": 64, "jitter": 0.005, "anisotropic": 0.05,
+            "noise_up_to": 0.02, "cache": str(cache), "workers": 1, "progress": False}
+    dm = CADDataModule(root=str(proc), batch_size=4, points=opts, max_train=4)
+    dm.prepare_data()
+    dm.setup()
+    pool = PC.PointCloudStore(cache)
+    assert pool.n_points == 256
+    # validation / test: one fixed draw of 64 of the pool's points, unperturbed
+    val = [b for b in dm.val_dataloader()]
+    again = [b for b in dm.val_dataloader()]
+    for b, b2 in zip(val, again):
+        assert b["points"].shape[1] == 64 and (b["points"] == b2["points"]).all()
+        for mid, pts in zip(b["id"], b["points"].numpy()):
+            rows = {tuple(r) for r in pool.get(mid)}
+            assert all(tuple(r) in rows for r in pts)
+    # training: another subset each epoch, and perturbed (no row is the pool's)
+    loader = dm.train_dataloader()
+    e0 = {i: p for b in loader for i, p in zip(b["id"], b["points"])}
+    e1 = {i: p for b in loader for i, p in zip(b["id"], b["points"])}
+    assert all(e0[i].shape == (64, 6) and not (e0[i] == e1[i]).all() for i in e0)
+    mid = next(iter(e0))
+    rows = {tuple(r) for r in pool.get(mid)}
+    assert not any(tuple(r) in rows for r in e0[mid].numpy())
+    assert dm.perturbation("test") == PC.CloudPerturbation(subsample=64)
 
 
 def test_point_options_are_checked(proc):

@@ -27,8 +27,14 @@ points:             # the data's point clouds (deepcad_lit.data.datamodule, poin
   n: 2048
   seed: 0
   noise: 0.0        # 0.02: the supplement's noisy setting (along the normal, every split)
-  rotate: 0.0       # train augmentation: max degrees about a random axis (off)
+  rotate: 0.0       # train augmentation: max degrees about a random axis (off; z encodes
+                    # the model's orientation, so a rotated cloud has another target)
   scale: 0.0        # train augmentation: scale in [1 - s, 1 + s] (off)
+  anisotropic: 0.0  # train augmentation: a scale of its own per axis in [1 - a, 1 + a] (off)
+  jitter: 0.0       # train augmentation: Gaussian noise of this sigma per coordinate (off)
+  noise_up_to: 0.0  # train augmentation: noise along the normal, amplitude U[0, a] a cloud
+  subsample: null   # draw this many of the n cached points (n=8192 subsample=2048: a
+                    # new 2,048 of a dense pool every epoch; val / test: one fixed draw)
   cache: null       # null: <data.root>/points_<source>_<n>.h5
   json_root: null   # null: data.convert_from, else <data.root>/cad_json
   workers: null     # sampling processes; null: all cores

@@ -32,7 +32,13 @@ Point-cloud options (``points``, a mapping; every key optional):
 - ``n`` (2048), ``seed`` (0): points per model and the sampling seed;
 - ``noise`` (0.0): uniform noise in [-noise, noise] along the normal, every split (0.02 is
   the supplement's noisy setting); train draws anew each epoch, the other splits once;
-- ``rotate`` (0.0 degrees), ``scale`` (0.0): random rotation / scaling, train split only;
+- ``rotate`` (0.0 degrees), ``scale`` (0.0), ``anisotropic`` (0.0), ``jitter`` (0.0),
+  ``noise_up_to`` (0.0): random rotation, isotropic / per-axis scaling, Gaussian jitter, noise
+  along the normal of a random amplitude up to this, train split only
+  (:func:`deepcad_lit.data.pointclouds.perturb_cloud`);
+- ``subsample`` (null): draw this many of each cached cloud's ``n`` points (train: a new
+  draw each epoch; the other splits: one fixed draw per model), e.g. ``n=8192
+  subsample=2048``: a dense pool per model, so no two epochs see the same points;
 - ``cache``: the cache file (default ``root/points_<source>_<n>.h5``);
 - ``json_root``: the JSON tree (default ``convert_from``, else ``root/cad_json``);
 - ``workers`` (all cores), ``timeout`` (60 s a model), ``progress`` (true): the sampling.
@@ -111,7 +117,8 @@ def _plain(value):
 
 
 POINT_DEFAULTS = {"source": "json", "n": 2048, "seed": 0, "noise": 0.0, "rotate": 0.0,
-                  "scale": 0.0, "cache": None, "json_root": None, "workers": None,
+                  "scale": 0.0, "jitter": 0.0, "anisotropic": 0.0, "noise_up_to": 0.0,
+                  "subsample": None, "cache": None, "json_root": None, "workers": None,
                   "timeout": 60.0, "progress": True}
 
 
@@ -260,6 +267,21 @@ class CADDataModule(L.LightningDataModule):
             source=opts["source"], seed=int(opts["seed"]), workers=opts["workers"],
             timeout=opts["timeout"], progress=bool(opts["progress"]))
 
+    def perturbation(self, split: str):
+        """What the clouds of ``split`` go through: every option on the training split;
+        ``noise`` (the input setting) and ``subsample`` only on the others (one fixed draw
+        per model there). None without point clouds."""
+        if self.points is None:
+            return None
+        from .pointclouds import CloudPerturbation
+        opts = self.points
+        train = split == "train"
+        subsample = opts.get("subsample")
+        return CloudPerturbation(
+            noise=float(opts["noise"]), subsample=int(subsample) if subsample else None,
+            **{key: float(opts[key]) if train else 0.0
+               for key in ("rotate", "scale", "jitter", "anisotropic", "noise_up_to")})
+
     # --- splits ----------------------------------------------------------------------
     def _open_store(self) -> VectorStore:
         path = self.store_path
@@ -326,14 +348,10 @@ class CADDataModule(L.LightningDataModule):
             if name not in self.datasets:
                 augmenter = Augmenter(p=self.augment_p) if (
                     self.augment and name == "train") else None
-                opts = self.points or {}
-                train = name == "train"
                 self.datasets[name] = CADVectorDataset(
                     self.store, self.split_ids[name], self._representation, augmenter,
                     seed=self.seed, points=self.point_store,
-                    point_noise=opts.get("noise", 0.0),
-                    point_rotate=opts.get("rotate", 0.0) if train else 0.0,
-                    point_scale=opts.get("scale", 0.0) if train else 0.0)
+                    perturbation=self.perturbation(name))
 
     # --- loaders ---------------------------------------------------------------------
     def dataloader(self, split: str, shuffle: bool | None = None) -> DataLoader:

@@ -12,9 +12,9 @@ collate function leaves it out, so the batch is one shorter instead of failing. 
 whose every item is bad comes out empty (B = 0).
 
 Point clouds (optional, :mod:`deepcad_lit.data.pointclouds`): with a ``points`` store the
-item also has ``points`` (n, 6) float32, points then normals, perturbed by
-:func:`~deepcad_lit.data.pointclouds.perturb_cloud` (noise along the normals, rotation,
-scale) when asked; the batch stacks them to (B, n, 6). An id without a cloud becomes None
+item also has ``points`` (n, 6) float32, points then normals, subsampled and perturbed by
+:class:`~deepcad_lit.data.pointclouds.CloudPerturbation` (a subset of a denser cloud, noise
+along the normals, jitter, rotation, scale) when asked; the batch stacks them to (B, n, 6). An id without a cloud becomes None
 like an unreadable vector (the DataModule leaves such ids out of its splits beforehand).
 
 Determinism: :class:`SeededSampler` draws the order and one seed per item from
@@ -67,16 +67,15 @@ class CADVectorDataset(Dataset):
 
     Point clouds: ``points`` (a store with ``get(id) -> (n, 6)``, e.g.
     :class:`deepcad_lit.data.pointclouds.PointCloudStore`) adds ``points`` to each item,
-    perturbed by ``point_noise`` / ``point_rotate`` / ``point_scale``
-    (:func:`deepcad_lit.data.pointclouds.perturb_cloud`), drawn from
+    subsampled and perturbed by ``perturbation``
+    (:class:`deepcad_lit.data.pointclouds.CloudPerturbation`), drawn from
     ``default_rng([item_seed, 1])`` when the sampler gives item seeds (a new draw each epoch),
     else from ``(seed, crc32(id))`` (the same draw every time: a fixed noisy test set).
     """
 
     def __init__(self, store: VectorStore, ids: Sequence[str], representation,
                  augmenter=None, seed: int = 0, length: int = M.MAX_TOTAL_LEN,
-                 points=None, point_noise: float = 0.0, point_rotate: float = 0.0,
-                 point_scale: float = 0.0):
+                 points=None, perturbation=None):
         self.store = store
         self.ids = list(ids)
         self.representation = representation
@@ -84,16 +83,15 @@ class CADVectorDataset(Dataset):
         self.seed = seed
         self.length = length
         self.points = points
-        self.point_noise, self.point_rotate = float(point_noise), float(point_rotate)
-        self.point_scale = float(point_scale)
+        self.perturbation = perturbation
         self._warned: set[str] = set()
 
     @property
     def random_points(self) -> bool:
         """Whether the clouds are perturbed at all (then the sampler should give item seeds
         to draw anew each epoch)."""
-        return self.points is not None and bool(
-            self.point_noise or self.point_rotate or self.point_scale)
+        return self.points is not None and self.perturbation is not None and bool(
+            self.perturbation.active)
 
     def __len__(self) -> int:
         return len(self.ids)
@@ -123,12 +121,10 @@ class CADVectorDataset(Dataset):
                 self._warn(mid, CADFormatError("no point cloud", mid))
                 return None
             if self.random_points:
-                from .pointclouds import perturb_cloud
                 rng = np.random.default_rng(
                     [self.seed, zlib.crc32(mid.encode()), 1] if item_seed is None
                     else [item_seed, 1])
-                cloud = perturb_cloud(cloud, rng, self.point_noise, self.point_rotate,
-                                      self.point_scale)
+                cloud = self.perturbation(cloud, rng)
             item["points"] = np.asarray(cloud, dtype=np.float32)
         return item
 

@@ -26,9 +26,11 @@ run resumes (or, if it cannot be read, discards); the cache itself is only ever 
 file. :class:`PointCloudStore` reads it, lazily, once per process (DataLoader workers
 included).
 
-Noise and augmentation (:func:`perturb_cloud`): noise uniform in [-a, a] along each point's
-normal (the supplement's noisy setting, a = 0.02); random rotation about a random axis by up to
-``rotate`` degrees and isotropic scaling by a factor in [1 - s, 1 + s] (both off by default).
+Noise and augmentation (:func:`perturb_cloud`, :class:`CloudPerturbation`): noise uniform in
+[-a, a] along each point's normal (the supplement's noisy setting, a = 0.02), or with an
+amplitude of its own per cloud; Gaussian jitter; random rotation about a random axis by up to
+``rotate`` degrees, isotropic or per-axis scaling (all off by default); a fresh subset of a
+denser cached cloud (``subsample``: e.g. 2,048 of 8,192, so no two epochs see the same points).
 
 Readers (:func:`read_point_cloud`): ``.ply`` (points or a mesh), ``.xyz`` (text, 3 or 6
 columns), ``.npy`` ((N, 3) or (N, 6)), ``.stl`` / ``.obj`` meshes (sampled by area). Bad input
@@ -308,12 +310,18 @@ def random_rotation(rng: np.random.Generator, max_degrees: float) -> np.ndarray:
 
 
 def perturb_cloud(cloud: np.ndarray, rng: np.random.Generator, noise: float = 0.0,
-                  rotate: float = 0.0, scale: float = 0.0) -> np.ndarray:
+                  rotate: float = 0.0, scale: float = 0.0, jitter: float = 0.0,
+                  anisotropic: float = 0.0, noise_up_to: float = 0.0) -> np.ndarray:
     """(n, 6) points + normals -> the same, perturbed (module doc); float32.
 
     ``noise``: each point moved along its normal by a uniform draw in [-noise, noise];
-    ``rotate``: max degrees about a random axis (points and normals); ``scale``: a factor
-    uniform in [1 - scale, 1 + scale] (points only). Zero: that step is skipped.
+    ``noise_up_to``: the same with the cloud's own amplitude, drawn uniform in [0, a] (so a
+    training set spans clean and noisy clouds); ``jitter``: Gaussian noise of this standard
+    deviation on every coordinate; ``rotate``: max degrees about a random axis (points and
+    normals); ``scale``: a factor uniform in [1 - scale, 1 + scale] (points only);
+    ``anisotropic``: one such factor per axis (points; the normals follow, renormalised).
+    Zero: that step is skipped, and its draw is not made (a perturbation of fewer steps
+    draws the same numbers for the steps it has).
     """
     cloud = np.array(cloud, dtype=np.float64)
     pts, nrm = cloud[:, :3], cloud[:, 3:6]
@@ -324,7 +332,54 @@ def perturb_cloud(cloud: np.ndarray, rng: np.random.Generator, noise: float = 0.
         pts, nrm = pts @ rot.T, nrm @ rot.T
     if scale:
         pts = pts * rng.uniform(1 - scale, 1 + scale)
+    if noise_up_to:
+        amplitude = rng.uniform(0.0, noise_up_to)
+        pts += nrm * rng.uniform(-amplitude, amplitude, size=(len(pts), 1))
+    if jitter:
+        pts += rng.normal(0.0, jitter, size=pts.shape)
+    if anisotropic:
+        factors = rng.uniform(1 - anisotropic, 1 + anisotropic, size=3)
+        pts = pts * factors
+        nrm = nrm / factors                  # normals transform by the inverse transpose
+        length = np.linalg.norm(nrm, axis=1, keepdims=True)
+        nrm = np.where(length > 0, nrm / np.where(length > 0, length, 1), 0.0)
     return np.concatenate([pts, nrm], axis=1).astype(np.float32)
+
+
+def subsample_cloud(cloud: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+    """``n`` rows of ``cloud`` drawn without replacement (in their stored order); the cloud
+    itself where it has no more than ``n``."""
+    if len(cloud) <= n:
+        return cloud
+    return cloud[np.sort(rng.choice(len(cloud), size=int(n), replace=False))]
+
+
+@dataclass(frozen=True)
+class CloudPerturbation:
+    """What a dataset does to each cached cloud (the ``points`` options of the DataModule):
+    draw ``subsample`` of its points (None: all), then :func:`perturb_cloud` with the rest.
+    The DataModule gives the training split every option and the others ``noise`` and
+    ``subsample`` only (a fixed draw per model there: :class:`CADVectorDataset`)."""
+
+    noise: float = 0.0
+    rotate: float = 0.0
+    scale: float = 0.0
+    jitter: float = 0.0
+    anisotropic: float = 0.0
+    noise_up_to: float = 0.0
+    subsample: int | None = None
+
+    @property
+    def active(self) -> bool:
+        return bool(self.subsample) or any(
+            (self.noise, self.rotate, self.scale, self.jitter, self.anisotropic,
+             self.noise_up_to))
+
+    def __call__(self, cloud: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        if self.subsample:
+            cloud = subsample_cloud(cloud, int(self.subsample), rng)
+        return perturb_cloud(cloud, rng, self.noise, self.rotate, self.scale, self.jitter,
+                             self.anisotropic, self.noise_up_to)
 
 
 # --- files of scans and meshes ---------------------------------------------------------------
@@ -621,6 +676,6 @@ def fit_frame(points: np.ndarray, extent: float = M.NORM_FACTOR) -> CloudFrame:
 
 
 __all__ = ["PointCloudStore", "PointCloudInputError", "build_point_cache", "cache_path",
-           "read_cache_index", "perturb_cloud", "random_rotation", "read_point_cloud",
+           "read_cache_index", "perturb_cloud", "subsample_cloud", "CloudPerturbation", "random_rotation", "read_point_cloud",
            "fit_frame", "CloudFrame", "CacheReport", "N_POINTS", "SOURCES", "FORMATS",
            "POINT_FORMATS", "MESH_FORMATS", "MIN_POINTS"]
