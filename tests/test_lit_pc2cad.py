@@ -104,6 +104,31 @@ def test_training_regresses_the_frozen_autoencoders_z(ae_ckpt, tmp_path):
     assert model.net.training and not model.ae.training
 
 
+def test_decoder_loss_reaches_the_encoder_through_the_frozen_decoder(ae_ckpt):
+    batch = _batch()
+    model = _module(ae_ckpt, decoder_loss=0.5)
+    model.train()
+    z_hat = model(batch["points"])
+    ce = model.decoder_cross_entropy(z_hat, batch)
+    assert ce.ndim == 0 and ce.item() > 0
+    # the same number the autoencoder's own loss gives for that z (eq. 3)
+    with torch.no_grad():
+        cmd_logits, args_out = model.ae.net.decode(z_hat)
+        want = model.ae.loss(cmd_logits, args_out, batch["command"], batch["args"])["loss"]
+    torch.testing.assert_close(ce.detach(), want, rtol=1e-5, atol=1e-5)
+    ce.backward()
+    assert all(p.grad is None for p in model.ae.parameters())         # frozen
+    grads = [p.grad for p in model.net.parameters() if p.grad is not None]
+    assert grads and any(g.abs().sum() > 0 for g in grads)
+    # and the training step adds it to the MSE
+    model.zero_grad()
+    loss = model.training_step(batch, 0)
+    mse = torch.nn.functional.mse_loss(model(batch["points"]), model.target(batch))
+    assert loss.item() == pytest.approx(
+        mse.item() + 0.5 * model.decoder_cross_entropy(model(batch["points"]), batch).item(),
+        rel=1e-4)
+
+
 def test_validation_and_test_score_through_the_decoder(ae_ckpt, tmp_path):
     batch = _batch()
     model = _module(ae_ckpt, acc_every_n_epochs=1)

@@ -85,6 +85,51 @@ def test_train_pc2cad_on_cached_clouds(trained, proc):
     assert final["global_step"] == 2 and final["hyper_parameters"]["ae_sha256"]
 
 
+def test_the_small_data_recipe_is_what_its_benchmark_rows_ran(tmp_path):
+    """conf/experiment/pc2cad_small_data.yaml composes to the overrides the README's 30-minute
+    rows ran (benchmarks/pc2cad_budget.py with +experiment=pc2cad_cpu and these)."""
+    from omegaconf import OmegaConf
+    base = ["task=train_pc2cad", "ae_ckpt=x"]
+    recipe = compose_run([*base, "+experiment=pc2cad_small_data"], tmp_path / "a")
+    measured = compose_run([*base, "+experiment=pc2cad_cpu", "batch_size=32", "points.n=8192",
+                            "points.subsample=2048", "points.noise_up_to=0.02",
+                            "points.jitter=0.002", "monitor=val/acc_cmd", "monitor_mode=max"],
+                           tmp_path / "b")
+    for key in ("encoder", "points", "data"):
+        assert OmegaConf.to_container(recipe[key]) == OmegaConf.to_container(measured[key]), key
+    for key in ("batch_size", "monitor", "monitor_mode"):
+        assert recipe[key] == measured[key], key
+
+
+def test_the_small_data_recipe_trains_and_keeps_the_best_by_val_acc(trained, proc, tmp_path):
+    """+experiment=pc2cad_small_data: a dense pool of its own (points_json_<n>.h5), subsets of
+    it, the checkpoint kept by val/acc_cmd (scored every epoch for it, whatever
+    acc_every_n_epochs said); with encoder.decoder_loss, the decoder's cross-entropy beside
+    the MSE."""
+    from deepcad_lit.tasks import train_pc2cad
+
+    cfg = compose_run([
+        "task=train_pc2cad", f"ae_ckpt={trained['ae']}", *_data(proc), "data.max_train=8",
+        "+experiment=pc2cad_small_data", "batch_size=4", "epochs=2", "points.n=1024",
+        "points.subsample=512", "points.workers=2", "points.progress=false",
+        "callbacks=model_checkpoint", "test=false", "encoder.decoder_loss=0.5", *SMALL_NET],
+        tmp_path / "run")
+    assert cfg.encoder.acc_every_n_epochs == 2                     # the CPU recipe's
+    result = train_pc2cad.run(cfg)
+    assert cfg.encoder.acc_every_n_epochs == 1                     # made every epoch
+    metrics = result["metrics"]
+    assert {"val/acc_cmd", "val/decoder_ce", "train/decoder_ce"} <= set(metrics)
+    assert result["points"]["subsample"] == 512 and result["global_step"] == 4
+    state = torch.load(result["best_checkpoint"], map_location="cpu", weights_only=True)
+    keys = [k for k in state["callbacks"] if k.startswith("ModelCheckpoint")]
+    assert keys and "'monitor': 'val/acc_cmd', 'mode': 'max'" in keys[0]   # its state key
+    kept = state["callbacks"][keys[0]]
+    assert kept["best_model_path"] == result["best_checkpoint"]
+    assert state["hyper_parameters"]["decoder_loss"] == 0.5
+    with h5py.File(proc / "points_json_1024.h5", "r") as f:
+        assert f.attrs["complete"] and f["points"].shape[1] == 1024
+
+
 @pytest.fixture(scope="module")
 def inputs(trained, proc, tmp_path_factory) -> dict:
     """A folder: the one model's solid as an STL mesh (x 40, moved) and a PLY scan of it,

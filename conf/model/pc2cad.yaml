@@ -8,6 +8,7 @@ ae_ckpt: ${ae_ckpt}
 use_normals: false      # xyz only (a scan has no normals); true needs net.in_features=3
 acc_every_n_epochs: 5   # val ACC_cmd / ACC_param through the decoder every this many epochs
 tolerance: 3
+decoder_loss: 0.0       # ours: + this x the frozen decoder's cross-entropy of z_hat (0: MSE only)
 
 net:
   _target_: deepcad_lit.models.pointnet2.PointNet2Encoder

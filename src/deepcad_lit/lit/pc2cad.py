@@ -3,7 +3,8 @@
 Training (the supplement): the autoencoder encodes each model's vector into z (eval mode,
 no gradients: its target); the PointNet++ encoder maps the model's point cloud to z_hat;
 the loss is MSE(z_hat, z). Adam 1e-4, batch 128, 200 epochs as the full schedule. At
-inference the autoencoder's decoder turns z_hat into a CAD vector.
+inference the autoencoder's decoder turns z_hat into a CAD vector. ``decoder_loss`` (ours,
+off by default) adds the decoder's own cross-entropy of z_hat against the ground truth.
 
 The autoencoder is a submodule (it moves with the module, and decodes in validation) but
 its weights are not in this module's checkpoint: the checkpoint records the autoencoder
@@ -13,7 +14,8 @@ restores both (the autoencoder is found at its recorded path and checked against
 ``ae_ckpt=OTHER`` points elsewhere, the hash still has to match). Checkpoints load with
 torch's ``weights_only=True``.
 
-Logged: ``train/mse`` (per step and epoch), ``val/mse`` every validation; every
+Logged: ``train/mse`` (per step and epoch), ``val/mse`` every validation (and
+``train/decoder_ce``, ``val/decoder_ce`` with ``decoder_loss``); every
 ``acc_every_n_epochs`` epochs (and on the last) ``val/acc_cmd`` / ``val/acc_param`` through the
 decoder, against the release vectors of the batch; ``test/mse``, ``test/acc_cmd``,
 ``test/acc_param`` on every test run. Accuracies are fractions in [0, 1].
@@ -49,6 +51,10 @@ class PointCloudEncoderModule(L.LightningModule):
             must be 3); default False (xyz only: a scan has no normals).
         acc_every_n_epochs: decode and score val ACC every this many epochs.
         tolerance: eta of ACC_param, in levels.
+        decoder_loss: the weight of a second loss term, the frozen autoencoder's own
+            cross-entropy (eq. 3) of decoding z_hat against the model's ground truth
+            (gradients through the frozen decoder into z_hat: the directions of z the
+            decoder is sensitive to count more); 0 (default): MSE to z alone, the supplement.
         net_config: the encoder's constructor arguments (filled in from ``net``).
         ae: an autoencoder module to use as it is (tests; not recorded beyond its path).
     """
@@ -58,7 +64,7 @@ class PointCloudEncoderModule(L.LightningModule):
                  optimizer: Callable[..., torch.optim.Optimizer] | None = None,
                  scheduler: Callable[..., Any] | None = None, use_normals: bool = False,
                  acc_every_n_epochs: int = 5, tolerance: float = 3,
-                 net_config: Mapping | None = None, ae=None):
+                 decoder_loss: float = 0.0, net_config: Mapping | None = None, ae=None):
         super().__init__()
         if ae is None:                    # an autoencoder: task=train's or the release's
             from .checkpoints import AUTOENCODERS, expect
@@ -91,6 +97,7 @@ class PointCloudEncoderModule(L.LightningModule):
         self.hparams["net_config"] = _plain_config(net.config)
         self.use_normals = bool(use_normals)
         self.acc_every_n_epochs = max(1, int(acc_every_n_epochs))
+        self.decoder_loss_weight = float(decoder_loss)
         self._z_cache: dict[str, torch.Tensor] = {}
         self.val_acc_cmd, self.val_acc_param = CommandAccuracy(), ParameterAccuracy(tolerance)
         self.test_acc_cmd, self.test_acc_param = CommandAccuracy(), ParameterAccuracy(tolerance)
@@ -143,14 +150,30 @@ class PointCloudEncoderModule(L.LightningModule):
             self._z_cache[i] = zi.detach().cpu()
         return z
 
+    def decoder_cross_entropy(self, z_hat: torch.Tensor, batch: Mapping) -> torch.Tensor:
+        """The autoencoder's loss (eq. 3) of decoding ``z_hat`` against the batch's ground
+        truth; differentiable in ``z_hat`` (the decoder's weights stay frozen)."""
+        command, args = batch["command"], batch["args"]
+        net, loss = self.ae.net, self.ae.loss
+        masks = loss.masks(command)
+        hidden = net.decode_hidden(z_hat, masks.rows)
+        return loss(net.command_logits(hidden), net.args_logits(hidden, masks.args[masks.rows]),
+                    command, args, masks)["loss"]
+
     # --- steps -----------------------------------------------------------------------
     def training_step(self, batch: Mapping, batch_idx: int):
         n = len(batch["command"])
         if n == 0:
             return None
-        loss = F.mse_loss(self(batch["points"]), self.target(batch))
-        self.log("train/mse", loss, on_step=True, on_epoch=True, prog_bar=True,
+        z_hat = self(batch["points"])
+        loss = mse = F.mse_loss(z_hat, self.target(batch))
+        self.log("train/mse", mse, on_step=True, on_epoch=True, prog_bar=True,
                  sync_dist=True, batch_size=n)
+        if self.decoder_loss_weight:
+            ce = self.decoder_cross_entropy(z_hat, batch)
+            self.log("train/decoder_ce", ce, on_step=False, on_epoch=True, sync_dist=True,
+                     batch_size=n)
+            loss = mse + self.decoder_loss_weight * ce
         return loss
 
     def _score_now(self, stage: str) -> bool:
@@ -168,6 +191,9 @@ class PointCloudEncoderModule(L.LightningModule):
         loss = F.mse_loss(z_hat, self.target(batch))
         self.log(f"{stage}/mse", loss, on_epoch=True, prog_bar=True, sync_dist=True,
                  batch_size=n)
+        if self.decoder_loss_weight:
+            self.log(f"{stage}/decoder_ce", self.decoder_cross_entropy(z_hat, batch),
+                     on_epoch=True, sync_dist=True, batch_size=n)
         if self._score_now(stage):
             pred, gt = self.decode_vectors(z_hat), batch["vec"]
             acc_cmd = getattr(self, f"{stage}_acc_cmd")

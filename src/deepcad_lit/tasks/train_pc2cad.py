@@ -55,8 +55,16 @@ def build_datamodule(cfg: DictConfig, **overrides):
 def _monitor(cfg: DictConfig) -> None:
     """Point the checkpoint and early-stopping callbacks at ``cfg.monitor`` (the callbacks
     group is written for the autoencoder's val/acc_param, which this module logs only every
-    few epochs)."""
+    ``acc_every_n_epochs`` epochs: a monitor ``val/acc_*`` makes that every epoch)."""
     monitor, mode = cfg.get("monitor", "val/mse"), cfg.get("monitor_mode", "min")
+    encoder = cfg.get("encoder")
+    if str(monitor).startswith("val/acc") and encoder is not None and int(
+            encoder.get("acc_every_n_epochs", 1)) != 1:
+        # the checkpoint callback needs the figure at every validation
+        log.info("monitor=%s: scoring val ACC every epoch (encoder.acc_every_n_epochs 1, "
+                 "not %s)", monitor, encoder.acc_every_n_epochs)
+        with open_dict(encoder):
+            encoder.acc_every_n_epochs = 1
     watchers = ("ModelCheckpoint", "EarlyStopping")
     for c in (cfg.get("callbacks") or {}).values():
         target = str(c.get("_target_", "")) if isinstance(c, DictConfig) else ""
@@ -75,13 +83,13 @@ def run(cfg: DictConfig) -> dict:
 
     log.info("data <%s> with point clouds %s", cfg.data._target_, point_options(cfg))
     datamodule = build_datamodule(cfg)
+    _monitor(cfg)               # before the module: it may ask for val ACC every epoch
     log.info("model <%s>, autoencoder %s", cfg.encoder._target_, cfg.ae_ckpt)
     model: L.LightningModule = hydra.utils.instantiate(cfg.encoder)
     if datamodule.representation.name != model.ae.representation.name:
         raise ValueError(f"the autoencoder's representation {model.ae.representation.name!r} "
                          f"is not the data's {datamodule.representation.name!r} "
                          "(data.representation=...)")
-    _monitor(cfg)
     callbacks = instantiate_list(cfg.get("callbacks"))
     loggers = instantiate_list(cfg.get("logger"))
     if not loggers:
