@@ -111,6 +111,8 @@ def main() -> None:
     parser.add_argument("--data", default="shared0001")
     parser.add_argument("--models", type=int, default=3)
     parser.add_argument("--out", default=None, help="default: logs/pc2cad_scans/<time>")
+    parser.add_argument("--workers", type=int, default=None,
+                        help="task=pc2cad's workers (default: all cores)")
     ns = parser.parse_args()
     import trimesh
 
@@ -122,13 +124,20 @@ def main() -> None:
                time.strftime("%Y-%m-%d_%H-%M-%S")).resolve()
     inputs = write_inputs(test_models(ns.data, ns.models), out / "in")
     cmd = [sys.executable, "-m", "deepcad_lit", "task=pc2cad", f"input={out / 'in'}",
-           f"ckpt={Path(ns.ckpt).resolve()}", f"out={out / 'out'}", f"hydra.run.dir={out}"]
+           f"ckpt={Path(ns.ckpt).resolve()}", f"out={out / 'out'}", f"hydra.run.dir={out}",
+           *([f"workers={ns.workers}"] if ns.workers is not None else [])]
     print("$ " + " ".join(cmd), flush=True)
     code = subprocess.run(cmd, cwd=ROOT).returncode
+    report = {}
+    if (out / "out" / "report.json").is_file():
+        report = {Path(f["input"]).stem: f for f in
+                  json.loads((out / "out" / "report.json").read_text())["files"]}
     rows = []
     for item in inputs:
         step = out / "out" / f"{item['name']}.step"
+        told = report.get(item["name"], {})
         row = {"id": item["id"], "input": item["name"], "step": step.is_file(),
+               "status": told.get("status"), "reason": told.get("reason"),
                "png": str(out / "out" / f"{item['name']}.png")}
         if step.is_file():
             try:
@@ -143,7 +152,8 @@ def main() -> None:
         rows.append(row)
         print(f"{item['name']:<28} STEP {'yes' if row['step'] else 'no ':<3} "
               f"read back {row.get('read_back', '-')!s:<5} faces {row.get('faces', '-')!s:>4} "
-              f"CD x1e3 {row.get('cd_x1e3', float('nan')):7.2f}   picture {row['png']}")
+              f"CD x1e3 {row.get('cd_x1e3', float('nan')):7.2f}   picture {row['png']}"
+              + (f"   ({row['status']}: {row['reason']})" if row.get("reason") else ""))
     result = {"inputs": len(inputs), "step_files": sum(r["step"] for r in rows),
               "step_read_back": sum(bool(r.get("read_back")) for r in rows),
               "rows": rows, "cpu": cpu_name(), "ckpt": str(ns.ckpt), "exit_code": code}
