@@ -115,10 +115,11 @@ def main() -> None:
                        ("ae", "autoencoder (release), batch 64")):
         for name in ("default", "tuned"):
             r = results[name][job]
-            print(f"{label:<36} {('glibc default' if name == 'default' else 'keep_freed_memory'):<18}"
-                  f" {r['step_s']:7.2f} {r['sys_s']:6.2f} {r['user_s']:7.2f} {r['faults']:9d}")
-            summary.update({f"{job}_step_s_{name}": r["step_s"], f"{job}_sys_s_{name}": r["sys_s"],
-                            f"{job}_faults_{name}": r["faults"]})
+            allocator = "glibc default" if name == "default" else "keep_freed_memory"
+            print(f"{label:<36} {allocator:<18} {r['step_s']:7.2f} {r['sys_s']:6.2f} "
+                  f"{r['user_s']:7.2f} {r['faults']:9d}")
+            summary.update({f"{job}_step_s_{name}": r["step_s"],
+                            f"{job}_sys_s_{name}": r["sys_s"], f"{job}_faults_{name}": r["faults"]})
         summary[f"{job}_speedup"] = (results["default"][job]["step_s"]
                                      / results["tuned"][job]["step_s"])
         print(f"{'':<36} {'speed-up':<18} x{summary[f'{job}_speedup']:.2f}")

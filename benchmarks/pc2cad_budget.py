@@ -180,8 +180,8 @@ def parse_rows(ns: argparse.Namespace) -> list[tuple[str, str, list[str], range]
 
 def print_table(results: list[dict]) -> None:
     """The lever table: one line a row, the median over seeds (min in brackets)."""
-    print("\n| row | minutes | seeds | steps | clean ACC_cmd | ACC_param | median CD x1e3 | invalid | "
-          "noisy ACC_cmd | noisy invalid | AE ACC_cmd | gap cmd | AE invalid |")
+    print("\n| row | minutes | seeds | steps | clean ACC_cmd | ACC_param | median CD x1e3 | "
+          "invalid | noisy ACC_cmd | noisy invalid | AE ACC_cmd | gap cmd | AE invalid |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in results:
         if "clean" not in r:

@@ -14,8 +14,9 @@ whose every item is bad comes out empty (B = 0).
 Point clouds (optional, :mod:`deepcad_lit.data.pointclouds`): with a ``points`` store the
 item also has ``points`` (n, 6) float32, points then normals, subsampled and perturbed by
 :class:`~deepcad_lit.data.pointclouds.CloudPerturbation` (a subset of a denser cloud, noise
-along the normals, jitter, rotation, scale) when asked; the batch stacks them to (B, n, 6). An id without a cloud becomes None
-like an unreadable vector (the DataModule leaves such ids out of its splits beforehand).
+along the normals, jitter, rotation, scale) when asked; the batch stacks them to (B, n, 6).
+An id without a cloud becomes None like an unreadable vector (the DataModule leaves such
+ids out of its splits beforehand).
 
 Determinism: :class:`SeededSampler` draws the order and one seed per item from
 ``(seed, epoch)`` in the main process; the item's augmentation uses only its own seed, so a

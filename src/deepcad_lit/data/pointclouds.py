@@ -676,6 +676,7 @@ def fit_frame(points: np.ndarray, extent: float = M.NORM_FACTOR) -> CloudFrame:
 
 
 __all__ = ["PointCloudStore", "PointCloudInputError", "build_point_cache", "cache_path",
-           "read_cache_index", "perturb_cloud", "subsample_cloud", "CloudPerturbation", "random_rotation", "read_point_cloud",
+           "read_cache_index", "perturb_cloud", "subsample_cloud", "CloudPerturbation",
+           "random_rotation", "read_point_cloud",
            "fit_frame", "CloudFrame", "CacheReport", "N_POINTS", "SOURCES", "FORMATS",
            "POINT_FORMATS", "MESH_FORMATS", "MIN_POINTS"]
