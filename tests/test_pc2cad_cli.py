@@ -93,7 +93,8 @@ def test_the_small_data_recipe_is_what_its_benchmark_rows_ran(tmp_path):
     recipe = compose_run([*base, "+experiment=pc2cad_small_data"], tmp_path / "a")
     measured = compose_run([*base, "+experiment=pc2cad_cpu", "batch_size=32", "points.n=8192",
                             "points.subsample=2048", "points.noise_up_to=0.02",
-                            "points.jitter=0.002", "monitor=val/acc_cmd", "monitor_mode=max"],
+                            "points.jitter=0.002", "monitor=val/acc_cmd", "monitor_mode=max",
+                            "encoder.decoder_loss=1.0"],
                            tmp_path / "b")
     for key in ("encoder", "points", "data"):
         assert OmegaConf.to_container(recipe[key]) == OmegaConf.to_container(measured[key]), key
@@ -104,8 +105,7 @@ def test_the_small_data_recipe_is_what_its_benchmark_rows_ran(tmp_path):
 def test_the_small_data_recipe_trains_and_keeps_the_best_by_val_acc(trained, proc, tmp_path):
     """+experiment=pc2cad_small_data: a dense pool of its own (points_json_<n>.h5), subsets of
     it, the checkpoint kept by val/acc_cmd (scored every epoch for it, whatever
-    acc_every_n_epochs said); with encoder.decoder_loss, the decoder's cross-entropy beside
-    the MSE."""
+    acc_every_n_epochs said); the decoder's cross-entropy beside the MSE."""
     from deepcad_lit.tasks import train_pc2cad
 
     cfg = compose_run([
