@@ -12,7 +12,7 @@ install:  ## make .venv and install the project with its dev extras (torch==2.13
 	$(PY) -m pip install -e '.[dev]'
 
 test:  ## the default test run (CI runs this)
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q --durations=15
 
 test-full:  ## every test, the slow ones included
 	$(PY) -m pytest -q -m ''
