@@ -193,6 +193,10 @@ def test_one_bad_file_is_one_clear_error(trained, inputs, tmp_path):
     with pytest.raises(FileNotFoundError, match="does not exist"):
         pc2cad.run(compose_run(["task=pc2cad", f"input={tmp_path / 'none.ply'}",
                                 f"ckpt={trained['pc']}"], tmp_path))
+    from deepcad_lit.cad.errors import UsageError
+    with pytest.raises(UsageError, match="protocol='lenient' is not a protocol"):
+        pc2cad.run(compose_run(["task=pc2cad", f"input={bad}", f"ckpt={trained['pc']}",
+                                "protocol=lenient"], tmp_path))
 
 
 def test_resume_skips_done_inputs(trained, inputs, tmp_path):
@@ -234,3 +238,29 @@ def test_the_picture_shows_input_and_model_whole(deepcad_json_dir, tmp_path):
         xs = np.nonzero(shaded.any(axis=0))[0]
         widths.append(np.ptp(xs))
     assert 0.4 < widths[0] / widths[1] < 0.6, widths
+
+
+def test_the_solid_is_built_by_the_release_rules_as_generate_does(deepcad_json_dir, tmp_path):
+    """A decoded vector with a dangling sketch after its last extrusion: protocol=release
+    (the default) drops those rows and builds, protocol=strict refuses it."""
+    from deepcad_lit.cad import load_json
+    from deepcad_lit.cad import macro as Mc
+    from deepcad_lit.cad.errors import CADFormatError
+    from deepcad_lit.tasks.pc2cad import build_export_job
+
+    vec = load_json(deepcad_json_dir / "00010065.json").to_vector("release")
+    body = vec[vec[:, 0] != Mc.EOS_IDX]
+    sol = np.full((1, Mc.N_COLS), Mc.PAD_VAL, dtype=np.int64)
+    sol[0, 0] = Mc.SOL_IDX
+    dangling = np.concatenate([body, sol, body[1:2], Mc.eos_row()[None]]).astype(np.int64)
+    assert body[1, 0] != Mc.SOL_IDX                    # a curve after the new SOL
+    cloud = np.random.default_rng(0).uniform(-0.5, 0.5, (256, 3))
+
+    def payload(name, protocol):
+        return {"vec": dangling, "name": name, "points": cloud, "size": 64, "scale": 1.0,
+                "center": [0.0, 0.0, 0.0], "step": str(tmp_path / f"{name}.step"),
+                "png": str(tmp_path / f"{name}.png"), "protocol": protocol}
+    build_export_job(payload("release", "release"), 0, 0)
+    assert (tmp_path / "release.step").is_file()
+    with pytest.raises(CADFormatError, match="after the last extrusion"):
+        build_export_job(payload("strict", "strict"), 0, 0)

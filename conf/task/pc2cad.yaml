@@ -13,6 +13,8 @@ normalize: bbox     # bbox: centre the bounding box, largest half-extent -> 0.75
                     # none: the input is already in the DeepCAD normalised frame
 n_points: 2048      # points read from each file (subsampled / topped up; meshes sampled)
 seed: 0
+protocol: release   # the solid's rows, as task=generate reads a decoded latent: release (sketch
+                    # rows after the last extrusion dropped) | strict (the rows as decoded)
 device: cpu
 batch_size: 32
 workers: null       # processes building the solids; null: all cores; 0: here (no isolation)

@@ -22,7 +22,10 @@ Outputs per input ``NAME.EXT`` in ``out`` (default: the run dir), each written a
 - ``NAME.h5``: ``vec`` (N, 17) int64, the CAD vector (normalised frame, up to its EOS;
   ``read_vec`` reads it), ``z`` (d_z,), ``points`` (n, 3) float32 the normalised input;
   attributes ``input``, ``center``, ``scale`` (the frame), ``ckpt``, ``valid``, ``reason``;
-- ``NAME.step``: the solid in the input's frame (absent where the vector makes no solid);
+- ``NAME.step``: the solid in the input's frame (absent where the vector makes no solid),
+  built from the decoded rows by the release's rules (``protocol=release``, as
+  ``task=generate``: sketch rows after the last extrusion dropped; ``protocol=strict``: the
+  rows as decoded);
 - ``NAME.png``: the input points beside the solid, both in the normalised frame (the
   network's view), each framed whole and the pair at one scale where their sizes allow (the
   caption says where not; a placeholder with the reason where there is no solid);
@@ -138,15 +141,20 @@ def write_vector_file(path: Path, item: Input, ckpt: str, valid: bool, reason: s
 # --- in the workers ------------------------------------------------------------------------
 
 def build_export_job(payload: dict, n_points: int, seed: int) -> np.ndarray:
-    """A :data:`deepcad_lit.cad.workers.CloudJob`: build the solid of ``payload["vec"]``,
-    draw the PNG (input points beside it at one scale), map it back to the input's frame
+    """A :data:`deepcad_lit.cad.workers.CloudJob`: build the solid of ``payload["vec"]`` (its
+    rows read by ``payload["protocol"]``, as task=generate reads a decoded latent:
+    :func:`deepcad_lit.cad.sequence.generated_rows`), draw the PNG (input points beside it at one scale), map it back to the input's frame
     and write the STEP file. Returns the (2, 3) bounding box of the written solid."""
     del n_points, seed
     from deepcad_lit.cad.render import (pair_gallery, render_points_framed, render_solid_framed,
                                         save_png)
     from deepcad_lit.cad.solid import build_solid, export_step
 
-    solid = build_solid(np.asarray(payload["vec"]), payload["name"])
+    from deepcad_lit.cad.sequence import generated_rows
+
+    rows = generated_rows(np.asarray(payload["vec"]), payload.get("protocol", "release"),
+                          payload["name"])
+    solid = build_solid(rows, payload["name"])
     size = int(payload.get("size", PNG_SIZE))
     points, points_frame = render_points_framed(payload["points"], size=size)
     model, model_frame = render_solid_framed(solid, size=size)
@@ -193,8 +201,8 @@ def build_all(payloads: dict[str, dict], workers: int | None, timeout: float | N
 def pc2cad(model, inputs: list[Path], out: str | os.PathLike, ckpt: str = "",
            n_points: int = 2048, seed: int = 0, normalize: str = "bbox", device: str = "cpu",
            workers: int | None = None, timeout: float | None = 60.0,
-           overwrite: bool = False, progress: bool = True, batch_size: int = 32
-           ) -> list[Input]:
+           overwrite: bool = False, progress: bool = True, batch_size: int = 32,
+           protocol: str = "release") -> list[Input]:
     """Run every input file through ``model`` (a PointCloudEncoderModule); write the outputs
     (module doc). A bad file is recorded (status ``bad``) and the others go on."""
     out = Path(out)
@@ -223,7 +231,8 @@ def pc2cad(model, inputs: list[Path], out: str | os.PathLike, ckpt: str = "",
         it.outputs = {k: str(out / f"{it.name}.{k}") for k in ("h5", "step", "png")}
         payloads[it.name] = {"vec": it.vec, "name": it.name, "points": it.points,
                              "center": it.frame.center, "scale": it.frame.scale,
-                             "step": it.outputs["step"], "png": it.outputs["png"]}
+                             "step": it.outputs["step"], "png": it.outputs["png"],
+                             "protocol": protocol}
     results = build_all(payloads, workers, timeout, progress)
     for it in todo:
         r = results[it.name]
@@ -268,6 +277,12 @@ def run(cfg: DictConfig) -> dict[str, Any]:
                          f"(point clouds {', '.join(FORMATS)})")
     if not cfg.get("ckpt"):
         raise ValueError("task=pc2cad needs ckpt=PATH (a checkpoint of task=train_pc2cad)")
+    from deepcad_lit.cad.errors import UsageError
+    from deepcad_lit.cad.sequence import GENERATION_PROTOCOLS
+    if str(cfg.get("protocol") or "release") not in GENERATION_PROTOCOLS:
+        raise UsageError(f"protocol={cfg.protocol!r} is not a protocol of task=pc2cad",
+                         "protocol=release (the release's rules, the default) or "
+                         "protocol=strict")
     if cfg.get("workers") != 0:
         from deepcad_lit.cad.workers import warm_up
         warm_up()                  # the workers' kernel imports while torch imports here
@@ -284,7 +299,8 @@ def run(cfg: DictConfig) -> dict[str, Any]:
                    workers=cfg.get("workers"), timeout=cfg.get("timeout"),
                    overwrite=bool(cfg.get("overwrite", False)),
                    progress=bool(cfg.get("progress", True)),
-                   batch_size=int(cfg.get("batch_size", 32)))
+                   batch_size=int(cfg.get("batch_size", 32)),
+                   protocol=str(cfg.get("protocol") or "release"))
     summary = report(items, time.perf_counter() - t0)
     write_text(out / REPORT_NAME, json.dumps(summary, indent=1))
     if single and items[0].status == "bad":
