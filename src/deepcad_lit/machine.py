@@ -66,8 +66,9 @@ def keep_freed_memory(threshold: int = HEAP_THRESHOLD) -> bool:
     own adjustment) fresh pages from the kernel and returns them on free. A training step
     that allocates and frees the same large CPU tensors every step (PointNet++'s grouped
     features are ~100 MB a level at batch 128) then faults every page in again each step:
-    on a 2-core AMD EPYC, 2.1 million page faults and 7.8 s of kernel time in a 21 s step
-    (``benchmarks/allocator.py``). With the blocks kept, the same step has none.
+    on a 2-core AMD EPYC, 2.1 million page faults and 7.1 s of kernel time in a 13.3 s step
+    at batch 128, one thread (``benchmarks/allocator.py``). With the blocks kept, the same
+    step has none and takes 5.7 s.
     The cost: the process keeps its peak heap instead of returning it between steps.
 
     Linux with glibc only (False elsewhere, e.g. musl or macOS); ``DEEPCAD_MALLOC=default``
