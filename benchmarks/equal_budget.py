@@ -195,18 +195,25 @@ def _two_at_once(commands: dict[int, list[str]], out: Path, env: dict) -> dict[i
     return codes
 
 
-def prepare_data(data: str, overrides: list[str]) -> None:
-    """Make the run's data as its DataModule does on first use (procedural data, a
-    conversion), composed from the same config group and overrides."""
-    import hydra
+def compose_config(overrides: list[str]):
+    """The config ``python -m deepcad_lit OVERRIDES`` runs, composed in this process (Hydra's
+    runtime config set, the project root as the working directory: what the runs resolve)."""
     from hydra import compose, initialize_config_dir
     from hydra.core.hydra_config import HydraConfig
 
     os.chdir(ROOT)                       # hydra:runtime.cwd, as the runs see it
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
-        cfg = compose("config", overrides=["task=equal_budget", f"data={data}", *overrides],
-                      return_hydra_config=True)
+        cfg = compose("config", overrides=overrides, return_hydra_config=True)
     HydraConfig.instance().set_config(cfg)
+    return cfg
+
+
+def prepare_data(data: str, overrides: list[str]) -> None:
+    """Make the run's data as its DataModule does on first use (procedural data, a
+    conversion), composed from the same config group and overrides."""
+    import hydra
+
+    cfg = compose_config(["task=equal_budget", f"data={data}", *overrides])
     hydra.utils.instantiate(cfg.data).prepare_data()
 
 

@@ -49,7 +49,7 @@ from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from equal_budget import _two_at_once  # noqa: E402  (the same two-at-a-time runner)
+from equal_budget import _two_at_once, compose_config  # noqa: E402  (the same runner, config)
 
 ROWS = {"clean": "Ours", "noisy": "Ours-noise", "ae": "Autoencoder (same ids)"}
 FIGURES = ("acc_cmd", "acc_param", "median_cd", "invalid_ratio")
@@ -215,15 +215,9 @@ def prepare(overrides: list[str], env: dict) -> None:
 def prepare_points(overrides: list[str]) -> None:
     """Compose the task's config from ``overrides`` and make its DataModule's data and point
     clouds, as the task does on first use (evaluate_pc2cad: the test split's only)."""
-    from hydra import compose, initialize_config_dir
-    from hydra.core.hydra_config import HydraConfig
-
     from deepcad_lit.tasks.train_pc2cad import build_datamodule
 
-    os.chdir(ROOT)                       # hydra:runtime.cwd, as the runs see it
-    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
-        cfg = compose("config", overrides=overrides, return_hydra_config=True)
-    HydraConfig.instance().set_config(cfg)
+    cfg = compose_config(overrides)
     test_only = cfg.task_name == "evaluate_pc2cad"
     build_datamodule(cfg, **({"max_train": 0, "max_val": 0} if test_only else {})
                      ).prepare_data()

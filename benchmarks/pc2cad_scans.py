@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import subprocess
 import sys
 import time
@@ -37,19 +36,16 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def test_models(data: str, k: int) -> list[tuple[str, Path]]:
     """(id, JSON path) of the first ``k`` test ids whose JSON builds a solid."""
-    from hydra import compose, initialize_config_dir
-    from hydra.core.hydra_config import HydraConfig
     from hydra.utils import instantiate
 
     from deepcad_lit.cad.json_io import load_json
     from deepcad_lit.cad.solid import build_solid
     from deepcad_lit.data.results import find_gt_json
 
-    os.chdir(ROOT)
-    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
-        cfg = compose("config", overrides=["task=evaluate_pc2cad", f"data={data}"],
-                      return_hydra_config=True)
-    HydraConfig.instance().set_config(cfg)
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from equal_budget import compose_config
+
+    cfg = compose_config(["task=evaluate_pc2cad", f"data={data}"])
     dm = instantiate(cfg.data)
     dm.prepare_data()
     dm.setup("test")
