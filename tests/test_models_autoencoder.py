@@ -182,6 +182,73 @@ def test_loss_is_equation_3_over_the_masked_terms(batch):
     assert args_logits.grad[~unused].abs().max() > 0
 
 
+def test_ordinal_targets_score_a_near_level_better_than_a_far_one(batch):
+    command, args = batch
+    masks = CADLoss(macro.CMD_ARGS_MASK).masks(command)
+    target = args[masks.args]
+    param = torch.arange(16).expand_as(masks.args)[masks.args]
+    discrete = torch.as_tensor(macro.DISCRETE_MASK)[param]
+    cmd_logits = F.one_hot(command, macro.N_COMMANDS).float() * 20
+
+    def hard_at(levels):                           # all the mass on the given levels
+        return F.one_hot(levels + 1, 257).float() * 20
+
+    def soft_at(levels):                           # a bump 3 levels wide around them
+        k = torch.arange(257).float()
+        return -0.5 * ((k - (levels + 1).unsqueeze(-1).float()) / 3.0) ** 2
+
+    one_hot = CADLoss(macro.CMD_ARGS_MASK, discrete_args=macro.DISCRETE_ARGS)
+    ordinal = CADLoss(macro.CMD_ARGS_MASK, discrete_args=macro.DISCRETE_ARGS, ordinal_sigma=2.0)
+    cont = ~discrete & (target >= 4) & (target <= 190)
+    assert cont.sum() > 10
+    near = torch.where(cont, target + 1, target)   # one level off (continuous ones only)
+    far = torch.where(cont, target + 60, target)
+
+    def loss(fn, logits):
+        return fn(cmd_logits, logits, command, args, masks)["loss_args"]
+
+    # one-hot: a neighbour is as wrong as a far level; ordinal: it costs much less
+    torch.testing.assert_close(loss(one_hot, hard_at(near)), loss(one_hot, hard_at(far)))
+    assert loss(ordinal, soft_at(near)) < 0.2 * loss(ordinal, soft_at(far))
+    assert loss(ordinal, soft_at(target)) < loss(ordinal, soft_at(near))
+
+
+def test_ordinal_loss_is_a_kl_divergence_that_keeps_discrete_one_hot(batch):
+    from deepcad_lit.models.loss import ordinal_targets
+
+    command, args = batch
+    loss = CADLoss(macro.CMD_ARGS_MASK, discrete_args=macro.DISCRETE_ARGS, ordinal_sigma=1.5)
+    masks = loss.masks(command)
+    cls = args[masks.args] + 1
+    param = torch.arange(16).expand_as(masks.args)[masks.args]
+    discrete = torch.as_tensor(macro.DISCRETE_MASK)[param]
+    cmd_logits = torch.randn(*command.shape, macro.N_COMMANDS)
+    target, _ = ordinal_targets(1.5)
+    # the prediction equal to the target distribution (one-hot for discrete) scores ~0
+    exact = torch.where(discrete.unsqueeze(-1), F.one_hot(cls, 257).float() * 1e4 - 5e3,
+                        torch.log(target[cls].clamp_min(1e-30)))
+    assert float(loss(cmd_logits, exact, command, args, masks)["loss_args"]) < 1e-3
+    # random logits: the discrete terms are their cross-entropy, the rest KL by hand
+    torch.manual_seed(3)
+    logits = torch.randn(len(cls), 257, requires_grad=True)
+    got = loss(cmd_logits, logits, command, args, masks)["loss_args"]
+    logp = torch.log_softmax(logits, -1)
+    by_hand = torch.stack([
+        F.cross_entropy(logits[i], cls[i]) if discrete[i] else
+        F.kl_div(logp[i], target[cls[i]], reduction="sum") for i in range(len(cls))]).mean()
+    torch.testing.assert_close(got, by_hand, rtol=1e-4, atol=1e-5)
+    got.backward()
+    assert logits.grad.abs().max() > 0
+    with pytest.raises(ValueError, match="one of them"):
+        CADLoss(macro.CMD_ARGS_MASK, discrete_args=macro.DISCRETE_ARGS, ordinal_sigma=1.0,
+                label_smoothing=0.1)
+    with pytest.raises(ValueError, match="quantised"):
+        CADLoss(macro.CMD_ARGS_MASK, quantized=False, discrete_args=macro.DISCRETE_ARGS,
+                ordinal_sigma=1.0)
+    with pytest.raises(ValueError, match="discrete_args"):
+        CADLoss(macro.CMD_ARGS_MASK, ordinal_sigma=1.0)
+
+
 def test_loss_accepts_the_masked_head(batch):
     command, args = batch
     net = small_net()

@@ -7,6 +7,7 @@ _target_: deepcad_lit.lit.autoencoder.CADAutoencoder
 representation: ${data.representation}
 beta: 2.0
 label_smoothing: 0.0  # of the parameter term's 257-way CE (0: the paper's eq. 3)
+ordinal_sigma: 0.0    # Gaussian targets over neighbouring levels, sigma in levels (0: one-hot)
 tolerance: 3          # eta of ACC_param, levels
 
 net:

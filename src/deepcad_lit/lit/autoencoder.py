@@ -55,6 +55,8 @@ class CADAutoencoder(L.LightningModule):
         beta: weight of the parameter term of eq. 3.
         tolerance: eta of ACC_param, in levels.
         label_smoothing: of the parameter term's cross-entropy (0: eq. 3 as the paper).
+        ordinal_sigma: Gaussian targets over the neighbouring levels for the quantised
+            continuous parameters, sigma in levels (0: one-hot, eq. 3; ``models/loss.py``).
         net_config: the network's constructor arguments (filled in from ``net``).
     """
 
@@ -62,7 +64,7 @@ class CADAutoencoder(L.LightningModule):
                  optimizer: Callable[..., torch.optim.Optimizer] | None = None,
                  scheduler: Callable[..., Any] | None = None, representation: str = "ours",
                  beta: float = 2.0, tolerance: float = 3, net_config: Mapping | None = None,
-                 label_smoothing: float = 0.0):
+                 label_smoothing: float = 0.0, ordinal_sigma: float = 0.0):
         super().__init__()
         # plain values only, so a checkpoint loads with torch.load(weights_only=True); the
         # optimizer and scheduler factories stay attributes (the run's config records them)
@@ -82,7 +84,8 @@ class CADAutoencoder(L.LightningModule):
                 f"representation {rep.name!r} (n_args={rep.n_args}, quantized={rep.quantized}); "
                 "build it with CADTransformer.from_representation")
         self.loss = CADLoss(rep.cmd_args_mask, beta=beta, quantized=rep.quantized,
-                            discrete_args=rep.discrete_args, label_smoothing=label_smoothing)
+                            discrete_args=rep.discrete_args, label_smoothing=label_smoothing,
+                            ordinal_sigma=ordinal_sigma)
         # one metric object per stage and quantity (torchmetrics keeps their states apart)
         self.train_acc_cmd = CommandAccuracy()
         self.val_acc_cmd, self.val_acc_param = CommandAccuracy(), ParameterAccuracy(tolerance)

@@ -11,6 +11,15 @@ learning rate does not depend on batch size or sequence length; beta weighs the 
 
 Regression (Alt-Regr, supplement): continuous parameters by MSE on their values in [-1, 1],
 the discrete ones (f, b, u) by cross-entropy, both inside the parameter term.
+
+Ordinal targets (``ordinal_sigma`` > 0; not the paper's eq. 3, off by default): a quantised
+continuous parameter's target is a Gaussian over the levels around the true one (sigma in
+levels, cut to the 256 levels and renormalised) in place of one-hot, and its term is the KL
+divergence from that target (its cross-entropy less the target's entropy, so a perfect
+prediction still scores 0 and the loss stays comparable with eq. 3's). One-hot cross-entropy
+counts a neighbouring level as wrong as a far one, while ACC_param tolerates 3 levels either
+way and the Chamfer distance rewards nearness. The discrete parameters (f, b, u) keep one-hot.
+The argmax of the prediction stays the decoded level.
 """
 
 from __future__ import annotations
@@ -37,13 +46,17 @@ class CADLoss(nn.Module):
             representation).
         beta: weight of the parameter term.
         quantized: False for the regression representation.
-        discrete_args: the discrete parameters' indices (regression only).
+        discrete_args: the discrete parameters' indices (regression, and ordinal targets:
+            these stay one-hot).
         label_smoothing: of the quantised parameters' 257-way cross-entropy (0: the paper's
             eq. 3); a regulariser for small data, the commands' term is left as it is.
+        ordinal_sigma: the width, in levels, of the quantised continuous parameters' Gaussian
+            targets (0: one-hot, the paper's eq. 3; module doc).
     """
 
     def __init__(self, cmd_args_mask, beta: float = 2.0, quantized: bool = True,
-                 discrete_args: tuple[int, ...] | list[int] = (), label_smoothing: float = 0.0):
+                 discrete_args: tuple[int, ...] | list[int] = (), label_smoothing: float = 0.0,
+                 ordinal_sigma: float = 0.0):
         super().__init__()
         mask = torch.as_tensor(cmd_args_mask, dtype=torch.bool)
         self.register_buffer("cmd_args_mask", mask, persistent=False)
@@ -52,6 +65,22 @@ class CADLoss(nn.Module):
         self.register_buffer("discrete", discrete, persistent=False)
         self.beta, self.quantized = beta, quantized
         self.label_smoothing = float(label_smoothing)
+        self.ordinal_sigma = float(ordinal_sigma)
+        if self.ordinal_sigma < 0:
+            raise ValueError(f"ordinal_sigma must be >= 0, got {ordinal_sigma}")
+        if self.ordinal_sigma > 0 and not quantized:
+            raise ValueError("ordinal_sigma is for quantised parameters (not the regression "
+                             "representation)")
+        if self.ordinal_sigma > 0 and not len(discrete_args):
+            raise ValueError("ordinal_sigma needs discrete_args (the parameters that keep "
+                             "one-hot targets: f, b, u)")
+        if self.ordinal_sigma > 0 and self.label_smoothing > 0:
+            raise ValueError("ordinal_sigma and label_smoothing are two targets for the same "
+                             "term: set one of them")
+        if self.ordinal_sigma > 0:
+            target, entropy = ordinal_targets(self.ordinal_sigma)
+            self.register_buffer("ordinal_target", target, persistent=False)
+            self.register_buffer("ordinal_entropy", entropy, persistent=False)
 
     def masks(self, command: torch.Tensor) -> LossMasks:
         """command (B, L) int -> the rows and parameters that the loss scores."""
@@ -81,7 +110,10 @@ class CADLoss(nn.Module):
         if args_out.dim() > 2:
             args_out = args_out[masks.args]
         target = args[masks.args]
-        if self.quantized:   # sum / count rather than mean: a batch of no parameters gives 0
+        if self.quantized and self.ordinal_sigma > 0:
+            is_discrete = self.discrete.expand_as(masks.args)[masks.args]
+            loss_args = self._ordinal(args_out.float(), target.long() + 1, is_discrete)
+        elif self.quantized:   # sum / count rather than mean: a batch of no parameters gives 0
             loss_args = (F.cross_entropy(args_out.float(), target.long() + 1, reduction="sum",
                                          label_smoothing=self.label_smoothing)
                          / max(int(target.numel()), 1))
@@ -90,6 +122,15 @@ class CADLoss(nn.Module):
             loss_args = self._regression(args_out.float(), target, is_discrete)
         return {"loss": loss_cmd + self.beta * loss_args, "loss_cmd": loss_cmd,
                 "loss_args": loss_args}
+
+    def _ordinal(self, logits: torch.Tensor, cls: torch.Tensor, is_discrete: torch.Tensor
+                 ) -> torch.Tensor:
+        """Mean over the used parameters of KL(Gaussian target || softmax) for the continuous
+        ones and cross-entropy (one-hot) for the discrete ones; ``cls`` = level + 1."""
+        logp = torch.log_softmax(logits, dim=-1)
+        hard = -logp.gather(-1, cls.unsqueeze(-1)).squeeze(-1)
+        soft = -(self.ordinal_target[cls] * logp).sum(-1) - self.ordinal_entropy[cls]
+        return torch.where(is_discrete, hard, soft).sum() / max(int(cls.numel()), 1)
 
     @staticmethod
     def _regression(out: torch.Tensor, target: torch.Tensor, is_discrete: torch.Tensor
@@ -100,3 +141,29 @@ class CADLoss(nn.Module):
         mse = F.mse_loss(out[cont, 0], target[cont].float(), reduction="sum")
         ce = F.cross_entropy(out[is_discrete, 1:], target[is_discrete].long(), reduction="sum")
         return (mse + ce) / n
+
+
+def ordinal_targets(sigma: float, levels: int = 256) -> tuple[torch.Tensor, torch.Tensor]:
+    """The Gaussian targets of every class and their entropies.
+
+    Returns ``target`` (levels + 1, levels + 1): row ``c`` is the target of class ``c`` (= level
+    c - 1): ``exp(-(k - c)^2 / (2 sigma^2))`` over the classes 1..levels, 0 on class 0 (unused),
+    normalised; row 0 is one-hot on class 0. And ``entropy`` (levels + 1,) of each row.
+
+    >>> t, h = ordinal_targets(1.0)
+    >>> t.shape, bool(torch.allclose(t.sum(-1), torch.ones(257)))
+    (torch.Size([257, 257]), True)
+    >>> int(t[100].argmax()), round(float(t[100, 99] / t[100, 100]), 4)   # exp(-1/2)
+    (100, 0.6065)
+    >>> float(t[1, 0]), bool(t[1, 1] > t[100, 100])     # cut at the first level, renormalised
+    (0.0, True)
+    """
+    k = torch.arange(levels + 1, dtype=torch.float64)
+    d = k.unsqueeze(0) - k.unsqueeze(1)
+    w = torch.exp(-0.5 * (d / float(sigma)) ** 2)
+    w[:, 0] = 0.0
+    w[0] = 0.0
+    w[0, 0] = 1.0
+    target = w / w.sum(-1, keepdim=True)
+    entropy = -(target * torch.log(target.clamp_min(1e-300))).sum(-1)
+    return target.float(), entropy.float()
