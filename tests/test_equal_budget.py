@@ -158,7 +158,8 @@ def _hogs() -> list[int]:
 
 def test_seeds_one_after_another_with_a_busy_core(tmp_path):
     """--seeds 2 --busy 1: seed 0 alone with torch's own threads, then seed 1 while a
-    busy loop holds a core (gone when the benchmark ends)."""
+    busy loop holds a core (gone when the benchmark ends), which seed 1's choice of threads
+    sees."""
     before = set(_hogs())
     out = tmp_path / "seeds"
     proc = subprocess.run(
@@ -172,3 +173,8 @@ def test_seeds_one_after_another_with_a_busy_core(tmp_path):
     assert [r["busy_core"] for r in summary["runs"]] == [False, True]
     _check_seed_rows(summary, out, 2)
     assert set(_hogs()) <= before
+    # the busy seed saw the busy loop when it chose its threads (machine.choose_threads)
+    busy = json.loads((out / "seed_1" / "equal_budget.json").read_text())["machine"]
+    assert "busy (cpu" in busy["thread_choice"], busy["thread_choice"]
+    if busy["pinned_cpus"] is not None:             # a core was free: its threads kept to it
+        assert busy["threads"] <= len(busy["pinned_cpus"]) < busy["cores"]

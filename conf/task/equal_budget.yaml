@@ -17,8 +17,8 @@ entry: deepcad_lit.tasks.equal_budget.run
 budget: 30              # minutes of training (validation included)
 n_train_scored: 256     # training models scored for the train-test gap (0: none)
 eval_workers: null      # processes of the evaluation (null: all cores)
-threads: null           # torch threads of the run (null: torch's default, what the main job
-                        # uses; benchmarks/equal_budget.py --side-by-side: 1)
+# threads: the root config's (auto: the cores free at start, what the main job uses;
+# benchmarks/equal_budget.py --side-by-side: 1)
 plateau:                # where val/loss left its early plateau (equal_budget.json):
   reference_step: 50    # the first validation at or after this step is the reference;
   drop: 0.1             # the plateau ends at the first one this share below it

@@ -21,7 +21,6 @@ batch_size: 128     # the supplement's
 epochs: 200         # the supplement's full schedule (+trainer.max_time=... bounds the wall clock)
 monitor: val/mse    # what the checkpoint callback keeps the best of (min)
 monitor_mode: min
-threads: null       # torch.set_num_threads (null: torch's default)
 points:             # the data's point clouds (deepcad_lit.data.datamodule, points=...)
   source: json      # json: the unquantised JSON shape | vec: the quantised vector's
   n: 2048

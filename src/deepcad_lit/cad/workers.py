@@ -42,6 +42,7 @@ from typing import Any, Union
 import h5py
 import numpy as np
 
+from deepcad_lit.machine import unpin, usable_cores
 from deepcad_lit.progress import progress_bar
 
 from . import macro as M
@@ -249,6 +250,7 @@ def _worker_main(conn, job: CloudJob, n_points: int, seed: int) -> None:
     """A worker's loop: receive (index, payload), send (index, points, reason, seconds)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)    # Ctrl-C is the parent's to handle
     _die_with_parent()
+    unpin()               # every core, where the parent's torch threads avoid a busy one
     conn.send(_READY)
     while True:
         try:
@@ -272,11 +274,9 @@ def _worker_main(conn, job: CloudJob, n_points: int, seed: int) -> None:
 
 
 def default_workers() -> int:
-    """All the cores this process may use."""
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:               # not on Linux
-        return max(1, os.cpu_count() or 1)
+    """All the cores this process may use (those it had before a training pinned its torch
+    threads to the free ones: :func:`deepcad_lit.machine.usable_cores`)."""
+    return usable_cores()
 
 
 def pool_context(method: str = "forkserver"):

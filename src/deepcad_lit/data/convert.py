@@ -51,6 +51,7 @@ from deepcad_lit.cad import CADFormatError, macro as M, write_vec
 from deepcad_lit.cad.atomic import atomic_path, write_text
 from deepcad_lit.cad.fusion360 import load_cad_json
 from deepcad_lit.cad.plane import check_encoding
+from deepcad_lit.machine import unpin, usable_cores
 from deepcad_lit.progress import progress_bar
 
 from .store import PACKED_NAME, TMP_PREFIX, VEC_DIR, TreeStore   # TMP_PREFIX: write_vec's too
@@ -322,11 +323,9 @@ def _packed_ids(path: Path) -> list[str] | None:
 # --- the whole tree --------------------------------------------------------------------
 
 def default_workers() -> int:
-    """All the cores this process may use."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:       # not on Linux
-        return os.cpu_count() or 1
+    """All the cores this process may use (those it had before a training pinned its torch
+    threads to the free ones: :func:`deepcad_lit.machine.usable_cores`)."""
+    return usable_cores()
 
 
 def convert_tree(source: str | os.PathLike, out: str | os.PathLike, encoding: str = "release",
@@ -386,7 +385,8 @@ def _run(todo: list[tuple[str, Path]], out: Path, encoding: str, workers: int,
         else:
             # spawn, not fork: the caller may be a training process with torch threads.
             ctx = multiprocessing.get_context("spawn")
-            pool = stack.enter_context(ctx.Pool(min(workers, len(tasks))))
+            # unpin: every core, where the caller's torch threads avoid a busy one
+            pool = stack.enter_context(ctx.Pool(min(workers, len(tasks)), initializer=unpin))
             results = pool.imap_unordered(_work, tasks, chunksize=8)
         for mid, status, reason in results:
             journal.add(mid, status, reason)

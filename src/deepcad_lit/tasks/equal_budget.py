@@ -19,7 +19,8 @@ way the tables do -- one row that compares configurations at equal cost.
 The training config is the one the main job's autoencoder stage builds
 (:func:`~deepcad_lit.tasks.main.autoencoder_stage_cfg`): with ``+experiment=main`` (the main
 job's recipe) and ``budget=5.4`` it trains exactly as ``python -m deepcad_lit`` does.
-``threads=N`` sets torch's threads (the benchmark's ``--side-by-side`` runs: 1).
+``threads=N`` sets torch's threads (the benchmark's ``--side-by-side`` runs: 1); by default
+(``auto``) the cores free at start (:func:`~deepcad_lit.machine.choose_threads`).
 
 Writes ``equal_budget.json``: the row (fractions; CD unscaled, as ``median_cd``), the strict
 row, the steps, the minutes, the precision trained in, the machine, the overrides of the run,
@@ -38,6 +39,8 @@ from pathlib import Path
 from typing import Any
 
 from omegaconf import DictConfig, OmegaConf, open_dict
+
+from deepcad_lit.machine import choose_threads
 
 from .main import CONF_DIR, autoencoder_stage_cfg, machine
 from .train import write_json
@@ -167,9 +170,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     if cfg.get("budget") is None:
         raise ValueError("task=equal_budget needs budget=MINUTES")
     run_dir = Path(cfg.paths.output_dir)
-    if cfg.get("threads"):
-        import torch
-        torch.set_num_threads(int(cfg.threads))
+    choose_threads(cfg.get("threads"))
     stage = autoencoder_stage_cfg(cfg, run_dir, float(cfg.budget), test=True)
     t0 = time.perf_counter()
     trained = train.run(stage)

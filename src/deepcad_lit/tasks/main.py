@@ -39,6 +39,7 @@ import numpy as np
 from omegaconf import DictConfig, OmegaConf, open_dict
 
 from deepcad_lit.cad.atomic import write_text
+from deepcad_lit.machine import choose_threads
 from deepcad_lit.machine import describe as machine
 
 from .evaluate_ae import percent
@@ -261,6 +262,7 @@ def write_markdown(run_dir: Path, cfg: DictConfig, result: dict[str, Any]) -> Pa
               f"(AMX {'yes' if m['amx'] else 'no'}, AVX512-BF16 "
               f"{'yes' if m['avx512_bf16'] else 'no'}), Python {m['python']}, torch "
               f"{m['torch']}, {m['threads']} threads, CUDA {'yes' if m['cuda'] else 'no'}.",
+              *([f"Threads: {m['thread_choice']}."] if m.get("thread_choice") else []),
               "", "## Configuration", "", "```yaml",
               OmegaConf.to_yaml(cfg, resolve=True).strip(), "```", ""]
     path = run_dir / "report.md"
@@ -312,6 +314,8 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     t0 = time.perf_counter()
     run_dir = Path(cfg.paths.output_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
+    # before the fork server starts: its imports would make a core look busy
+    choose_threads(cfg.get("threads"))
     if cfg.get("workers") != 0:
         warm_up()
     stage_seconds: dict[str, float] = {}

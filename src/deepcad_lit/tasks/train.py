@@ -41,6 +41,7 @@ from omegaconf import DictConfig, OmegaConf
 from deepcad_lit.cad.atomic import write_text
 from deepcad_lit.cad.errors import UsageError
 from deepcad_lit.lit import precision
+from deepcad_lit.machine import choose_threads
 
 log = logging.getLogger(__name__)
 
@@ -313,6 +314,7 @@ def carry_csv_history(loggers: list, output_dir: Path, ckpt: str | os.PathLike,
 
 def run(cfg: DictConfig) -> dict:
     """Train (and test); returns the metrics written to ``metrics.json``."""
+    choose_threads(cfg.get("threads"))
     if cfg.get("seed") is not None:
         L.seed_everything(cfg.seed, workers=True)
     output_dir = Path(cfg.paths.output_dir)

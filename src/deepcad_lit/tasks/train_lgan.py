@@ -23,6 +23,7 @@ from omegaconf import DictConfig, open_dict
 
 from deepcad_lit.data.latents import LatentDataModule
 from deepcad_lit.lit import precision
+from deepcad_lit.machine import choose_threads
 
 from .encode import ensure_latents
 from .train import _scalar, instantiate_list, resume_checkpoint, write_json
@@ -35,6 +36,7 @@ FINAL_NAME = "lgan.ckpt"
 def run(cfg: DictConfig) -> dict[str, Any]:
     if not cfg.get("ae_ckpt"):
         raise ValueError("task=train_lgan needs ae_ckpt=PATH (an autoencoder checkpoint)")
+    choose_threads(cfg.get("threads"))
     if cfg.get("seed") is not None:
         L.seed_everything(cfg.seed, workers=True)
     output_dir = Path(cfg.paths.output_dir)

@@ -23,11 +23,11 @@ from typing import Any
 
 import hydra
 import lightning as L
-import torch
 from lightning.pytorch.callbacks import LearningRateMonitor
 from omegaconf import DictConfig, OmegaConf, open_dict
 
 from deepcad_lit.lit import precision
+from deepcad_lit.machine import choose_threads
 
 from .train import fit_and_test, instantiate_list, resume_checkpoint, write_metrics
 
@@ -75,8 +75,7 @@ def _monitor(cfg: DictConfig) -> None:
 
 def run(cfg: DictConfig) -> dict:
     """Train (and test); returns the metrics written to ``metrics.json``."""
-    if cfg.get("threads"):
-        torch.set_num_threads(int(cfg.threads))
+    choose_threads(cfg.get("threads"))
     if cfg.get("seed") is not None:
         L.seed_everything(cfg.seed, workers=True)
     output_dir = Path(cfg.paths.output_dir)

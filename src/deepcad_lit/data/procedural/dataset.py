@@ -20,6 +20,7 @@ from deepcad_lit.cad.atomic import write_text
 from deepcad_lit.cad.errors import CADError, CADFormatError
 from deepcad_lit.cad.h5io import read_vec, write_vec
 from deepcad_lit.cad.json_io import parse_json
+from deepcad_lit.machine import unpin, usable_cores
 
 from .distributions import GENERATOR_VERSION
 from .model import draw_model, model_id, model_rng
@@ -80,10 +81,7 @@ def _generate_chunk(out: str, seed: int, indices: Sequence[int]) -> list[ModelRe
 
 
 def _default_workers() -> int:
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:
-        return max(1, os.cpu_count() or 1)
+    return usable_cores()         # the cores before a training pinned its torch threads
 
 
 def _pool(workers: int) -> ProcessPoolExecutor:
@@ -92,7 +90,8 @@ def _pool(workers: int) -> ProcessPoolExecutor:
     import multiprocessing as mp
     ctx = mp.get_context("forkserver")
     ctx.set_forkserver_preload(["deepcad_lit.data.procedural"])
-    return ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
+    # unpin: every core, where the caller's torch threads avoid a busy one (machine.py)
+    return ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=unpin)
 
 
 def split_ids(ids: Sequence[str], seed: int) -> dict[str, list[str]]:
