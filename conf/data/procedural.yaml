@@ -12,3 +12,19 @@ generate:
   workers: null      # all cores
 batch_size: 512
 num_workers: 0
+# The training split as a stream (off until measured): the training loop reads models of a
+# pool far larger than one budget sees (the main job's 5.4 minutes read 30k-60k samples),
+# made on first use into root/stream/ (vectors only: ~4 ms of a core a model, ~2 minutes
+# for 65,536 on 2 cores, outside the budget) and kept for later runs; each epoch is as long
+# as the training split, the training seed decides its models; validation and test stay the
+# fixed splits. Turn on: data.stream.enabled=true (deepcad_lit/data/stream.py: why a pool,
+# the measured figures, what each key does).
+stream:
+  enabled: false
+  pool: 65536        # models in the pool
+  seed: 0            # the pool's own seed (a seed space apart from the data set's models)
+  checked: false     # true: each model's solid built and checked, as the data set's (2.6x
+                     # the cost); vectors only differ in 2.3% of models' extrusion rows
+  epoch_size: null   # null: the training split's size
+  workers: null      # all cores
+  folder: null       # null: root/stream/seed<seed>-<checked|vectors>

@@ -279,8 +279,9 @@ def build_report(records: dict[str, tuple[str, str | None]], ids: Sequence[str],
 # --- packing ---------------------------------------------------------------------------
 
 def pack_vectors(dest: str | os.PathLike, ids: Sequence[str], vectors: Sequence[np.ndarray],
-                 attrs: dict | None = None) -> Path:
-    """Write the packed store ``dest`` (see module doc) from vectors in the order given."""
+                 attrs: dict | None = None, compression: str | None = None) -> Path:
+    """Write the packed store ``dest`` (see module doc) from vectors in the order given;
+    ``compression``: h5py's, of the vectors (e.g. "gzip": padded int16 rows shrink ~10x)."""
     dest = Path(dest)
     m = len(ids)
     vecs = np.empty((m, M.MAX_TOTAL_LEN, M.N_COLS), dtype=PACK_DTYPE)
@@ -293,7 +294,7 @@ def pack_vectors(dest: str | os.PathLike, ids: Sequence[str], vectors: Sequence[
 
     def write(tmp: str) -> None:
         with h5py.File(tmp, "w") as f:
-            f.create_dataset("vecs", data=vecs)
+            f.create_dataset("vecs", data=vecs, compression=compression)
             f.create_dataset("ids", data=id_bytes)
             f.create_dataset("lengths", data=lengths)
             for k, v in (attrs or {}).items():

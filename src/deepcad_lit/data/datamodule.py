@@ -24,6 +24,13 @@ Data made on first use (:meth:`CADDataModule.prepare_data`, rank 0 only):
   once, resumable, atomic), and batches gain ``points`` (B, n, 6) float32 (points then
   normals, DeepCAD normalised frame). Ids without a cloud (the kernel cannot build or sample
   their solid) are left out of their split, counted in :attr:`CADDataModule.dropped_points`.
+- ``stream={enabled: true, ...}`` (with ``generate`` only; off by default): the training loop
+  reads models of a pool of the procedural generator far larger than the training split, made
+  on first use into ``root/stream/`` and kept (:mod:`deepcad_lit.data.stream`:
+  why, the options, the order a seed gives). An epoch is as long as the training split;
+  validation and test stay the fixed splits, whose vectors the stream leaves out. Only
+  ``train_dataloader`` streams: ``dataloader("train")`` stays the fixed split (latents,
+  train-set scoring). With point clouds the stream is off (it has no solids), said in the log.
 
 Point-cloud options (``points``, a mapping; every key optional):
 
@@ -62,7 +69,9 @@ from deepcad_lit.progress import progress_bar
 from .augment import Augmenter
 from .convert import REPORT_NAME, convert_tree, pack_tree
 from .dataset import CADVectorDataset, CollateVectors, SeededSampler, seed_worker
-from .store import PACKED_NAME, VectorStore, open_store
+from .store import PACKED_NAME, PackedStore, VectorStore, open_store
+from .stream import (StreamSampler, ensure_pool, excluded_ids, pool_folder, pool_path,
+                     stream_options)
 from .variants import get_representation
 
 log = logging.getLogger(__name__)
@@ -158,6 +167,7 @@ class CADDataModule(L.LightningDataModule):
         convert_from, generate: make the data on first use (module doc).
         pin_memory, drop_last: DataLoader options (``drop_last`` for train only).
         points: point clouds in the batches (module doc); None: none.
+        stream: train on a pool of procedural models (module doc); None: the fixed split.
     """
 
     def __init__(self, root: str, store: str | None = None, split_file: str | None = None,
@@ -168,14 +178,25 @@ class CADDataModule(L.LightningDataModule):
                  split_override: Mapping[str, Sequence[str]] | str | None = None,
                  convert_from: str | None = None, generate: Mapping | None = None,
                  pin_memory: bool = False, drop_last: bool = False,
-                 points: Mapping | None = None):
+                 points: Mapping | None = None, stream: Mapping | bool | None = None):
         super().__init__()
         # Hydra hands these over as DictConfig / ListConfig; stored as they come, the
         # checkpoint would hold omegaconf objects that torch.load(weights_only=True) refuses
         ids, split_override, generate = _plain(ids), _plain(split_override), _plain(generate)
-        points = _plain(points)
+        points, stream = _plain(points), _plain(stream)
         self.save_hyperparameters(logger=False)
         self.points = point_options(points)
+        self.stream = stream_options(stream)
+        if self.stream is not None and self.points is not None:
+            log.info("data.stream is off with point clouds: the stream's models are vectors "
+                     "without solids or clouds; the fixed training split is used")
+            self.stream = None
+        if self.stream is not None and not generate:
+            raise ValueError("data.stream draws models of the procedural generator in place of "
+                             f"the training split of {root}, which has none (no data.generate):"
+                             " it is for data=procedural; set data.stream.enabled=false")
+        self.stream_dataset: CADVectorDataset | None = None
+        self.stream_excluded = 0
         self.point_store = None
         self.dropped_points: dict[str, int] = {}
         self.root = Path(root)
@@ -225,6 +246,78 @@ class CADDataModule(L.LightningDataModule):
                 pack_tree(self.root)
         if self.points is not None:
             self.prepare_points()
+        if self.stream is not None:
+            self.prepare_stream()
+
+    # --- the stream ------------------------------------------------------------------
+
+    @property
+    def stream_path(self) -> Path:
+        """The stream's packed pool (:func:`deepcad_lit.data.stream.pool_path`)."""
+        opts = self.stream or {}
+        folder = opts.get("folder") or pool_folder(self.root, int(opts.get("seed", 0)),
+                                                   bool(opts.get("checked", False)))
+        return pool_path(folder, int(opts.get("pool", 0)))
+
+    def prepare_stream(self) -> Path:
+        """Make the stream's pool if it is not on disk (resumable); its path."""
+        opts = self.stream
+        if self.stream_path.is_file():
+            return self.stream_path
+        with progress_bar("stream pool models", None) as update:
+            def advance(done: int, total: int) -> None:
+                update(completed=done, total=total)
+            return ensure_pool(self.stream_path.parent, int(opts["pool"]), int(opts["seed"]),
+                               bool(opts["checked"]), opts["workers"], progress=advance)
+
+    def setup_stream(self) -> CADVectorDataset:
+        """The stream's dataset (made once): the pool's models less those whose vector is a
+        validation or test vector of the split (:attr:`stream_excluded` counts them)."""
+        if self.stream_dataset is None:
+            if self.store is None:
+                self.setup("fit")
+            pool = PackedStore(self.prepare_stream())
+            splits = self._splits()
+            held_out = [self.store.get(i) for name in ("validation", "test")
+                        for i in splits[name] if i in self.store]
+            excluded = set(excluded_ids(pool, held_out))
+            ids = [i for i in pool.ids if i not in excluded]
+            if not ids:
+                raise ValueError(f"{pool.path}: no model left after leaving out the "
+                                 "validation and test vectors")
+            self.stream_excluded = len(excluded)
+            augmenter = Augmenter(p=self.augment_p) if self.augment else None
+            self.stream_dataset = CADVectorDataset(pool, ids, self._representation, augmenter,
+                                                   seed=self.seed)
+            log.info("stream: %d models of %s (%d left out: the vector of a validation or "
+                     "test model), %d an epoch", len(ids), pool.path, len(excluded),
+                     self.stream_epoch_size)
+        return self.stream_dataset
+
+    @property
+    def stream_epoch_size(self) -> int:
+        """Samples an epoch of the stream: ``stream.epoch_size``, else the training split's
+        size (so validation, the budget and checkpoints keep today's cadence)."""
+        size = (self.stream or {}).get("epoch_size")
+        if size:
+            return int(size)
+        if self.store is None:
+            self.setup("fit")
+        return len(self.split_ids["train"]) or len(self.setup_stream())
+
+    def stream_dataloader(self) -> DataLoader:
+        """The training DataLoader over the stream: :class:`StreamSampler`'s order, the
+        batches of :meth:`dataloader` (collate, workers, seeds)."""
+        dataset = self.setup_stream()
+        sampler = StreamSampler(len(dataset), self.stream_epoch_size, seed=self.seed,
+                                item_seeds=dataset.augmenter is not None)
+        return DataLoader(
+            dataset, batch_size=self.batch_size, sampler=sampler,
+            collate_fn=CollateVectors(self.n_args, bool(self._representation.quantized)),
+            num_workers=self.num_workers, persistent_workers=self.num_workers > 0,
+            worker_init_fn=seed_worker,
+            generator=torch.Generator().manual_seed(self.seed),
+            pin_memory=self.pin_memory, drop_last=self.drop_last)
 
     # --- point clouds ----------------------------------------------------------------
     @property
@@ -375,6 +468,8 @@ class CADDataModule(L.LightningDataModule):
             pin_memory=self.pin_memory, drop_last=self.drop_last and train)
 
     def train_dataloader(self) -> DataLoader:
+        if self.stream is not None:
+            return self.stream_dataloader()
         return self.dataloader("train")
 
     def val_dataloader(self) -> DataLoader:
