@@ -5,7 +5,8 @@ its own, sizes the learning-rate schedule to that time: a linear warm-up over th
 ``warmup`` share of the budget, then a cosine decay to ``final`` x the base rate at its end.
 A step-based schedule (the paper's 2000-step warm-up, its 1000 epochs) cannot fit a budget
 whose step count depends on the machine; a schedule in time fits any machine. The elapsed time
-is saved in the checkpoint, so a resumed run continues its budget and its schedule.
+is saved in the checkpoint, so a resumed run continues its budget and its schedule. In a
+distributed fit every process follows the clock of global rank 0.
 """
 
 from __future__ import annotations
@@ -92,7 +93,8 @@ class TimeBudget(L.Callback):
                              batch: Any, batch_idx: int) -> None:
         if not (self.active and self._shaping):
             return
-        factor = budget_lr_factor(self.fraction(), self.warmup, self.final)
+        factor = budget_lr_factor(self._agreed(trainer, self.fraction()), self.warmup,
+                                  self.final)
         if self.warmup_steps:
             factor = min(factor, max(trainer.global_step + 1, 1) / self.warmup_steps)
         for opt, base in zip(trainer.optimizers, self._base_lrs):
@@ -101,10 +103,19 @@ class TimeBudget(L.Callback):
 
     def on_train_batch_end(self, trainer: L.Trainer, pl_module: L.LightningModule,
                            outputs: Any, batch: Any, batch_idx: int) -> None:
-        if self.active and self.elapsed() >= self.seconds and not trainer.should_stop:
+        if not self.active:
+            return
+        if self._agreed(trainer, self.elapsed() >= self.seconds) and not trainer.should_stop:
             log.info("time budget of %.1f min reached at step %d; stopping",
                      self.seconds / 60, trainer.global_step)
             trainer.should_stop = True
+
+    @staticmethod
+    def _agreed(trainer: L.Trainer, value: Any) -> Any:
+        """``value`` as the process of global rank 0 has it. Each process of a distributed
+        fit reads its own clock: the processes must apply one learning rate (or their weights
+        part) and stop at one step (or those that go on wait for the others forever)."""
+        return trainer.strategy.broadcast(value) if trainer.world_size > 1 else value
 
     def state_dict(self) -> dict[str, Any]:
         return {"elapsed": self.elapsed(), "seconds": self.seconds}

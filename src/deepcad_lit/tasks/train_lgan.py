@@ -84,8 +84,10 @@ def run(cfg: DictConfig) -> dict[str, Any]:
 
 def _plot(trainer: L.Trainer, output_dir: Path) -> Path | None:
     """The losses and the Wasserstein estimate against the step, from the CSV logger."""
+    from lightning.pytorch.loggers import CSVLogger
+
     csv = next((Path(lg.log_dir) / "metrics.csv" for lg in trainer.loggers
-                if type(lg).__name__ == "CSVLogger"), None)
+                if isinstance(lg, CSVLogger)), None)
     if csv is None or not csv.is_file():
         return None
     import csv as csv_module
