@@ -62,7 +62,7 @@ from pathlib import Path
 import lightning as L
 import numpy as np
 import torch
-from torch.utils.data import DataLoader
+from torch.utils.data import DataLoader, Sampler
 
 from deepcad_lit.progress import progress_bar
 
@@ -113,6 +113,31 @@ def _id_list(ids: Sequence[str] | str | os.PathLike) -> list[str]:
             loaded = text.split()
         return [str(i) for i in loaded]
     return [str(i) for i in ids]
+
+
+def unpadded_shard(sampler: Sampler, split: str) -> Sampler:
+    """``sampler`` as it is outside a distributed run; inside one (a process group of more
+    than one process), this process's share of it, every ``world``-th item from its rank on,
+    nothing repeated.
+
+    Lightning's own ``DistributedSampler`` pads every share to the same length by repeating
+    items, so a validation or test split whose size the processes do not divide counts some
+    models twice and its ACC is not a single process's. The unpadded shares may differ by one
+    item (one batch): fine for evaluation, whose metrics sync once at the epoch's end.
+    Lightning leaves a ``DistributedSampler`` it is given as it is. A split smaller than the
+    processes keeps Lightning's padded sampler (each process needs a batch), with a warning."""
+    if not (torch.distributed.is_available() and torch.distributed.is_initialized()):
+        return sampler
+    world, rank = torch.distributed.get_world_size(), torch.distributed.get_rank()
+    if world <= 1:
+        return sampler
+    if len(sampler) < world:
+        log.warning("%s: %d models for %d processes: Lightning's sampler repeats some, so its "
+                    "figures count them twice", split, len(sampler), world)
+        return sampler
+    from lightning.pytorch.overrides.distributed import UnrepeatedDistributedSamplerWrapper
+    return UnrepeatedDistributedSamplerWrapper(sampler, num_replicas=world, rank=rank,
+                                               shuffle=False)
 
 
 def _plain(value):
@@ -447,8 +472,11 @@ class CADDataModule(L.LightningDataModule):
                     perturbation=self.perturbation(name))
 
     # --- loaders ---------------------------------------------------------------------
-    def dataloader(self, split: str, shuffle: bool | None = None) -> DataLoader:
-        """The DataLoader of ``split`` (train: shuffled, augmented if ``augment``)."""
+    def dataloader(self, split: str, shuffle: bool | None = None,
+                   shard: bool = False) -> DataLoader:
+        """The DataLoader of ``split`` (train: shuffled, augmented if ``augment``); with
+        ``shard``, in a distributed run, this process's share of it, unpadded
+        (:func:`unpadded_shard`)."""
         if split not in self.datasets:
             self.setup(None)
         dataset = self.datasets[split]
@@ -459,6 +487,8 @@ class CADDataModule(L.LightningDataModule):
         sampler = SeededSampler(len(dataset), shuffle=shuffle, seed=self.seed,
                                 item_seeds=dataset.augmenter is not None or (
                                     train and dataset.random_points))
+        if shard:
+            sampler = unpadded_shard(sampler, split)
         return DataLoader(
             dataset, batch_size=self.batch_size, sampler=sampler,
             collate_fn=CollateVectors(self.n_args, bool(self._representation.quantized)),
@@ -473,10 +503,10 @@ class CADDataModule(L.LightningDataModule):
         return self.dataloader("train")
 
     def val_dataloader(self) -> DataLoader:
-        return self.dataloader("validation")
+        return self.dataloader("validation", shard=True)
 
     def test_dataloader(self) -> DataLoader:
-        return self.dataloader("test")
+        return self.dataloader("test", shard=True)
 
     def predict_dataloader(self) -> DataLoader:
         return self.dataloader("test")
