@@ -186,3 +186,58 @@ def test_evaluate_with_a_corrupt_result_file(procedural_root, tmp_path):
     metrics = json.loads((run_dir / "metrics.json").read_text())
     assert metrics["models"] == 3 and metrics["unreadable_files"] == 1
     assert metrics["invalid"] == 1 and metrics["acc_cmd"] == 1.0
+
+
+ONE_PROCESS = {   # task: (what else it needs, the start of its fix)
+    "main": ([], "train the autoencoder distributed: python -m deepcad_lit task=train "
+                 "+experiment=main budget=5.4 model.scheduler=null "),
+    "train_lgan": (["ae_ckpt=AE.ckpt"], "run it on one process, without the trainer overrides: "
+                                       "python -m deepcad_lit task=train_lgan "),
+    "train_pc2cad": (["ae_ckpt=AE.ckpt"], "run it on one process, without the trainer "
+                                         "overrides: python -m deepcad_lit task=train_pc2cad "),
+    "equal_budget": (["budget=3"], "the same on one process: python -m deepcad_lit "
+                                   "task=equal_budget "),
+}
+
+
+def test_the_main_job_under_ddp_sim(procedural_root, tmp_path):
+    """``python -m deepcad_lit trainer=ddp_sim``: the main job trains on one process after
+    its autoencoder, so it refuses at once (nothing trained, no data read), and the fix says
+    what to run: its autoencoder by task=train with its recipe and budget and this command's
+    options, then the rest of the job on one process from that checkpoint."""
+    import time
+    data = ["data=deepcad", f"data.root={procedural_root}", "data.num_workers=0"]
+    t0 = time.perf_counter()
+    error, fix = user_error(["trainer=ddp_sim", *data, f"hydra.run.dir={tmp_path}"])
+    assert time.perf_counter() - t0 < 60
+    assert error == ("task=main runs on one process (after the autoencoder it scores, draws "
+                     "and trains the latent GAN in this process); this run asks for "
+                     "trainer.strategy=ddp_spawn")
+    assert fix.startswith(ONE_PROCESS["main"][1]), fix
+    train_cmd, rest = fix.split("; then the rest of the job on one process", 1)
+    assert train_cmd.endswith(" ".join(["trainer=ddp_sim", *data]))
+    assert rest.endswith("python -m deepcad_lit " + " ".join(
+        [*data, "ckpt_path=RUN/checkpoints/BEST.ckpt", "+train=false"]))
+    assert not {"checkpoints", "csv", "tensorboard", "metrics.json"} & {
+        p.name for p in tmp_path.iterdir()}
+
+
+@pytest.mark.parametrize("task", ["train_lgan", "train_pc2cad", "equal_budget"])
+def test_one_process_tasks_under_ddp_sim(task, tmp_path):
+    """The other tasks that train on one process refuse a distributed trainer before they
+    read anything, and name the command without it (the config as the CLI composes it)."""
+    import importlib
+
+    from deepcad_lit.cad import UsageError
+    from test_train_cli import compose_run
+
+    extra, fix_start = ONE_PROCESS[task]
+    cfg = compose_run([f"task={task}", "trainer=ddp_sim", *extra], tmp_path)
+    with pytest.raises(UsageError) as caught:
+        importlib.import_module(f"deepcad_lit.tasks.{task}").run(cfg)
+    assert caught.value.message.startswith(f"task={task} runs on one process (")
+    assert caught.value.message.endswith("this run asks for trainer.strategy=ddp_spawn")
+    # outside a Hydra run there is no command line to repeat: the task's own name and options
+    assert caught.value.fix.startswith(fix_start.split(" python")[0])
+    assert "trainer=ddp_sim" not in caught.value.fix.split(";")[0]
+    assert not (tmp_path / "checkpoints").exists()

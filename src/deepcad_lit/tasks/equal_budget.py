@@ -43,7 +43,8 @@ from omegaconf import DictConfig, OmegaConf, open_dict
 from deepcad_lit.machine import choose_threads
 
 from .main import CONF_DIR, autoencoder_stage_cfg, machine
-from .train import write_json
+from .train import (BEST_HINT, command, one_process_only, recipe_command, user_overrides,
+                    write_json)
 
 log = logging.getLogger(__name__)
 
@@ -169,6 +170,14 @@ def run(cfg: DictConfig) -> dict[str, Any]:
 
     if cfg.get("budget") is None:
         raise ValueError("task=equal_budget needs budget=MINUTES")
+    data = [o for o in user_overrides() if o.lstrip("+~").startswith("data")]
+    score = command("task=evaluate_ae", "ckpt=RUN/checkpoints/BEST.ckpt", *data)
+    one_process_only(cfg, "equal_budget", "it compares configurations at equal wall-clock "
+                     "cost on one process",
+                     "the same on one process: "
+                     f"{command(*user_overrides(drop=('trainer',)), torchrun=False)}; or train "
+                     f"distributed within the budget: {recipe_command(cfg.budget, True)}, then "
+                     f"score it: {score} ({BEST_HINT})")
     run_dir = Path(cfg.paths.output_dir)
     choose_threads(cfg.get("threads"))
     stage = autoencoder_stage_cfg(cfg, run_dir, float(cfg.budget), test=True)

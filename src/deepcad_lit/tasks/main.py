@@ -308,9 +308,25 @@ def summary_lines(run_dir: Path, result: dict[str, Any]) -> list[str]:
     return lines
 
 
+def refuse_distributed(cfg: DictConfig) -> None:
+    """The distributed guard: a UsageError at once where the main job is asked for several
+    processes, whose fix trains its autoencoder distributed by ``task=train`` (the same
+    recipe and budget) and runs the rest of the job on one process from that checkpoint."""
+    from .train import BEST_HINT, command, one_process_only, recipe_command, user_overrides
+
+    rest = command(*user_overrides(drop=("trainer",)), "ckpt_path=RUN/checkpoints/BEST.ckpt",
+                   "+train=false", torchrun=False)
+    train = recipe_command(_minutes(cfg, "autoencoder"), bool(cfg.get("schedule_to_budget")))
+    one_process_only(cfg, "main", "after the autoencoder it scores, draws and trains the latent "
+                     "GAN in this process",
+                     f"train the autoencoder distributed: {train}; then the rest of the job "
+                     f"on one process from its checkpoint ({BEST_HINT}): {rest}")
+
+
 def run(cfg: DictConfig) -> dict[str, Any]:
     from deepcad_lit.cad.workers import warm_up
 
+    refuse_distributed(cfg)
     t0 = time.perf_counter()
     run_dir = Path(cfg.paths.output_dir)
     run_dir.mkdir(parents=True, exist_ok=True)

@@ -416,6 +416,78 @@ def _progress(trainer: L.Trainer, best: str) -> dict[str, int | None]:
     return {"epochs": state.get("epoch", 0) + 1, "global_step": state.get("global_step")}
 
 
+# --- one process or several ------------------------------------------------------------
+
+def distributed_request(trainer: Mapping, environ: Mapping[str, str] = os.environ) -> str | None:
+    """How a run asks for more than one training process, in words (None: one process): a
+    launcher's ``WORLD_SIZE`` (torchrun, Lightning's own DDP launcher), a distributed
+    strategy (``trainer=ddp``, ``trainer=ddp_sim``), several devices or nodes."""
+    world = int(environ.get("WORLD_SIZE") or 1)
+    if world > 1:
+        return f"{world} processes (WORLD_SIZE={world}, e.g. torchrun)"
+    strategy = str(trainer.get("strategy", "auto"))
+    if any(name in strategy.lower() for name in ("ddp", "fsdp", "deepspeed")):
+        return f"trainer.strategy={strategy}"
+    devices = trainer.get("devices", 1)
+    if isinstance(devices, int) and devices > 1 or (
+            not isinstance(devices, (int, str)) and len(devices) > 1):
+        return f"trainer.devices={devices}"
+    if str(devices) in ("-1", "auto") and str(trainer.get("accelerator")) in ("gpu", "cuda"):
+        if torch.cuda.device_count() > 1:
+            return f"trainer.devices={devices} ({torch.cuda.device_count()} GPUs)"
+    if int(trainer.get("num_nodes", 1) or 1) > 1:
+        return f"trainer.num_nodes={trainer.get('num_nodes')}"
+    return None
+
+
+def user_overrides(drop: tuple[str, ...] = ()) -> list[str]:
+    """The overrides of this command (Hydra's record of it), less those whose key starts
+    with one of ``drop``; [] outside a Hydra run."""
+    try:
+        from hydra.core.hydra_config import HydraConfig
+        given = list(HydraConfig.get().overrides.task)
+    except (ImportError, ValueError):
+        return []
+    return [o for o in given if not o.lstrip("+~").startswith(drop)]
+
+
+def one_process_only(cfg: DictConfig, task: str, why: str, instead: str) -> None:
+    """A UsageError, before anything runs, where a task that trains on one process is asked
+    for several (:func:`distributed_request`): ``why`` it runs on one, and ``instead``, the
+    fix (what to run in its place). Only ``task=train`` trains distributed."""
+    found = distributed_request(cfg.get("trainer") or {})
+    if found is not None:
+        raise UsageError(f"task={task} runs on one process ({why}); this run asks for {found}",
+                         instead)
+
+
+def command(*overrides: str, torchrun: bool | None = None) -> str:
+    """``python -m deepcad_lit OVERRIDES`` as a user types it (quoted where the shell needs
+    it); ``torchrun`` (None: as this process was launched) its torchrun form."""
+    import shlex
+    if torchrun is None:
+        torchrun = "TORCHELASTIC_RUN_ID" in os.environ
+    if torchrun:
+        launcher = f"torchrun --nproc_per_node {os.environ.get('LOCAL_WORLD_SIZE', 'N')} -m"
+    else:
+        launcher = "python -m"
+    return " ".join([launcher, "deepcad_lit", *(shlex.quote(o) for o in overrides)])
+
+
+def recipe_command(minutes: float | None, schedule_to_budget: bool) -> str:
+    """``task=train`` with the main job's recipe (``+experiment=main``) and this command's
+    overrides, within ``minutes`` (the schedule sized to them where ``schedule_to_budget``, as
+    :func:`deepcad_lit.tasks.main.autoencoder_stage_cfg` does): the autoencoder of the main
+    job or of ``task=equal_budget``, trained distributed."""
+    budget = [] if minutes is None else [f"budget={minutes:g}"] + (
+        ["model.scheduler=null"] if schedule_to_budget else [])
+    return command("task=train", "+experiment=main", *budget,
+                   *user_overrides(drop=("task=", "budget")))
+
+
+BEST_HINT = "RUN: that run's folder, BEST: its metrics.json's best_checkpoint"
+
+
 def _choice(cfg: DictConfig, group: str) -> str | None:
     """The option picked for a config group (``hydra:runtime.choices``), if known."""
     try:

@@ -26,7 +26,8 @@ from deepcad_lit.lit import precision
 from deepcad_lit.machine import choose_threads
 
 from .encode import ensure_latents
-from .train import _scalar, instantiate_list, resume_checkpoint, write_json
+from .train import (_scalar, command, instantiate_list, one_process_only, resume_checkpoint,
+                    user_overrides, write_json)
 
 log = logging.getLogger(__name__)
 
@@ -36,6 +37,10 @@ FINAL_NAME = "lgan.ckpt"
 def run(cfg: DictConfig) -> dict[str, Any]:
     if not cfg.get("ae_ckpt"):
         raise ValueError("task=train_lgan needs ae_ckpt=PATH (an autoencoder checkpoint)")
+    one_process_only(cfg, "train_lgan", "the latent GAN is a small MLP on cached latents",
+                     "run it on one process, without the trainer overrides: "
+                     + command(*user_overrides(drop=("trainer",)), torchrun=False)
+                     + " (trainer=gpu on a GPU); only task=train trains distributed")
     choose_threads(cfg.get("threads"))
     if cfg.get("seed") is not None:
         L.seed_everything(cfg.seed, workers=True)

@@ -29,7 +29,8 @@ from omegaconf import DictConfig, OmegaConf, open_dict
 from deepcad_lit.lit import precision
 from deepcad_lit.machine import choose_threads
 
-from .train import fit_and_test, instantiate_list, resume_checkpoint, write_metrics
+from .train import (command, fit_and_test, instantiate_list, one_process_only,
+                    resume_checkpoint, user_overrides, write_metrics)
 
 log = logging.getLogger(__name__)
 
@@ -75,6 +76,10 @@ def _monitor(cfg: DictConfig) -> None:
 
 def run(cfg: DictConfig) -> dict:
     """Train (and test); returns the metrics written to ``metrics.json``."""
+    one_process_only(cfg, "train_pc2cad", "its distributed training is not tested",
+                     "run it on one process, without the trainer overrides: "
+                     + command(*user_overrides(drop=("trainer",)), torchrun=False)
+                     + " (trainer=gpu on a GPU); only task=train trains distributed")
     choose_threads(cfg.get("threads"))
     if cfg.get("seed") is not None:
         L.seed_everything(cfg.seed, workers=True)
