@@ -185,6 +185,9 @@ def test_an_explicit_setting_wins_over_the_sample(monkeypatch, caplog):
             choice = machine.choose_threads(1, read=_no_sampling)
         assert (choice.threads, choice.cpus) == (1, None) and torch.get_num_threads() == 1
         assert "threads=1: training on 1 thread, as the command says" in caplog.text
+        # asked again with the same setting (the main job's stages): the same choice, one line
+        assert machine.choose_threads(1, read=_no_sampling) is choice
+        assert caplog.text.count("as the command says") == 1
         monkeypatch.setattr(machine, "_thread_choice", None)
         monkeypatch.setenv("OMP_NUM_THREADS", "1")
         choice = machine.choose_threads("auto", read=_no_sampling)

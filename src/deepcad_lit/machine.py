@@ -127,6 +127,7 @@ class ThreadChoice:
 
 
 _thread_choice: ThreadChoice | None = None
+_thread_setting: int | str | None = None      # the setting that made it
 _unpin_at_fork = False
 
 
@@ -249,24 +250,26 @@ def choose_threads(threads: Any = None, *, seconds: float = SAMPLE_SECONDS,
     is sampled again, and is busy only if it is in both), the process pinned to them
     (``os.sched_setaffinity``) so that its threads do not land on a busy core. With
     ``OMP_NUM_THREADS`` in the environment, ``auto`` leaves torch's threads as torch set them
-    from it. ``auto`` decides once per process; later calls return the first choice.
+    from it. The first call decides: a later one with ``auto`` or the same setting returns its
+    choice (the main job's stages ask again), another number applies.
 
     Pinning sets every thread the process has now, and so every thread it starts later; the
     processes it starts are given their cores back (:func:`unpin`: forked ones at once,
     others when they call it), since a worker that takes one task at a time still adds what
     it gets of a busy core, where a torch thread there holds up the others.
     """
-    global _thread_choice
+    global _thread_choice, _thread_setting
     import torch
     setting = _setting(threads)
+    if _thread_choice is not None and setting in ("auto", _thread_setting):
+        return _thread_choice
+    _thread_setting = setting
     if isinstance(setting, int):
         torch.set_num_threads(setting)
         choice = ThreadChoice(setting, None, {}, f"threads={setting}: training on {setting} "
                               f"thread{'s' if setting != 1 else ''}, as the command says "
                               "(the cores not sampled)")
         _thread_choice = choice
-    elif _thread_choice is not None and setting == "auto":
-        return _thread_choice
     elif setting == "torch" or os.environ.get("OMP_NUM_THREADS", "").strip():
         why = ("threads=torch" if setting == "torch"
                else f"OMP_NUM_THREADS={os.environ['OMP_NUM_THREADS'].strip()}")
