@@ -480,3 +480,33 @@ def test_first_decoder_block_shortcut_is_the_general_path(batch):
         rows = torch.ones(fast.shape[:2], dtype=torch.bool)
         general = net.decode_hidden(z, rows)                      # (B * L, d), via keep
     assert torch.allclose(fast.reshape(-1, fast.shape[-1]), general, atol=1e-5)
+
+
+@pytest.mark.parametrize("arch", ["paper", "release"])
+def test_ordinal_embedding_start_keeps_the_parameters_and_rebuilds(arch):
+    from deepcad_lit.models import ReleaseCADTransformer, build_network
+    from deepcad_lit.models.embedding import ordinal_table
+
+    cls = CADTransformer if arch == "paper" else ReleaseCADTransformer
+    torch.manual_seed(0)
+    plain = cls(**SMALL)
+    torch.manual_seed(0)
+    net = cls(**SMALL, arg_embed_init="ordinal")
+    w = net.embedding.arg.weight.detach()
+    # the levels start at the table; the unused class as before (zero: the release's padding)
+    torch.testing.assert_close(w[1:], ordinal_table(256, w.shape[1]))
+    torch.testing.assert_close(w[0], plain.embedding.arg.weight.detach()[0])
+    near = torch.cosine_similarity(w[101], w[102], dim=0)
+    far = torch.cosine_similarity(w[101], w[201], dim=0)
+    assert near > 0.9 > 0.3 > far
+    # the same parameters, and a checkpoint's config rebuilds it (an older one without the key
+    # too: a normal start)
+    assert [(k, v.shape) for k, v in net.state_dict().items()] == \
+        [(k, v.shape) for k, v in plain.state_dict().items()]
+    assert net.config["arg_embed_init"] == "ordinal"
+    rebuilt = build_network(net.config)
+    rebuilt.load_state_dict(net.state_dict())
+    old = {k: v for k, v in plain.config.items() if k != "arg_embed_init"}
+    assert build_network(old).config["arg_embed_init"] == "normal"
+    with pytest.raises(ValueError, match="arg_init"):
+        cls(**SMALL, arg_embed_init="uniform")

@@ -22,6 +22,8 @@ net:
   attn_dropout: 0.0   # dropout on attention weights: off (see models/autoencoder.py)
   d_z: 256
   arg_embed_dim: 256  # the paper's W_b; the release uses 64
+  arg_embed_init: normal  # W_b's start: normal (nn.Embedding's) | ordinal (neighbouring levels
+                          # start close: models/embedding.py); the parameters are the same
 
 optimizer:
   _target_: torch.optim.Adam

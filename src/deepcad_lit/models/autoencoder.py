@@ -417,7 +417,8 @@ class CADTransformer(CADNetwork):
                  n_commands: int = macro.N_COMMANDS, max_len: int = macro.MAX_TOTAL_LEN,
                  n_arg_classes: int = macro.ARGS_N_CLASSES, quantized: bool = True,
                  discrete_args: tuple[int, ...] | list[int] = (),
-                 n_discrete_classes: int = N_DISCRETE_CLASSES, attn_dropout: float = 0.0):
+                 n_discrete_classes: int = N_DISCRETE_CLASSES, attn_dropout: float = 0.0,
+                 arg_embed_init: str = "normal"):
         super().__init__()
         # the constructor's arguments: enough to rebuild this network (a checkpoint keeps them)
         self.config = dict(
@@ -426,13 +427,15 @@ class CADTransformer(CADNetwork):
             arg_embed_dim=arg_embed_dim, n_commands=n_commands, max_len=max_len,
             n_arg_classes=n_arg_classes, quantized=quantized,
             discrete_args=[int(i) for i in discrete_args],
-            n_discrete_classes=n_discrete_classes, attn_dropout=attn_dropout)
+            n_discrete_classes=n_discrete_classes, attn_dropout=attn_dropout,
+            arg_embed_init=arg_embed_init)
         self.n_args, self.max_len, self.quantized = n_args, max_len, quantized
         self.n_arg_classes = n_arg_classes
         self.discrete_args = tuple(int(i) for i in discrete_args)
         self.n_discrete_classes = n_discrete_classes
         self.embedding = CommandEmbedding(n_args, d_model, arg_embed_dim, n_commands, max_len,
-                                          n_arg_classes, quantized, dropout)
+                                          n_arg_classes, quantized, dropout,
+                                          arg_init=arg_embed_init)
         self.encoder = nn.ModuleList(
             TransformerBlock(d_model, n_heads, dim_ff, dropout, attn_dropout=attn_dropout)
             for _ in range(n_layers_enc))

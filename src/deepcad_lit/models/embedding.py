@@ -19,6 +19,14 @@ than 257 rows (any training batch) the table is the cheaper of the two -- 60x ch
 256 -- and it has the same parameters and gradients. Fewer rows (one model at inference) take the
 direct form.
 
+Initialisation of W_b (``arg_init``): ``normal`` is nn.Embedding's (each level a random vector,
+as the paper and the release); ``ordinal`` starts each level at sines and cosines of the level
+(wavelengths 8 to 1024 levels, :func:`ordinal_table`), so that neighbouring levels start close
+and far ones apart. A level's row is learned from the rows that hold it, and a small data set
+holds each of the 256 levels of a parameter a few times, so the encoder otherwise has to learn
+from those few that level 100 is near 101. Only the start differs: the parameters, their shapes
+and what a checkpoint holds are the same (the release's network still exports exactly).
+
 For the regression representation (Alt-Regr, continuous parameters in [-1, 1]) the parameters
 are not classes: ``e_param = W_a p`` on the raw values (unused = -1, which the command embedding
 disambiguates).
@@ -31,6 +39,33 @@ import torch.nn.functional as F
 from torch import nn
 
 from ..cad import macro
+
+
+ARG_INITS = ("normal", "ordinal")
+
+
+def ordinal_table(levels: int, dim: int) -> torch.Tensor:
+    """(levels, dim): row ``l`` = sin and cos of ``2 pi l / w`` for ``dim // 2`` wavelengths
+    ``w`` from 8 to 1024 levels (geometric), times sqrt(2) so that each entry has the unit
+    variance of nn.Embedding's normal start; an odd ``dim`` ends in a column of zeros.
+
+    >>> t = ordinal_table(256, 64)
+    >>> t.shape, round(float(t.square().mean()), 1)
+    (torch.Size([256, 64]), 1.0)
+    >>> near = torch.cosine_similarity(t[100], t[101], dim=0)
+    >>> far = torch.cosine_similarity(t[100], t[200], dim=0)
+    >>> bool(near > 0.95), bool(far < 0.5)
+    (True, True)
+    """
+    half = dim // 2
+    level = torch.arange(levels, dtype=torch.float64).unsqueeze(1)
+    wavelength = 8.0 * (1024.0 / 8.0) ** (torch.arange(half, dtype=torch.float64)
+                                          / max(half - 1, 1))
+    angle = 2 * torch.pi * level / wavelength
+    table = torch.cat([torch.sin(angle), torch.cos(angle)], dim=1) * 2 ** 0.5
+    if dim % 2:
+        table = torch.cat([table, torch.zeros(levels, 1, dtype=table.dtype)], dim=1)
+    return table.float()
 
 
 class CommandEmbedding(nn.Module):
@@ -48,19 +83,26 @@ class CommandEmbedding(nn.Module):
         n_positions: rows of the positional table (default max_len; the release's 62).
         n_groups: rows of the group table (0: no group embedding; the release's 32).
         padding_idx: a class of W_b held at zero, no gradient (the release's 0, "unused").
+        arg_init: ``normal`` (nn.Embedding's) or ``ordinal`` (:func:`ordinal_table` for the
+            levels; the unused class keeps its normal or zero start).
     """
 
     def __init__(self, n_args: int, d_model: int, arg_embed_dim: int, n_commands: int,
                  max_len: int, n_arg_classes: int, quantized: bool = True, dropout: float = 0.1,
                  n_positions: int | None = None, n_groups: int = 0,
-                 padding_idx: int | None = None):
+                 padding_idx: int | None = None, arg_init: str = "normal"):
         super().__init__()
+        if arg_init not in ARG_INITS:
+            raise ValueError(f"arg_init must be one of {ARG_INITS}, got {arg_init!r}")
         self.n_args, self.n_arg_classes, self.quantized = n_args, n_arg_classes, quantized
         self.padding_idx = padding_idx
         self.command = nn.Embedding(n_commands, d_model)
         if quantized:
             self.arg = nn.Embedding(n_arg_classes, arg_embed_dim,             # W_b, shared
                                     padding_idx=padding_idx)
+            if arg_init == "ordinal":
+                with torch.no_grad():
+                    self.arg.weight[1:] = ordinal_table(n_arg_classes - 1, arg_embed_dim)
             self.arg_proj = nn.Linear(n_args * arg_embed_dim, d_model)     # W_a
             offsets = torch.arange(n_args) * n_arg_classes
             self.register_buffer("arg_offsets", offsets, persistent=False)

@@ -106,7 +106,8 @@ class ReleaseCADTransformer(CADNetwork):
                  n_arg_classes: int = macro.ARGS_N_CLASSES, quantized: bool = True,
                  discrete_args: tuple[int, ...] | list[int] = (),
                  n_discrete_classes: int = 0, attn_dropout: float = 0.1,
-                 n_positions: int | None = None, n_groups: int | None = None):
+                 n_positions: int | None = None, n_groups: int | None = None,
+                 arg_embed_init: str = "normal"):
         super().__init__()
         if not quantized:
             raise ValueError("the release's network has no regression head: train the "
@@ -121,7 +122,8 @@ class ReleaseCADTransformer(CADNetwork):
             max_len=max_len, n_arg_classes=n_arg_classes, quantized=True,
             discrete_args=[int(i) for i in discrete_args],
             n_discrete_classes=n_discrete_classes, attn_dropout=attn_dropout,
-            n_positions=n_positions, n_groups=n_groups)
+            n_positions=n_positions, n_groups=n_groups,
+            arg_embed_init=arg_embed_init)
         self.n_args, self.max_len, self.quantized = n_args, max_len, True
         self.n_arg_classes, self.n_out = n_arg_classes, n_arg_classes
         self.discrete_args = tuple(int(i) for i in discrete_args)
@@ -129,7 +131,8 @@ class ReleaseCADTransformer(CADNetwork):
         self.embedding = CommandEmbedding(n_args, d_model, arg_embed_dim, n_commands, max_len,
                                           n_arg_classes, True, dropout,
                                           n_positions=n_positions, n_groups=n_groups,
-                                          padding_idx=0)
+                                          padding_idx=0,
+                                          arg_init=arg_embed_init)
         self.encoder = nn.ModuleList(
             PreNormBlock(d_model, n_heads, dim_ff, dropout, attn_dropout=attn_dropout)
             for _ in range(n_layers_enc))
