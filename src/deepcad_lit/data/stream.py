@@ -2,7 +2,8 @@
 sees, made ahead of time, so that a short training sees few models twice.
 
 Why a pool, made ahead of time (``benchmarks/procedural.py --rates-only --checked 1000
---unchecked 5000 --pool 16384``, the project's 2-core Intel Xeon, one process unless said):
+--unchecked 5000 --pool 16384``, and ``--pool 65536 --pool-kind vectors``, through
+``../shared/bin/heavy``; the project's 2-core Intel Xeon; one process unless said):
 
 - The main job's autoencoder stage makes ~500-1000 steps of batch 64 in 5.4 minutes, 30k-60k
   samples; the fixed split has 1,800 training models, seen ~17-30 times each.
@@ -17,8 +18,9 @@ Why a pool, made ahead of time (``benchmarks/procedural.py --rates-only --checke
   the budget's clock starts (``prepare_data``, on first use) and kept on disk, it costs the
   budget nothing and later runs nothing: 16,384 models took 31 s vectors only (525
   models/s on 2 worker processes) and 105 s checked (156/s), 1.5 MiB on disk either way
-  (gzip), and open with the held-out vectors left out in 0.3 s. The default pool, 65,536,
-  is ~2 minutes vectors only and ~7 checked, once per machine.
+  (gzip). The default pool, 65,536 vectors only, took 119 s (551 models/s; 4.9 MiB) and
+  opens, the held-out vectors left out, in 1.4 s; checked it would take ~7 minutes. Once
+  per machine.
 - Unchecked vectors are fit to train on: of 5,000 draws, 0.12% fail the check
   (disconnected: 5, BRepCheck invalid: 1), and 2.3% are normalised by a box larger than
   their solid's (the analytic union of the additive extrusions' boxes: a cut through the
@@ -41,9 +43,9 @@ What it is:
   A larger pool of the same seed reuses the smaller one's shards. It lives in
   ``<data root>/stream/seed<s>-<checked|vectors>/``, so every later run on the machine reads it.
 - **The exclusion** (:func:`excluded_ids`): the generator makes the same simple model now and
-  then (8 repeats among the fixed 2,000; 14 of a pool of 16,384 repeat one of 200 fixed
-  models), so pool models whose vector equals a validation or test vector are left out of
-  the stream, at set-up (the DataModule logs how many).
+  then (8 repeats among the fixed 2,000; 47 models of the pool of 65,536 repeat one of 200
+  fixed models), so pool models whose vector equals a validation or test vector are left
+  out of the stream, at set-up (the DataModule logs how many).
 - **The order** (:class:`StreamSampler`): an endless sequence of passes over the pool, each
   a permutation drawn from (training ``seed``, pass); epoch ``e`` is positions
   ``e x epoch_size`` to ``(e + 1) x epoch_size`` of it. So the training seed and the sample's
