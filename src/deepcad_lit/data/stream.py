@@ -40,7 +40,7 @@ What it is:
   :data:`SHARD` models by worker processes (all cores; the same files whatever their number),
   each shard written atomically, resumable (a killed run keeps its shards), then packed into
   one store (``pool_<n>.h5``, the packed format of :mod:`deepcad_lit.data.store`).
-  A larger pool of the same seed reuses the smaller one's shards. It lives in
+  A larger pool of the same seed reuses the smaller one's full shards. It lives in
   ``<data root>/stream/seed<s>-<checked|vectors>/``, so every later run on the machine reads it.
 - **The exclusion** (:func:`excluded_ids`): the generator makes the same simple model now and
   then (8 repeats among the fixed 2,000; 47 models of the pool of 65,536 repeat one of 200
