@@ -14,6 +14,7 @@ What this entry adds around the job:
   cannot act on are ignored by exact message (:data:`QUIET_WARNINGS`).
 - The allocator: :func:`deepcad_lit.machine.keep_freed_memory` (large CPU tensors reuse
   their pages instead of faulting them in every step; ``DEEPCAD_MALLOC=default`` leaves it).
+- torchrun: its processes agree on one run folder (:func:`torchrun_processes_agree`).
 - Errors. A mistake in the command (an unknown option or key, a missing value, a path with
   no data, a checkpoint that does not fit, no GPU for ``trainer=gpu``) prints
   ``error: ...`` and ``fix: ...`` on stderr and exits with status 2, with no stack trace.
@@ -248,6 +249,49 @@ class _DropLines:
         return getattr(self._stream, name)
 
 
+# --- torchrun ------------------------------------------------------------------------------
+
+RUN_STAMP_ENV = "DEEPCAD_RUN_STAMP"   # the run folder's time stamp (conf/hydra/default.yaml)
+RUN_STAMP_KEY = "deepcad_lit/run_stamp"
+
+
+def torchrun_processes_agree(argv: list[str], environ=os.environ) -> list[str]:
+    """Make the processes that torchrun started one run; returns the overrides to add.
+
+    Each process composes its own config, and the run folder is named after the time
+    (``hydra.run.dir``: ``.../runs/DATE``): processes that start a second apart would write
+    two run folders. So the first process to ask sets the time stamp in torchrun's own store
+    (the TCPStore at ``MASTER_ADDR:MASTER_PORT`` that the process group meets at), and every
+    process names its folder after it (:data:`RUN_STAMP_ENV`). Processes of global rank > 0
+    write no ``.hydra/`` config (rank 0 writes it) and log to ``rank<N>.log`` beside
+    ``__main__.log``. Nothing to do outside torchrun, for a multirun, or with
+    ``hydra.run.dir`` given."""
+    from deepcad_lit.cad.errors import UsageError
+
+    if "TORCHELASTIC_RUN_ID" not in environ or int(environ.get("WORLD_SIZE") or 1) <= 1:
+        return []
+    if any(a in ("-m", "--multirun") for a in argv):
+        return []
+    rank = int(environ.get("RANK") or 0)
+    extra = [] if rank == 0 else ["hydra.output_subdir=null", f"hydra.job.name=rank{rank}"]
+    if any(a.startswith(("hydra.run.dir=", "++hydra.run.dir=")) for a in argv) \
+            or RUN_STAMP_ENV in environ:
+        return extra
+    if environ.get("TORCHELASTIC_USE_AGENT_STORE") != "True":
+        raise UsageError("torchrun's processes share no store here (TORCHELASTIC_USE_AGENT_"
+                         "STORE is not True), so they cannot agree on one run folder",
+                         "name it: hydra.run.dir=DIR (the same for every process)")
+    import datetime
+
+    from torch.distributed import TCPStore
+
+    store = TCPStore(environ["MASTER_ADDR"], int(environ["MASTER_PORT"]), is_master=False,
+                     timeout=datetime.timedelta(seconds=300))
+    mine = datetime.datetime.now().strftime("%Y-%m-%d_%H-%M-%S")
+    environ[RUN_STAMP_ENV] = store.compare_set(RUN_STAMP_KEY, "", mine).decode()
+    return extra
+
+
 # Hydra writes this before a failed single run's exception; the error line says it better.
 HYDRA_JOB_FAILED = "Error executing job with overrides:"
 
@@ -265,6 +309,7 @@ def cli(argv: list[str] | None = None) -> None:
     if not debug and not multirun:
         sys.stderr = _DropLines(stderr, HYDRA_JOB_FAILED)
     try:
+        sys.argv += torchrun_processes_agree(sys.argv[1:])
         main()
     except Exception as exc:
         found = None if debug else user_error(exc)
