@@ -1,6 +1,7 @@
 """``task=train`` and ``task=collect`` through the real configs: the six experiments of
-Table 2, a joblib sweep through the CLI, DDP on two CPU processes, resuming, and the SLURM
-launcher's config. Data: 64 real models of ../shared/data, packed into a temporary folder."""
+Table 2, a joblib sweep through the CLI, DDP on two CPU processes (spawned, through the CLI,
+and launched by torchrun), resuming, and the SLURM launcher's config. Data: 64 real models
+of ../shared/data, packed into a temporary folder, or the project's procedural models."""
 
 from __future__ import annotations
 
@@ -15,7 +16,7 @@ import pytest
 from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
 from hydra.core.hydra_config import HydraConfig
-from omegaconf import DictConfig, open_dict
+from omegaconf import DictConfig, OmegaConf, open_dict
 
 from deepcad_lit.cad import UsageError
 from deepcad_lit.data.datamodule import CADDataModule
@@ -221,6 +222,125 @@ def test_ddp_on_two_cpu_processes_agrees_with_one(data_root, tmp_path):
     assert result["metrics"]["val/loss"] == pytest.approx(single["val/loss"], rel=0.05)
 
 
+def single_process_test(ckpt: str | Path, data_root: Path, batch_size: int) -> dict:
+    """Lightning's test of ``ckpt`` in this process, on one device, of ``data_root``'s test
+    split: the figures a distributed run's test must equal."""
+    model = CADAutoencoder.load_from_checkpoint(ckpt, map_location="cpu")
+    dm = CADDataModule(root=str(data_root), batch_size=batch_size, num_workers=0, seed=0)
+    trainer = L.Trainer(accelerator="cpu", devices=1, logger=False, enable_progress_bar=False,
+                        enable_model_summary=False)
+    (single,) = trainer.test(model, datamodule=dm, verbose=False)
+    return single
+
+
+TEST_ACC = ("test/acc_cmd", "test/acc_param", "test/acc_cmd_strict", "test/acc_param_strict")
+
+
+def check_distributed_run(run: Path, data_root: Path, batch_size: int) -> dict:
+    """What a distributed ``task=train`` run must have written: ``metrics.json`` with the
+    test's ACC equal to a single process's test of the same checkpoint, and a CSV log that
+    reads back with every logged key and the test's row. Returns metrics.json."""
+    written = json.loads((run / train.METRICS_NAME).read_text())
+    metrics, best = written["metrics"], written["best_checkpoint"]
+    assert best and Path(best).is_file() and Path(best).parent == run / "checkpoints"
+    single = single_process_test(best, data_root, batch_size)
+    for name in TEST_ACC:
+        assert metrics[name] == pytest.approx(single[name], abs=1e-9), name
+    # the loss is a mean of batch means (the batches differ), but counted over every model
+    # once: Lightning's integer mean of the counts made it 3/2 of this on 2 + 1 test models
+    assert metrics["test/loss"] == pytest.approx(single["test/loss"], rel=0.05)
+    import csv
+    with open(run / "csv" / "metrics.csv", newline="", encoding="utf-8") as f:
+        reader = csv.DictReader(f)
+        header, rows = set(reader.fieldnames), list(reader)
+    logged = {k for k in metrics if not k.endswith("_step")}
+    missing = [k for k in logged if k not in header and f"{k}_epoch" not in header]
+    assert not missing, (missing, sorted(header))
+    test_rows = [r for r in rows if r["test/acc_cmd"]]
+    assert len(test_rows) == 1
+    assert float(test_rows[0]["test/acc_cmd"]) == pytest.approx(metrics["test/acc_cmd"])
+    assert any(r["val/acc_param"] for r in rows) and any(r["train/loss_step"] for r in rows)
+    return written
+
+
+def test_ddp_sim_through_the_cli_ends_as_one_process_does(procedural_root, tmp_path):
+    """``trainer=ddp_sim`` with the default loggers, callbacks and test=true (issue 27): the
+    fit in 2 spawned processes, the test of its best checkpoint in 2 more, on a test split
+    of 3 models (so 2 processes cannot share it evenly: none may count one twice), within a
+    budget (the processes agree on the clock). Its test ACC is one process's test of that
+    checkpoint, its CSV log has the fit's and the test's rows, its TensorBoard log reads."""
+    run = tmp_path / "run"
+    cli([*tiny_run(procedural_root), "trainer=ddp_sim", "trainer.max_epochs=2", "budget=30",
+         "trainer.log_every_n_steps=1", f"hydra.run.dir={run}"], timeout=300)
+    written = check_distributed_run(run, procedural_root, batch_size=4)
+    assert written["global_step"] == 14                         # 54 models / 2 / 4, 2 epochs
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+    events = EventAccumulator(str(run / "tensorboard")).Reload()
+    assert {"test/acc_cmd", "val/acc_param", "train/loss_step"} <= set(events.Tags()["scalars"])
+
+
+def free_port() -> int:
+    import socket
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_torchrun_two_processes_write_one_run(procedural_root, tmp_path):
+    """``torchrun --nproc_per_node 2 -m deepcad_lit task=train trainer=ddp`` (DDP proper, gloo
+    on the CPU), as the README gives it: the processes name one run folder (no
+    hydra.run.dir given), rank 0 writes each file once, the test ACC is one process's."""
+    logs = tmp_path / "logs"
+    proc = subprocess.run(
+        [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2",
+         f"--master_port={free_port()}", "-m", "deepcad_lit", *tiny_run(procedural_root),
+         "trainer=ddp", "trainer.accelerator=cpu", "trainer.devices=2", "trainer.max_epochs=1",
+         "trainer.log_every_n_steps=1", f"paths.log_dir={logs}"],
+        cwd=ROOT, env=cli_env(), capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    runs = list((logs / "train" / "runs").iterdir())
+    assert len(runs) == 1, runs
+    run = runs[0]
+    written = check_distributed_run(run, procedural_root, batch_size=4)
+    assert written["global_step"] == 7                          # 54 models / 2 / 4
+    files = [p.relative_to(run).as_posix() for p in run.rglob("*") if p.is_file()]
+    for path in ("metrics.json", "csv/metrics.csv", ".hydra/config.yaml",
+                 "checkpoints/last.ckpt", "__main__.log", "rank1.log"):
+        assert path in files, (path, sorted(files))
+    assert len(list(logs.rglob("metrics.json"))) == 1
+    assert sorted(p.name for p in run.iterdir() if p.name.startswith(".")) == [".hydra"]
+    writers = {f.rsplit(".", 2)[-2] for f in files if "tfevents" in f}   # ...HOST.PID.N
+    assert len(writers) == 1                                   # one process wrote them
+    assert "GLOBAL_RANK: 1, MEMBER: 2/2" in (run / "rank1.log").read_text()
+
+
+def test_torchrun_processes_agree_only_under_torchrun():
+    """Outside torchrun, or in a multirun, nothing is added; a run folder given by the
+    command is kept (rank > 0 still writes no .hydra/ and its own log); a torchrun whose
+    processes share no store is told to name the folder."""
+    from deepcad_lit.__main__ import RUN_STAMP_ENV, torchrun_processes_agree
+    assert torchrun_processes_agree(["task=train"], {"WORLD_SIZE": "2"}) == []
+    torchrun = {"TORCHELASTIC_RUN_ID": "none", "WORLD_SIZE": "2", "RANK": "1"}
+    assert torchrun_processes_agree(["-m", "task=train"], dict(torchrun)) == []
+    environ = dict(torchrun)
+    assert torchrun_processes_agree(["hydra.run.dir=/x"], environ) == [
+        "hydra.output_subdir=null", "hydra.job.name=rank1"]
+    assert RUN_STAMP_ENV not in environ
+    with pytest.raises(UsageError, match="hydra.run.dir=DIR"):
+        torchrun_processes_agree([], {**torchrun, "TORCHELASTIC_USE_AGENT_STORE": "False"})
+
+
+@pytest.mark.parametrize("trainer,environ,found", [
+    ({"strategy": "ddp_spawn", "devices": 2}, {}, "trainer.strategy=ddp_spawn"),
+    ({"strategy": "auto", "devices": 1}, {"WORLD_SIZE": "2"}, "2 processes (WORLD_SIZE=2"),
+    ({"devices": [0, 1]}, {}, "trainer.devices=[0, 1]"),
+    ({"devices": 1, "num_nodes": 2}, {}, "trainer.num_nodes=2"),
+    ({"strategy": "auto", "devices": 1, "num_nodes": 1}, {"WORLD_SIZE": "1"}, None)])
+def test_distributed_request(trainer, environ, found):
+    got = train.distributed_request(trainer, environ)
+    assert got == found if found is None else got.startswith(found)
+
+
 def test_resume_from_a_checkpoint(data_root, tmp_path):
     """ckpt_path resumes: the second run continues the first one's steps; with train=false
     it is tested as it is."""
@@ -271,16 +391,18 @@ def test_slurm_launcher_composes(data_root, tmp_path):
     launcher = cfg.hydra.launcher
     assert launcher._target_.endswith("submitit_launcher.SlurmLauncher")
     assert (launcher.tasks_per_node, launcher.gpus_per_node, launcher.nodes) == (4, 4, 2)
-    assert cfg.trainer.strategy == "ddp" and cfg.trainer.num_nodes == 2
+    assert cfg.trainer.strategy._target_ == "deepcad_lit.lit.strategies.DDPStrategy"
+    assert cfg.trainer.num_nodes == 2
 
 
 @pytest.mark.parametrize("preset,key,value", [
-    ("cpu", "accelerator", "cpu"), ("gpu", "accelerator", "gpu"), ("ddp", "strategy", "ddp"),
-    ("ddp_sim", "devices", 2), ("fdr", "fast_dev_run", True), ("overfit", "overfit_batches", 3),
+    ("cpu", "accelerator", "cpu"), ("gpu", "accelerator", "gpu"),
+    ("ddp", "strategy._target_", "deepcad_lit.lit.strategies.DDPStrategy"),
+    ("ddp_sim", "strategy.start_method", "spawn"), ("ddp_sim", "devices", 2), ("fdr", "fast_dev_run", True), ("overfit", "overfit_batches", 3),
     ("limit", "limit_train_batches", 0.2)])
 def test_trainer_presets(preset, key, value, tmp_path):
     cfg = compose_run(["task=train", f"trainer={preset}"], tmp_path)
-    assert cfg.trainer[key] == value
+    assert OmegaConf.select(cfg.trainer, key) == value
     assert cfg.trainer.gradient_clip_val == 1.0
 
 

@@ -3,6 +3,8 @@
 defaults:
   - default
 
-strategy: ddp_spawn         # gloo on CPU
+strategy:                   # Lightning's "ddp_spawn" (gloo on CPU), its mean of a count exact
+  _target_: deepcad_lit.lit.strategies.DDPStrategy
+  start_method: spawn
 accelerator: cpu
 devices: 2

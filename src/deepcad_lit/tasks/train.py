@@ -425,7 +425,13 @@ def distributed_request(trainer: Mapping, environ: Mapping[str, str] = os.enviro
     world = int(environ.get("WORLD_SIZE") or 1)
     if world > 1:
         return f"{world} processes (WORLD_SIZE={world}, e.g. torchrun)"
-    strategy = str(trainer.get("strategy", "auto"))
+    strategy = trainer.get("strategy", "auto")
+    if isinstance(strategy, Mapping):         # conf/trainer/ddp*.yaml: DDP by its class
+        target = str(strategy.get("_target_", ""))
+        method = strategy.get("start_method")
+        strategy = "ddp" + (f"_{method}" if method not in (None, "popen") else "") \
+            if target.endswith("DDPStrategy") else target.rsplit(".", 1)[-1]
+    strategy = str(strategy)
     if any(name in strategy.lower() for name in ("ddp", "fsdp", "deepspeed")):
         return f"trainer.strategy={strategy}"
     devices = trainer.get("devices", 1)
