@@ -1,4 +1,5 @@
-"""Chamfer distance (functional and ChamferDistance), the summaries, InvalidRatio: against
+"""Chamfer distance (functional and ChamferDistance), the summaries (over all models too:
+ChamferOverAll, an invalid model as infinite), InvalidRatio: against
 a plain numpy brute force written here, on both backends (torch and the numba kernel); the
 kernel without a C compiler on PATH, from numba's disk cache, and from a read-only install.
 
@@ -22,7 +23,7 @@ import pytest
 import scipy.stats
 import torch
 
-from deepcad_lit.metrics import ChamferDistance, InvalidRatio
+from deepcad_lit.metrics import ChamferDistance, ChamferOverAll, InvalidRatio
 from deepcad_lit.metrics import _kernel
 from deepcad_lit.metrics import chamfer as chamfer_module
 from deepcad_lit.metrics import functional as F
@@ -295,6 +296,86 @@ def test_chamfer_metric_options():
     metric.update(pred, target)
     assert float(metric.compute()["trimmed_mean"]) == pytest.approx(
         scipy.stats.trim_mean(values, 0.2), abs=ATOL)
+
+
+# --- over all models, an invalid one included ------------------------------------------------
+
+NAN = float("nan")
+
+
+def test_chamfer_over_all_of_a_known_list():
+    """7 models, 2 invalid (nan): sorted with the invalid ones as +inf the CDs are 5, 8, 12,
+    20, 30, inf, inf (x 10^-3), so the median over all is the 4th, 20 x 10^-3, where the
+    release's median over the 5 valid ones is 12; 20 x 10^-3 itself is close, so 4 of 7."""
+    cd = torch.tensor([5, 12, 30, 8, NAN, 20, NAN], dtype=torch.float64) * 1e-3
+    assert float(F.median(cd[~cd.isnan()])) == pytest.approx(12e-3)
+    out = F.chamfer_over_all(cd)
+    assert float(out["median_all"]) == pytest.approx(20e-3)
+    assert float(out["close_share"]) == pytest.approx(4 / 7)
+    assert F.is_close(cd).tolist() == [True, True, False, True, False, True, False]
+    assert float(F.close_share(cd, close=10e-3)) == pytest.approx(2 / 7)
+    # the same given as a mask of the models that have a distance
+    present = ~cd.isnan()
+    filled = torch.where(present, cd, torch.zeros_like(cd))
+    assert float(F.median_all(filled, present)) == pytest.approx(20e-3)
+    assert float(F.close_share(filled, present)) == pytest.approx(4 / 7)
+    # an even count: the mean of the two middle values, numpy's convention
+    assert float(F.median_all(torch.tensor([4., 1., NAN, 2.]))) == pytest.approx(3.0)
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 4, 5, 8, 9, 100])
+def test_median_all_is_infinite_exactly_when_half_or_more_are_invalid(n):
+    """For every count of invalid models k: the median over all is finite iff k < n / 2, and
+    then it is numpy's median with the invalid ones as +inf."""
+    rng = np.random.default_rng(n)
+    for k in range(n + 1):
+        cd = rng.uniform(0, 0.5, size=n)
+        cd[rng.permutation(n)[:k]] = np.nan
+        got = float(F.median_all(torch.as_tensor(cd)))
+        assert np.isinf(got) == (2 * k >= n), (n, k, got)
+        if 2 * k < n:
+            assert got == pytest.approx(np.median(np.where(np.isnan(cd), np.inf, cd)))
+        close = np.nan_to_num(cd, nan=np.inf) <= F.CLOSE_CD
+        assert float(F.close_share(torch.as_tensor(cd))) == pytest.approx(close.mean())
+
+
+def test_chamfer_over_all_edges_and_bad_input():
+    assert F.median_all(torch.zeros(0)).isnan() and F.close_share(torch.zeros(0)).isnan()
+    assert float(F.median_all(torch.tensor([NAN]))) == float("inf")
+    assert float(F.close_share(torch.tensor([NAN, NAN]))) == 0.0
+    with pytest.raises(ValueError, match="present"):
+        F.median_all(torch.tensor([1., 2.]), torch.tensor([1, 0]))
+    with pytest.raises(ValueError, match="present"):
+        F.close_share(torch.tensor([1., 2.]), torch.tensor([True]))
+
+
+def test_chamfer_over_all_metric_over_several_updates():
+    """The metric gives what the functional gives on all its updates at once; a mask and
+    nan mark the same models; reset empties it."""
+    rng = np.random.default_rng(7)
+    cd = rng.uniform(0, 0.06, size=23)
+    cd[[1, 4, 9, 15]] = np.nan
+    metric = ChamferOverAll()
+    metric.update(torch.as_tensor(cd[:0]))                       # B = 0 changes nothing
+    for k in range(0, 23, 5):
+        chunk = torch.as_tensor(cd[k:k + 5])
+        present = ~chunk.isnan()
+        metric.update(torch.where(present, chunk, torch.full_like(chunk, 9.0)), present)
+    got = metric.compute()
+    want = F.chamfer_over_all(torch.as_tensor(cd))
+    assert float(got["median_all"]) == pytest.approx(float(want["median_all"]), abs=1e-7)
+    assert float(got["close_share"]) == pytest.approx(float(want["close_share"]))
+    assert float(got["close_share"]) == pytest.approx(
+        (np.nan_to_num(cd, nan=1.0) <= 0.02).sum() / 23)
+    metric = ChamferOverAll(close=0.05)
+    metric.update(torch.tensor([0.04, NAN, 0.06]))
+    assert float(metric.compute()["close_share"]) == pytest.approx(1 / 3)
+    assert float(metric.compute()["median_all"]) == pytest.approx(0.06)
+    metric.reset()
+    with pytest.warns(UserWarning, match="before the ``update``"):
+        assert all(v.isnan() for v in metric.compute().values())
+    with pytest.raises(ValueError, match="close"):
+        ChamferOverAll(close=-1.0)
 
 
 # --- invalid ratio ---------------------------------------------------------------------------

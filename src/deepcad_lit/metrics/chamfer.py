@@ -1,4 +1,6 @@
-"""The Chamfer distance of shape autoencoding (format.md section 5) as a torchmetrics metric."""
+"""The Chamfer distance of shape autoencoding (format.md section 5) as torchmetrics metrics:
+:class:`ChamferDistance` (the release's figures, over the models where both clouds exist) and
+:class:`ChamferOverAll` (over all models, an invalid one counted as the worst)."""
 
 from __future__ import annotations
 
@@ -50,3 +52,43 @@ class ChamferDistance(Metric):
     def compute(self) -> dict[str, Tensor]:
         values = dim_zero_cat(self.values) if len(self.values) else torch.zeros(0, dtype=self.dtype)
         return F.chamfer_summary(values, self.trim_proportion)
+
+
+class ChamferOverAll(Metric):
+    """The Chamfer figures over *all* models, an invalid one included: the median with a
+    model without a distance counted as +infinite, and the share of models within ``close``
+    of their ground truth (the math: :func:`~deepcad_lit.metrics.functional.chamfer_over_all`).
+
+    ``update(distances, present=None)`` with (B,) per-model Chamfer distances (unscaled, as
+    :class:`ChamferDistance` gives them), nan -- or ``present`` False -- for a model that has
+    none (its prediction is invalid). ``compute()`` -> ``{"median_all", "close_share"}``,
+    scalar tensors: ``median_all`` is +inf when half or more models have no distance (the
+    reports write null), both nan for no models.
+
+    >>> metric = ChamferOverAll()
+    >>> metric.update(torch.tensor([0.004, 0.03]))
+    >>> metric.update(torch.tensor([0.01, 0.5]), present=torch.tensor([True, False]))
+    >>> out = metric.compute(); out["median_all"], out["close_share"]
+    (tensor(0.0200), tensor(0.5000, dtype=torch.float64))
+    """
+
+    is_differentiable = False
+    higher_is_better = False        # of the median; close_share is better higher
+    full_state_update = False
+
+    def __init__(self, close: float = F.CLOSE_CD, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        if not close >= 0:
+            raise ValueError(f"close must be a distance >= 0, got {close}")
+        self.close = float(close)
+        self.add_state("values", default=[], dist_reduce_fx="cat")
+
+    def update(self, distances: Tensor, present: Tensor | None = None) -> None:
+        """distances (B,) float, nan for a model without one; present (B,) bool or None."""
+        values, missing = F._with_missing(distances, present)
+        self.values.append(torch.where(missing, torch.full_like(values, torch.nan),
+                                       values).to(self.dtype))
+
+    def compute(self) -> dict[str, Tensor]:
+        values = dim_zero_cat(self.values) if len(self.values) else torch.zeros(0, dtype=self.dtype)
+        return F.chamfer_over_all(values, close=self.close)

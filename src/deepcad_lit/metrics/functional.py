@@ -8,7 +8,8 @@ Two families (format.md section 5):
   :func:`pairwise_chamfer` (two sets, the hot path of COV / MMD), :func:`coverage`,
   :func:`minimum_matching_distance`, :func:`jensen_shannon_divergence`,
   :func:`normalize_clouds`, and the summaries :func:`trimmed_mean`, :func:`chamfer_summary`,
-  :func:`invalid_ratio`.
+  :func:`invalid_ratio`, and over all models (an invalid one included): :func:`median_all`,
+  :func:`close_share` (:func:`chamfer_over_all`: both).
 
 Every function returns fractions and distances unscaled (tables print ACC x 100, CD x 10^3,
 COV x 100, MMD and JSD x 10^2) and works on the device of its inputs (CPU or CUDA).
@@ -50,7 +51,8 @@ __all__ = [
     "parameter_accuracy_counts", "parameter_accuracy_per_model", "parameter_accuracy",
     "nearest_squared_distances", "chamfer_distance", "pairwise_chamfer", "chamfer_backend",
     "trimmed_mean",
-    "median", "chamfer_summary", "invalid_ratio", "normalize_clouds", "coverage",
+    "median", "chamfer_summary", "median_all", "is_close", "close_share", "chamfer_over_all",
+    "CLOSE_CD", "invalid_ratio", "normalize_clouds", "coverage",
     "minimum_matching_distance", "coverage_and_mmd", "point_occupancy",
     "jensen_shannon_divergence", "jensen_shannon_divergence_from_counts",
 ]
@@ -589,6 +591,90 @@ def chamfer_summary(values: Tensor, proportion: float = 0.1) -> dict[str, Tensor
     mean = values.mean() if values.numel() else median(values)
     return {"median": median(values), "mean": mean,
             "trimmed_mean": trimmed_mean(values, proportion)}
+
+
+#: The Chamfer distance at or below which a reconstruction counts as close to its ground truth
+#: (unscaled: the tables' 20 x 10^-3; :func:`close_share`).
+CLOSE_CD = 20e-3
+
+
+def _with_missing(values: Tensor, present: Tensor | None) -> tuple[Tensor, Tensor]:
+    """(values as float, the mask of the missing ones: nan, or ``present`` False)."""
+    values = torch.as_tensor(values).flatten()
+    if not values.is_floating_point():
+        values = values.to(torch.float64)
+    missing = values.isnan()
+    if present is not None:
+        present = torch.as_tensor(present, device=values.device).flatten()
+        if present.dtype != torch.bool or present.shape != values.shape:
+            raise ValueError(f"present must be a bool tensor of shape {tuple(values.shape)}, "
+                             f"got {present.dtype} of shape {tuple(present.shape)}")
+        missing = missing | ~present
+    return values, missing
+
+
+def median_all(values: Tensor, present: Tensor | None = None) -> Tensor:
+    """The median over *all* values, a missing one (nan, or ``present`` False) counted as
+    +infinite: numpy's median of the values with each missing one replaced by +inf. So it is
+    +inf exactly when half or more are missing (reporters write it as null), and nan for no
+    values. (B,) -> scalar.
+
+    The release's median CD is taken over the valid models only; over all models, an invalid
+    reconstruction counts as the worst, so a model that builds more of the hard cases is not
+    scored worse for it (issue 23).
+
+    >>> nan = float("nan")
+    >>> median_all(torch.tensor([0.01, nan, 0.03, 0.02, nan]))     # 0.01, 0.02, 0.03, inf, inf
+    tensor(0.0300)
+    >>> median_all(torch.tensor([0.01, nan, 0.03, nan]))           # half missing
+    tensor(inf)
+    """
+    values, missing = _with_missing(values, present)
+    return median(torch.where(missing, torch.full_like(values, math.inf), values))
+
+
+def is_close(distances: Tensor, present: Tensor | None = None, close: float = CLOSE_CD
+             ) -> Tensor:
+    """Which models are close to their ground truth: (B,) Chamfer distances (unscaled; nan,
+    or ``present`` False, for a model without one) -> (B,) bool, ``distance <= close``; a
+    model without a distance is not close.
+
+    >>> is_close(torch.tensor([0.004, 0.02, 0.05, float("nan")]))
+    tensor([ True,  True, False, False])
+    """
+    distances, missing = _with_missing(distances, present)
+    return (distances <= close) & ~missing
+
+
+def close_share(distances: Tensor, present: Tensor | None = None, close: float = CLOSE_CD
+                ) -> Tensor:
+    """The share of *all* models that are close to their ground truth (:func:`is_close`;
+    a model without a distance counts as not close): (B,) -> scalar float64 fraction (nan for
+    B = 0).
+
+    >>> close_share(torch.tensor([0.004, 0.02, 0.05, float("nan")]))
+    tensor(0.5000, dtype=torch.float64)
+    """
+    mask = is_close(distances, present, close)
+    if mask.numel() == 0:
+        return torch.tensor(torch.nan, dtype=torch.float64)
+    return mask.sum().to(torch.float64) / mask.numel()
+
+
+def chamfer_over_all(distances: Tensor, present: Tensor | None = None,
+                     close: float = CLOSE_CD) -> dict[str, Tensor]:
+    """The two Chamfer figures over all models (the test split, not only the valid ones):
+    ``{"median_all": median_all(...), "close_share": close_share(...)}``, unscaled scalar
+    tensors; ``distances`` (B,) per-model distances, nan (or ``present`` False) for a model
+    without one (an invalid prediction).
+
+    >>> nan = float("nan")
+    >>> out = chamfer_over_all(torch.tensor([0.005, 0.015, 0.2, nan], dtype=torch.float64))
+    >>> out["median_all"], out["close_share"]                  # (0.015 + 0.2) / 2; 2 of 4
+    (tensor(0.1075, dtype=torch.float64), tensor(0.5000, dtype=torch.float64))
+    """
+    return {"median_all": median_all(distances, present),
+            "close_share": close_share(distances, present, close)}
 
 
 def invalid_ratio(valid: Tensor) -> Tensor:
