@@ -107,7 +107,19 @@ def test_evaluate_ae_gt_as_prediction(models, json_run):
     line = table[2]                                    # the headline: the release's protocol
     assert metrics["protocol"] == "release"
     assert line.startswith("| GT (release protocol) | 100.00 | ")
-    assert line.endswith(f"| {100 / N_MODELS:.2f} |")
+    cells = [c.strip() for c in line.strip("|").split("|")]
+    assert cells[4] == f"{100 / N_MODELS:.2f}"                  # invalid %
+    # over all models, the broken one as infinite: the median of the 5 CDs and +inf
+    cds = [float(rows[mid]["cd_x1e3"]) for mid, _, _ in models[:-1]]
+    assert metrics["cd_median_all_x1e3"] == pytest.approx(float(np.median(cds + [np.inf])))
+    assert metrics["cd_median_all_x1e3"] > metrics["cd_median_x1e3"]
+    assert cells[5] == f"{metrics['cd_median_all_x1e3']:.3f}"
+    # every valid one is close (the quantisation floor is below 20 x 10^-3), the broken not
+    assert metrics["close"] == N_MODELS - 1 and metrics["close_cd_x1e3"] == pytest.approx(20)
+    assert metrics["close_share"] == pytest.approx((N_MODELS - 1) / N_MODELS)
+    assert cells[6] == f"{100 * (N_MODELS - 1) / N_MODELS:.2f}"
+    assert rows[broken]["close"] == "False"
+    assert all(rows[mid]["close"] == "True" for mid, _, _ in models[:-1])
     assert line in proc.stdout
     # the strict reading beside it, labelled: the same figures for predictions that end in
     # their EOS with nothing after it
@@ -157,7 +169,11 @@ def test_percent_is_the_tables_and_the_reports_format():
     assert percent(0.12345, digits=1) == "12.3" and percent(0.5, digits=0) == "50"
     line = table_line("m", {"acc_cmd": 0.9936, "acc_param": 0.9747, "cd_median_x1e3": 0.787,
                             "invalid_ratio": None})
-    assert line == "| m | 99.36 | 97.47 | 0.787 | - |"
+    assert line == "| m | 99.36 | 97.47 | 0.787 | - | - | - |"      # no figures over all
+    line = table_line("m", {"acc_cmd": 0.5, "acc_param": 0.25, "cd_median_x1e3": 12.3456,
+                            "invalid_ratio": 0.3, "cd_median_all_x1e3": 45.6789,
+                            "close_share": 0.13})
+    assert line == "| m | 50.00 | 25.00 | 12.346 | 30.00 | 45.679 | 13.00 |"
 
 
 def test_reconstruct_writes_one_result_file_per_test_model(models, data_root, tmp_path):

@@ -17,7 +17,7 @@ from deepcad_lit.cad.fusion360 import is_fusion360_file, load_cad_json, load_fus
 
 from test_train_cli import compose_run, run_cli
 
-PAPER = "| DeepCAD (paper, Table 4) | 97.90 | 96.45 | 0.796 | 1.62 |"
+PAPER = "| DeepCAD (paper, Table 4) | 97.90 | 96.45 | 0.796 | 1.62 | - | - |"  # no figures over all
 
 
 def _convertible(fusion360_dir: Path) -> set[str]:

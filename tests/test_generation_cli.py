@@ -67,6 +67,15 @@ def test_the_main_job_writes_its_report(main_run):
     for picture in ("reconstruction_gallery.png", "generated/gallery.png"):
         assert (run / picture).is_file() and f"]({picture})" in report
     assert (run / "gan" / "checkpoints" / "lgan.ckpt").is_file()
+    # the CD over all test models beside the release's, in metrics.json, the report, the
+    # console: task=evaluate_ae's figures of the same run
+    s = metrics["reconstruction"]["summary"]
+    evaluated = json.loads((run / "evaluate_ae" / "metrics.json").read_text())
+    assert s["cd_median_all_x1e3"] == evaluated["cd_median_all_x1e3"]
+    assert s["close_share"] == evaluated["close_share"] and 0 <= s["close_share"] <= 1
+    assert "| invalid % | median CD x10^3, all models | close % |" in report
+    console = (run.parent / "console.txt").read_text()
+    assert f"over all {s['models']} (an invalid one as infinite): median CD x10^3 " in console
 
 
 def test_generate_writes_its_files_and_resumes(main_run, tmp_path):
@@ -221,6 +230,40 @@ def test_generate_builds_by_the_release_rules_with_the_strict_count_beside(decod
         generate(stub, stub, out, 4, workers=1, progress=False, protocol="strict")
     with pytest.raises(UsageError, match="protocol='lenient'"):
         generate(stub, stub, tmp_path / "x", 4, workers=1, progress=False, protocol="lenient")
+
+
+def test_the_main_job_reports_the_cd_over_all_models(tmp_path):
+    """The main job's summary and report.md give the median CD over all test models and the
+    close share beside the release's median, "-" where half or more are invalid."""
+    from omegaconf import open_dict
+    from test_train_cli import compose_run
+
+    from deepcad_lit.tasks import main
+
+    def summary(label, all_median):
+        return {"models": 100, "protocol_label": label, "acc_cmd": 0.9, "acc_param": 0.6,
+                "cd_median_x1e3": 176.1, "invalid_ratio": 0.24, "cd_median_all_x1e3": all_median,
+                "close": 13, "close_share": 0.13, "close_cd_x1e3": 20.0,
+                "invalid_by_reason": {}}
+    result = {"autoencoder": {"global_step": 470, "metrics": {}, "best_checkpoint": "ae.ckpt"},
+              "reconstruction": {"summary": summary("release protocol", 288.04),
+                                 "strict": summary("strict", None), "eval_dir": "e",
+                                 "gallery": "g.png", "reconstructions": "r", "step_files": 13},
+              "machine": main.machine(), "data": "d", "finished": "now", "seconds": 60.0,
+              "stage_seconds": {"autoencoder": 1.0}, "curves": {}}
+    lines = main.summary_lines(tmp_path, result)
+    assert ("    over all 100 (an invalid one as infinite): median CD x10^3 288.040; close "
+            "(CD <= 20 x10^-3): 13 of 100 (13.00%)") in lines
+    main_cfg = compose_run([], tmp_path / "run")
+    with open_dict(main_cfg):
+        del main_cfg["hydra"]
+    md = main.write_markdown(tmp_path, main_cfg, result).read_text().splitlines()
+    assert ("| this run (470 steps, 100 test models, release protocol) | 90.00 | 60.00 | "
+            "176.100 | 24.00 | 288.040 | 13.00 |") in md
+    assert ("| this run (470 steps, 100 test models, strict) | 90.00 | 60.00 | 176.100 | "
+            "24.00 | - | 13.00 |") in md
+    assert any(line.startswith("| the paper (full DeepCAD data") and line.endswith("| - | - |")
+               for line in md)
 
 
 def test_generate_and_the_main_job_report_both_counts(decoded, tmp_path, monkeypatch, capsys):

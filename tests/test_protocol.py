@@ -139,6 +139,17 @@ def test_evaluate_scores_each_protocol(tmp_path):
     lines = table_lines("Ours", release["summary"], beside=[strict["summary"]])
     assert lines[2].startswith("| Ours (release protocol) | 88.89 |")
     assert lines[3].startswith("| Ours (strict) | 61.11 |")
+    # over all models: one of two invalid is half, so no median (null, "-" in the table);
+    # the close share counts the valid one if its CD is within 20 x 10^-3, of both models
+    for report in (release, strict):
+        s = report["summary"]
+        (cd,) = [r["cd_x1e3"] for r in report["rows"] if r["valid"]]
+        assert s["cd_median_x1e3"] == pytest.approx(cd)
+        assert s["cd_median_all_x1e3"] is None
+        assert s["close"] == (cd <= 20.0) and s["close_share"] == pytest.approx(s["close"] / 2)
+        assert [r["close"] for r in report["rows"]] == [r["valid"] and cd <= 20.0
+                                                        for r in report["rows"]]
+    assert lines[2].split("|")[6].strip() == "-"
 
 
 # --- the release's own figures ----------------------------------------------------------

@@ -145,8 +145,8 @@ def test_collect_builds_table_2(data_root, tmp_path_factory, tmp_path):
     # each method's line, then the paper's Table 2 line of that method
     assert names == [n for m in ["Ours+Aug", "Ours", "Alt-ArcMid", "Alt-Trans", "Alt-Rel",
                                  "Alt-Regr"] for n in (m, f"{m} (paper)")]
-    assert "| Ours (paper) | 99.36 | 97.47 | 0.787 | 3.30 |" in lines
-    assert "| Alt-Regr (paper) | - | - | 2.142 | 4.32 |" in lines
+    assert "| Ours (paper) | 99.36 | 97.47 | 0.787 | 3.30 | - | - |" in lines
+    assert "| Alt-Regr (paper) | - | - | 2.142 | 4.32 | - | - |" in lines
     methods = names
     rows = {r["method"]: r for r in result["rows"]}
     for experiment, method in METHODS.items():
@@ -176,7 +176,7 @@ def test_collect_task_through_its_config(tmp_path):
     cfg = compose_run(["task=collect", f"runs={runs}"], tmp_path / "out")
     result = collect.run(cfg)
     assert [r["method"] for r in result["rows"]] == ["Ours"]
-    assert "| Ours | 90.00 | 80.00 | - | - |" in (runs / "table.md").read_text()
+    assert "| Ours | 90.00 | 80.00 | - | - | - | - |" in (runs / "table.md").read_text()
     with pytest.raises(Exception, match="runs"):
         collect.run(compose_run(["task=collect"], tmp_path / "out2"))
     (tmp_path / "empty").mkdir()

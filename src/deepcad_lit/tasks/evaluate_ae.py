@@ -17,6 +17,11 @@ is scored beside it (``protocols_beside=[strict]``), each line labelled:
 - Chamfer distance between 2000 points on the predicted solid and 2000 on the ground truth's,
   in the normalised [-1, 1] space with no centring; median (the headline), mean and 10%
   trimmed mean, printed x 10^3, over the models where both clouds exist;
+- beside it, over *all* models (:func:`deepcad_lit.metrics.functional.chamfer_over_all`):
+  ``cd_median_all_x1e3``, the median with a model that has no CD (its prediction invalid, or
+  -- ``gt_invalid`` counts them -- its ground truth's cloud missing) counted as infinite,
+  null when half or more have none; ``close_share``, the share of all models with
+  CD <= 20 x 10^-3 (``close``: their count, per model in ``per_model.csv``);
 - invalid ratio: the share of predictions with no solid or no cloud.
 
 Ground-truth points come from the unquantised JSON model where its file is found under
@@ -60,8 +65,12 @@ from deepcad_lit.data.results import (PROTOCOL_LABELS, PROTOCOLS, Prediction, ch
 log = logging.getLogger(__name__)
 
 CD_SCALE = 1e3          # the tables print CD x 10^3
-TABLE_HEADER = "| method | ACC_cmd | ACC_param | median CD | invalid % |"
-TABLE_RULE = "|---|---|---|---|---|"
+# The paper's four columns, then the two over all test models (an invalid one included):
+# the median CD with an invalid model as infinite ("-" when half or more are), and the share
+# of models within CD 20 x 10^-3 of their ground truth (functional.chamfer_over_all)
+TABLE_HEADER = ("| method | ACC_cmd | ACC_param | median CD | invalid % | median CD, all | "
+                "close % |")
+TABLE_RULE = "|---|---|---|---|---|---|---|"
 # The paper's own lines, printed beside ours where the data is the paper's test set:
 # Table 4 (DeepCAD trained on its data, tested on Fusion 360 Gallery files).
 PAPER_ROWS = {
@@ -118,8 +127,8 @@ def evaluate_predictions(preds: Sequence[Prediction], gt_json: str | os.PathLike
     """
     import torch
 
-    from deepcad_lit.metrics import (ChamferDistance, CommandAccuracy, InvalidRatio,
-                                     ParameterAccuracy)
+    from deepcad_lit.metrics import (ChamferDistance, ChamferOverAll, CommandAccuracy,
+                                     InvalidRatio, ParameterAccuracy)
     from deepcad_lit.metrics import functional as F
 
     if gt_points not in ("auto", "json", "vec"):
@@ -208,8 +217,12 @@ def evaluate_predictions(preds: Sequence[Prediction], gt_json: str | os.PathLike
             a = torch.as_tensor(np.stack([clouds[("pred", name, k)].points for k in ks]))
             b = torch.as_tensor(np.stack([clouds[("gt", k)].points for k in ks]))
             cd_metric.update(a, b)
+        # every model's distance (nan: none), in row order, for the figures over all models
+        distances = torch.full((len(rows) + len(unreadable),), math.nan)
         if pairs:      # the metric keeps the per-model values, in update order
-            for k, cd in zip(pairs, torch.cat(cd_metric.values).tolist()):
+            values = torch.cat(cd_metric.values)
+            distances[torch.tensor(pairs)] = values.to(distances.dtype)
+            for k, cd in zip(pairs, values.tolist()):
                 rows[k]["cd_x1e3"] = cd * CD_SCALE
         cd_seconds += time.perf_counter() - t0
         for path, reason in unreadable:
@@ -217,10 +230,15 @@ def evaluate_predictions(preds: Sequence[Prediction], gt_json: str | os.PathLike
                          "acc_cmd": None, "acc_param": None,
                          "valid": False, "reason": f"unreadable result file: {reason}",
                          "gt_source": "", "gt_reason": "", "cd_x1e3": None})
+        over_all = ChamferOverAll()
+        over_all.update(distances)
+        for row, close in zip(rows, F.is_close(distances).tolist()):
+            row["close"] = close
 
         # 5. the summary
         n = len(rows)
         cd = cd_metric.compute() if pairs else None
+        everything = over_all.compute() if n else None
         reports[name] = {"rows": rows, "summary": {
             "protocol": name,
             "protocol_label": PROTOCOL_LABELS[name],
@@ -233,6 +251,12 @@ def evaluate_predictions(preds: Sequence[Prediction], gt_json: str | os.PathLike
             "cd_trimmed_mean_x1e3": float(cd["trimmed_mean"]) * CD_SCALE if cd else None,
             "cd_trim": trim,
             "cd_models": len(pairs),
+            # over all n models, a model with no CD (invalid) as infinite: null when half or
+            # more are; and the share within CD <= close_cd_x1e3 (functional.chamfer_over_all)
+            "cd_median_all_x1e3": finite_x1e3(everything["median_all"]) if n else None,
+            "close_share": float(everything["close_share"]) if n else None,
+            "close": sum(r["close"] for r in rows),
+            "close_cd_x1e3": F.CLOSE_CD * CD_SCALE,
             "invalid_ratio": float(invalid_metric.compute()) if n else None,
             "invalid": sum(not r["valid"] for r in rows),
             "invalid_by_reason": dict(Counter(failure_class(r["reason"]) for r in rows
@@ -253,6 +277,13 @@ def evaluate_predictions(preds: Sequence[Prediction], gt_json: str | os.PathLike
             "models_per_s": len(preds) / total_seconds if total_seconds > 0 else None})
     head = reports[names[0]]
     return {"summary": head["summary"], "rows": head["rows"], "protocols": reports}
+
+
+def finite_x1e3(value) -> float | None:
+    """An unscaled distance as the tables hold it, x 10^3; None where it is not finite (the
+    median over all models when half or more are invalid)."""
+    value = float(value)
+    return value * CD_SCALE if math.isfinite(value) else None
 
 
 # --- reporting ---------------------------------------------------------------------------
@@ -288,16 +319,24 @@ def method_label(method: str, summary: dict[str, Any]) -> str:
     return f"{method} ({', '.join(tags)})" if tags else method
 
 
+def cd_cell(value: float | None) -> str:
+    """A CD x 10^3 as the tables print it (3 decimals); None (not measured) -> ``"-"``."""
+    return "-" if value is None else f"{value:.3f}"
+
+
 def table_line(method: str, summary: dict[str, Any]) -> str:
     """The row of Table 2: method (labelled by :func:`method_label`), ACC_cmd %, ACC_param %,
-    median CD x 10^3, invalid %."""
-    cd = summary["cd_median_x1e3"]
+    median CD x 10^3 (the release's, over the valid models), invalid %, then the median CD
+    x 10^3 over all models and the close share % (``-`` where a summary has none: the
+    paper's rows, older metrics.json, half or more invalid)."""
     return (f"| {method_label(method, summary)} | {percent(summary['acc_cmd'])} | "
-            f"{percent(summary['acc_param'])} | {'-' if cd is None else f'{cd:.3f}'} | "
-            f"{percent(summary['invalid_ratio'])} |")
+            f"{percent(summary['acc_param'])} | {cd_cell(summary['cd_median_x1e3'])} | "
+            f"{percent(summary['invalid_ratio'])} | "
+            f"{cd_cell(summary.get('cd_median_all_x1e3'))} | "
+            f"{percent(summary.get('close_share'))} |")
 
 
-CSV_FIELDS = ("id", "acc_cmd", "acc_param", "cd_x1e3", "valid", "reason", "gt_source",
+CSV_FIELDS = ("id", "acc_cmd", "acc_param", "cd_x1e3", "close", "valid", "reason", "gt_source",
               "gt_reason", "protocol", "decode", "file")
 
 
@@ -448,6 +487,11 @@ def run(cfg: DictConfig) -> dict[str, Any]:
             log.info("[%s] CD x 10^3 over %d models: median %.3f, mean %.3f, trimmed mean "
                      "(%.0f%%) %.3f", t["protocol_label"], t["cd_models"], t["cd_median_x1e3"],
                      t["cd_mean_x1e3"], 100 * t["cd_trim"], t["cd_trimmed_mean_x1e3"])
+        all_median = t["cd_median_all_x1e3"]
+        log.info("[%s] over all %d models, an invalid one as infinite: median CD x 10^3 %s; "
+                 "%d close (CD <= %g x 10^-3), %s %%", t["protocol_label"], t["models"],
+                 "- (half or more invalid)" if all_median is None else f"{all_median:.3f}",
+                 t["close"], t["close_cd_x1e3"], percent(t["close_share"]))
         log.info("[%s] invalid %d of %d: %s", t["protocol_label"], t["invalid"], t["models"],
                  t["invalid_by_reason"])
     if unreadable:

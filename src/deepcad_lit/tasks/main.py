@@ -42,7 +42,7 @@ from deepcad_lit.cad.atomic import write_text
 from deepcad_lit.machine import choose_threads
 from deepcad_lit.machine import describe as machine
 
-from .evaluate_ae import percent
+from .evaluate_ae import cd_cell, percent
 
 log = logging.getLogger(__name__)
 
@@ -221,18 +221,25 @@ def write_markdown(run_dir: Path, cfg: DictConfig, result: dict[str, Any]) -> Pa
              f"`{result['data']}` · budget "
              f"{'none (the schedule' + chr(39) + 's own length)' if cfg.get('budget') is None else str(cfg.budget) + ' min'}",
              "", "## Autoencoder (test split)", "",
-             "| | ACC_cmd % | ACC_param % | median CD x10^3 | invalid % |",
-             "|---|---|---|---|---|"]
+             "| | ACC_cmd % | ACC_param % | median CD x10^3 | invalid % "
+             "| median CD x10^3, all models | close % |",
+             "|---|---|---|---|---|---|---|"]
     for s in [rec["summary"], rec.get("strict")] if rec else []:     # the release protocol,
         if s:                                                         # the strict beside it
-            cd = s.get("cd_median_x1e3")
             lines.append(f"| this run ({ae.get('global_step')} steps, {s['models']} test "
                          f"models, {s.get('protocol_label', 'release protocol')}) | "
                          f"{percent(s['acc_cmd'])} | {percent(s['acc_param'])} | "
-                         f"{'-' if cd is None else f'{cd:.3f}'} | {percent(s['invalid_ratio'])} |")
+                         f"{cd_cell(s.get('cd_median_x1e3'))} | {percent(s['invalid_ratio'])} | "
+                         f"{cd_cell(s.get('cd_median_all_x1e3'))} | "
+                         f"{percent(s.get('close_share'))} |")
     lines.append(f"| the paper (full DeepCAD data, 1000 epochs) | {PAPER_AE['acc_cmd']} | "
                  f"{PAPER_AE['acc_param']} | {PAPER_AE['cd_median_x1e3']} | "
-                 f"{PAPER_AE['invalid_pct']} |")
+                 f"{PAPER_AE['invalid_pct']} | - | - |")
+    if rec:
+        lines += ["", "Median CD: the release's, over the models that build; over all models, "
+                  "an invalid one counted as infinite (\"-\" when half or more are); close: "
+                  "the share of all test models with CD <= "
+                  f"{rec['summary'].get('close_cd_x1e3', 20):g} x 10^-3."]
     lines += ["", f"Best checkpoint: `{ae.get('best_checkpoint')}`; Lightning's test (release "
               f"protocol): ACC_cmd {percent(ae['metrics'].get('test/acc_cmd'))}, ACC_param "
               f"{percent(ae['metrics'].get('test/acc_param'))}.", ""]
@@ -276,11 +283,14 @@ def summary_lines(run_dir: Path, result: dict[str, Any]) -> list[str]:
              f"({result['machine']['cpu']}, {result['machine']['cores']} cores)"]
     if rec:
         s = rec["summary"]
-        cd = s.get("cd_median_x1e3")
         lines.append(f"  autoencoder, {s['models']} test models (release protocol): ACC_cmd "
                      f"{percent(s['acc_cmd'])}%, ACC_param {percent(s['acc_param'])}%, median CD "
-                     f"x10^3 {'-' if cd is None else f'{cd:.3f}'}, invalid "
+                     f"x10^3 {cd_cell(s.get('cd_median_x1e3'))}, invalid "
                      f"{percent(s['invalid_ratio'])}% ({ae.get('global_step')} steps)")
+        lines.append(f"    over all {s['models']} (an invalid one as infinite): median CD x10^3 "
+                     f"{cd_cell(s.get('cd_median_all_x1e3'))}; close (CD <= "
+                     f"{s.get('close_cd_x1e3', 20):g} x10^-3): {s.get('close', '-')} of "
+                     f"{s['models']} ({percent(s.get('close_share'))}%)")
         if rec.get("strict"):
             t = rec["strict"]
             lines.append(f"    strict (the prediction up to its own EOS): ACC_cmd "
