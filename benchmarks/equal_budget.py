@@ -17,8 +17,12 @@ plateau (``task=equal_budget``'s ``plateau_end_step``: the first validation at l
 the one at step 50; "none" if it never did) and the machine; a multirun is also collected by
 ``task=collect`` into the paper's Table 2 layout. The last line is one JSON object: a single
 run's figures (``acc_cmd``, ``acc_param``, ``median_cd``, ``invalid_ratio`` as fractions, CD
-unscaled, ``steps``, ``minutes``, ``precision``, ``plateau_end_step``, ``cpu``, ...), or for a
-multirun ``{"runs": [...], "cpu": ..., "minutes": ...}``.
+unscaled, ``steps``, ``minutes``, ``precision``, ``plateau_end_step``, ``cpu``, ...; over all
+test models, an invalid one as infinite: ``cd_median_all_x1e3``, null when half or more are
+invalid, and ``close_share``, the share within CD 20 x 10^-3; the time to quality:
+``minutes_to_val_acc_cmd_95`` and ``minutes_to_val_acc_param_80``, the training's wall-clock
+minutes at the first validation with ACC_cmd >= 95% / ACC_param >= 80%, null where none
+reached it), or for a multirun ``{"runs": [...], "cpu": ..., "minutes": ...}``.
 
 Seeds (``--seeds K``): K runs of one configuration, ``seed=0`` .. ``K-1``, each in
 ``OUT/seed_<i>``. By default one after another, each with torch's own threads (what the main
@@ -29,6 +33,9 @@ those seeds while another process keeps one core busy (a user's machine often is
 runs only). Prints each seed's row, the min / median / max of each figure, and each seed's
 plateau; the last JSON line is the multirun's (``runs``, ``cpu``, ``minutes``) plus
 ``min_acc_cmd``, ``median_acc_cmd``, ``min_acc_param``, ``median_acc_param``,
+``median_cd_median_all_x1e3``, ``median_close_share``, ``median_minutes_to_val_acc_cmd_95``,
+``median_minutes_to_val_acc_param_80`` (a seed's null counts as infinite in these medians:
+null when half or more seeds never reached it, or had half or more invalid),
 ``plateau_at_end`` (the seeds whose plateau never ended, or whose run never reached the
 reference validation), ``precision``, ``mode``, ``stats`` (min / median / max of every figure)
 and ``failed`` (seeds with no result).
@@ -52,6 +59,10 @@ SEQUENTIAL, SIDE_BY_SIDE = "sequential", "side-by-side"
 FIGURES = (("acc_cmd", "acc_cmd", None), ("acc_param", "acc_param", None),
            ("median_cd", "median_cd", None), ("mean_cd", "mean_cd", None),
            ("invalid_ratio", "invalid_ratio", None),
+           ("cd_median_all_x1e3", "cd_median_all_x1e3", None),
+           ("close_share", "close_share", None),
+           ("minutes_to_val_acc_cmd_95", "minutes_to_val_acc_cmd_95", None),
+           ("minutes_to_val_acc_param_80", "minutes_to_val_acc_param_80", None),
            ("strict_acc_cmd", "strict", "acc_cmd"), ("strict_acc_param", "strict", "acc_param"),
            ("strict_invalid_ratio", "strict", "invalid_ratio"),
            ("train_acc_cmd", "train", "acc_cmd"), ("train_acc_param", "train", "acc_param"),
@@ -224,13 +235,52 @@ def _value(row: dict, key: str, inner: str | None):
     return v if isinstance(v, (int, float)) and not isinstance(v, bool) else None
 
 
+#: figures whose null in a row is a result, not a gap: "never reached" (the time to
+#: quality) or "half or more invalid" (the median CD over all models); over the seeds such a
+#: null counts as +infinite. The value: which rows measured the figure at all.
+NEVER_FIGURES = {
+    "cd_median_all_x1e3": lambda r: "cd_median_all_x1e3" in r,
+    "minutes_to_val_acc_cmd_95": lambda r: bool((r.get("time_to_quality") or {}).get(
+        "timed_validations")),
+    "minutes_to_val_acc_param_80": lambda r: bool((r.get("time_to_quality") or {}).get(
+        "timed_validations")),
+}
+
+
+def never_stats(values: list[float | None]) -> dict[str, Any] | None:
+    """min / median / max over seeds of a figure where None means infinite (never reached,
+    half or more invalid): the median counts each None as +inf, as
+    :func:`deepcad_lit.metrics.functional.median_all` does, so it is None when half or more
+    seeds have None; ``max`` is None where any has; ``min`` is over the others; ``n``: the
+    seeds with a value, ``never``: those with None. None for no seeds."""
+    import torch
+
+    from deepcad_lit.metrics.functional import median_all
+
+    if not values:
+        return None
+    finite = [v for v in values if v is not None]
+    median = float(median_all(torch.tensor([float("nan") if v is None else float(v)
+                                            for v in values], dtype=torch.float64)))
+    return {"min": min(finite) if finite else None,
+            "median": median if median != float("inf") else None,
+            "max": max(finite) if len(finite) == len(values) else None,
+            "n": len(finite), "never": len(values) - len(finite)}
+
+
 def summarize(rows: list[dict]) -> dict[str, Any]:
     """The seeds' summary (the JSON line's keys): ``stats`` {figure: {min, median, max, n}}
-    over the rows that have it, the headline ``min_`` / ``median_`` ACC, ``plateau_at_end``
-    (rows with no ``plateau_end_step``), ``plateau_end_steps`` and ``precision`` (one value,
-    or the list where the seeds differ)."""
+    over the rows that have it (:data:`NEVER_FIGURES`: over the rows that measured it, a null
+    as infinite, :func:`never_stats`), the headline ``min_`` / ``median_`` ACC, the
+    ``median_`` of the figures over all test models and of the time to quality,
+    ``plateau_at_end`` (rows with no ``plateau_end_step``), ``plateau_end_steps`` and
+    ``precision`` (one value, or the list where the seeds differ)."""
     stats = {}
     for name, key, inner in FIGURES:
+        if name in NEVER_FIGURES:
+            stats[name] = never_stats([_value(r, key, inner) for r in rows
+                                       if NEVER_FIGURES[name](r)])
+            continue
         values = [v for v in (_value(r, key, inner) for r in rows) if v is not None]
         stats[name] = ({"min": min(values), "median": statistics.median(values),
                         "max": max(values), "n": len(values)} if values else None)
@@ -244,6 +294,11 @@ def summarize(rows: list[dict]) -> dict[str, Any]:
             "min_acc_param": pick("acc_param", "min"),
             "median_acc_param": pick("acc_param", "median"),
             "max_acc_param": pick("acc_param", "max"),
+            "median_cd_median_all_x1e3": pick("cd_median_all_x1e3", "median"),
+            "median_close_share": pick("close_share", "median"),
+            "median_minutes_to_val_acc_cmd_95": pick("minutes_to_val_acc_cmd_95", "median"),
+            "median_minutes_to_val_acc_param_80": pick("minutes_to_val_acc_param_80",
+                                                       "median"),
             "plateau_at_end": sum(r.get("plateau_end_step") is None for r in rows),
             "plateau_end_steps": {str(r.get("seed")): r.get("plateau_end_step") for r in rows},
             "precision": precisions[0] if len(precisions) == 1 else precisions,
@@ -255,17 +310,27 @@ def print_summary(summary: dict, rows: list[dict], mode: str, failed: list[int])
     print(f"\n{len(rows)} seeds ({mode}; torch threads {', '.join(map(str, threads))}; "
           f"precision {summary['precision']})" + (f"; no result from seeds {failed}"
                                                    if failed else ""))
-    print(f"{'figure':<22} {'min':>8} {'median':>8} {'max':>8}")
+    print(f"{'figure':<30} {'min':>8} {'median':>8} {'max':>8}")
     for name, s in summary["stats"].items():
         if not s:
             continue
         fmt = (_e3 if name.endswith("_cd") else
                (lambda v: f"{v:.0f}") if name == "steps" else
-               (lambda v: f"{v:.2f}") if name == "minutes" else
+               (lambda v: f"{v:.2f}") if name == "minutes" or name.endswith("_x1e3")
+               or name.startswith("minutes_to_") else
                (lambda v: _p(v).strip()))
-        unit = " e3" if name.endswith("_cd") else "" if name in ("steps", "minutes") else " %"
-        print(f"{name + unit:<22} {fmt(s['min']):>8} {fmt(s['median']):>8} {fmt(s['max']):>8}"
-              + (f"   ({s['n']} of {len(rows)} seeds have it)" if s["n"] < len(rows) else ""))
+        unit = (" e3" if name.endswith("_cd") else
+                "" if name in ("steps", "minutes") or name.endswith("_x1e3")
+                or name.startswith("minutes_to_") else " %")
+        never = "never" if name.startswith("minutes_to_") else "-"
+
+        def cell(v):
+            return never if v is None else fmt(v)
+        note = (f"   ({s['n']} of {len(rows)} seeds have it"
+                + (f"; {s['never']} {'never reached it' if never == 'never' else 'half invalid'}"
+                   if s.get("never") else "") + ")") if s["n"] < len(rows) else ""
+        print(f"{name + unit:<30} {cell(s['min']):>8} {cell(s['median']):>8} "
+              f"{cell(s['max']):>8}" + note)
     for r in rows:
         p = r.get("plateau") or {}
         ref = (f"val loss {p['reference_loss']:.3f} at step {p['reference_step']}"
@@ -307,8 +372,10 @@ def print_rows(rows: list[dict], ns: argparse.Namespace, seeds: bool = False) ->
     print(f"\nmachine: {cpu}, {rows[0]['machine']['cores']} cores, torch "
           f"{rows[0]['machine']['torch']}; budget {ns.minutes:g} min; data {ns.data}")
     print(f"{'run':<42} {'steps':>6} {'min':>5} {'prec':>10} {'plateau':>7} | release protocol: "
-          f"{'cmd':>6} {'param':>6} {'medCD e3':>8} {'meanCD e3':>9} {'inv %':>6} | strict: "
-          f"{'cmd':>6} {'param':>6} {'inv %':>6} | train: {'cmd':>6} {'param':>6}")
+          f"{'cmd':>6} {'param':>6} {'medCD e3':>8} {'meanCD e3':>9} {'inv %':>6} "
+          f"{'allCD e3':>8} {'close %':>7} | strict: "
+          f"{'cmd':>6} {'param':>6} {'inv %':>6} | train: {'cmd':>6} {'param':>6} | "
+          f"minutes to val {'cmd95':>5} {'par80':>5}")
     for r in rows:
         name = " ".join(o for o in r.get("overrides", []) if not o.startswith(
             ("budget=", "data=", "task=", "seed=", "threads=", "eval_workers=")))
@@ -320,14 +387,20 @@ def print_rows(rows: list[dict], ns: argparse.Namespace, seeds: bool = False) ->
               f"{str(r.get('precision', '-')):>10} "
               f"{'none' if plateau is None else plateau:>7} | "
               f"{'':>17} {_p(r['acc_cmd'])} {_p(r['acc_param'])} {_e3(r['median_cd']):>8} "
-              f"{_e3(r['mean_cd']):>9} {_p(r['invalid_ratio'])} | {'':>7} {_p(s.get('acc_cmd'))} "
+              f"{_e3(r['mean_cd']):>9} {_p(r['invalid_ratio'])} "
+              f"{_f2(r.get('cd_median_all_x1e3')):>8} {_p(r.get('close_share')):>7} | "
+              f"{'':>7} {_p(s.get('acc_cmd'))} "
               f"{_p(s.get('acc_param'))} {_p(s.get('invalid_ratio'))} | {'':>6} "
-              f"{_p(t.get('acc_cmd'))} {_p(t.get('acc_param'))}")
+              f"{_p(t.get('acc_cmd'))} {_p(t.get('acc_param'))} | {'':>14} "
+              f"{_minutes(r, 'minutes_to_val_acc_cmd_95'):>5} "
+              f"{_minutes(r, 'minutes_to_val_acc_param_80'):>5}")
     return cpu
 
 
 def _flat(r: dict) -> dict:
-    keys = ("acc_cmd", "acc_param", "median_cd", "mean_cd", "invalid_ratio", "steps",
+    keys = ("acc_cmd", "acc_param", "median_cd", "mean_cd", "invalid_ratio",
+            "cd_median_all_x1e3", "close_share", "minutes_to_val_acc_cmd_95",
+            "minutes_to_val_acc_param_80", "steps",
             "minutes", "budget", "method", "overrides", "run", "train_test_gap_acc_cmd",
             "train_test_gap_acc_param", "seed", "precision", "plateau_end_step", "busy_core")
     out = {k: r.get(k) for k in keys}
@@ -335,6 +408,7 @@ def _flat(r: dict) -> dict:
     out["train"] = r.get("train")
     out["lightning_test"] = r.get("lightning_test")
     out["plateau"] = r.get("plateau")
+    out["time_to_quality"] = r.get("time_to_quality")
     out["threads"] = (r.get("machine") or {}).get("threads")
     return out
 
@@ -349,6 +423,19 @@ def _e3(v) -> str:
 
 def _f3(v) -> str:
     return f"{v:.3f}" if isinstance(v, (int, float)) else "-"
+
+
+def _f2(v) -> str:
+    return f"{v:.2f}" if isinstance(v, (int, float)) else "-"
+
+
+def _minutes(row: dict, key: str) -> str:
+    """A time to quality: its minutes, "never" where the run measured it and never got
+    there, "-" where the run has no timed validation curve."""
+    v = row.get(key)
+    if isinstance(v, (int, float)):
+        return f"{v:.2f}"
+    return "never" if NEVER_FIGURES[key](row) else "-"
 
 
 if __name__ == "__main__":

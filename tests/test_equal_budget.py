@@ -9,9 +9,30 @@ from pathlib import Path
 
 import pytest
 
-from deepcad_lit.tasks.equal_budget import plateau_end, val_losses
+from deepcad_lit.tasks.equal_budget import (QUALITY_TARGETS, plateau_end, time_to_quality,
+                                            val_curve, val_losses)
 
 ROOT = Path(__file__).resolve().parents[1]
+
+
+def benchmark_module():
+    """benchmarks/equal_budget.py as a module (its summary functions)."""
+    import importlib.util
+    spec = importlib.util.spec_from_file_location("equal_budget_benchmark",
+                                                  ROOT / "benchmarks" / "equal_budget.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _check_over_all(row: dict, run: Path) -> None:
+    """The row's figures over all test models are task=evaluate_ae's of the same run."""
+    evaluated = json.loads((run / "evaluate_ae" / "metrics.json").read_text())
+    assert row["cd_median_all_x1e3"] == evaluated["cd_median_all_x1e3"]
+    assert row["close_share"] == evaluated["close_share"]
+    assert 0 <= row["close_share"] <= 1
+    assert (row["cd_median_all_x1e3"] is None) == (2 * evaluated["invalid"]
+                                                   >= evaluated["models"])
 
 
 def test_one_row_from_a_tiny_budget(tmp_path):
@@ -40,6 +61,10 @@ def test_one_row_from_a_tiny_budget(tmp_path):
     assert (out / "evaluate_ae" / "metrics.json").is_file()
     assert row["precision"] in ("32-true", "bf16-mixed")      # auto, resolved
     assert row["plateau"] is None and row["plateau_end_step"] is None    # logger=none: no CSV
+    _check_over_all(row, out)
+    # no CSV log: the time to quality is not measured (null), which is not "never"
+    assert row["time_to_quality"] is None
+    assert row["minutes_to_val_acc_cmd_95"] is None and row["minutes_to_val_acc_param_80"] is None
 
 
 def tiny_run(tmp_path) -> list[str]:
@@ -81,6 +106,73 @@ def test_val_losses_of_a_csv_log(tmp_path):
     assert val_losses(tmp_path / "csv" / "metrics.csv") == [(28, 6.5), (57, 6.4)]
 
 
+def test_time_to_quality_of_a_csv_log(tmp_path):
+    """The validations of a CSV log as Lightning's CSVLogger writes them (time/minutes in the
+    validation's row); each target's first validation at or above its level: its step and
+    its minutes; never reached: None; a resumed run's second row of a step is not read."""
+    from lightning.pytorch.loggers import CSVLogger
+    logger = CSVLogger(tmp_path, name="csv", version="")
+    logger.log_metrics({"train/loss_step": 7.0, "epoch": 0}, step=9)
+    curve = [(19, 0.80, 0.50, 0.31), (39, 0.94, 0.79, 0.62), (59, 0.95, 0.78, 0.93),
+             (79, 0.97, 0.80, 1.24), (99, 0.96, 0.85, 1.55)]
+    for step, cmd, param, minutes in curve:
+        logger.log_metrics({"val/acc_cmd": cmd, "val/acc_param": param, "val/loss": 1.0,
+                            "time/minutes": minutes, "epoch": 0}, step=step)
+        logger.log_metrics({"train/loss_step": 1.0, "epoch": 0}, step=step + 1)
+    logger.log_metrics({"val/acc_cmd": 0.99, "time/minutes": 0.01}, step=39)     # resumed
+    logger.save()
+    points = val_curve(tmp_path / "csv" / "metrics.csv")
+    assert [p["step"] for p in points] == [19, 39, 59, 79, 99]
+    assert points[1] == {"step": 39, "val/acc_cmd": 0.94, "val/acc_param": 0.79,
+                         "time/minutes": 0.62}
+    found = time_to_quality(points)
+    assert found["validations"] == found["timed_validations"] == 5
+    assert (found["minutes_to_val_acc_cmd_95"]["step"],
+            found["minutes_to_val_acc_cmd_95"]["minutes"]) == (59, 0.93)     # 0.95 counts
+    assert (found["minutes_to_val_acc_param_80"]["step"],
+            found["minutes_to_val_acc_param_80"]["minutes"]) == (79, 1.24)
+    never = time_to_quality(points, (("to_99", "val/acc_cmd", 0.99),))
+    assert never["to_99"]["step"] is None and never["to_99"]["minutes"] is None
+    # a log whose validations carry no time (no TimeBudget): the step, but no minutes
+    untimed = time_to_quality([{k: v for k, v in p.items() if k != "time/minutes"}
+                               for p in points])
+    assert untimed["timed_validations"] == 0
+    assert untimed["minutes_to_val_acc_param_80"] == {"metric": "val/acc_param", "level": 0.8,
+                                                      "step": 79, "minutes": None}
+    assert [key for key, _, _ in QUALITY_TARGETS] == ["minutes_to_val_acc_cmd_95",
+                                                      "minutes_to_val_acc_param_80"]
+
+
+def test_seed_summary_counts_never_as_infinite():
+    """Over seeds, a time to quality never reached and a median CD over all models with
+    half or more invalid count as +inf: the median is null when half or more seeds have
+    null; a seed whose run has no timed curve is left out (not measured)."""
+    bench = benchmark_module()
+    timed = {"timed_validations": 4}
+    rows = [{"seed": 0, "cd_median_all_x1e3": 50.0, "close_share": 0.1, "time_to_quality": timed,
+             "minutes_to_val_acc_cmd_95": 2.0, "minutes_to_val_acc_param_80": None},
+            {"seed": 1, "cd_median_all_x1e3": None, "close_share": 0.3, "time_to_quality": timed,
+             "minutes_to_val_acc_cmd_95": 4.0, "minutes_to_val_acc_param_80": 5.0},
+            {"seed": 2, "cd_median_all_x1e3": 70.0, "close_share": 0.2, "time_to_quality": timed,
+             "minutes_to_val_acc_cmd_95": None, "minutes_to_val_acc_param_80": None},
+            {"seed": 3, "close_share": 0.4, "time_to_quality": None}]     # an older row
+    summary = bench.summarize(rows)
+    assert summary["median_close_share"] == pytest.approx(0.25)
+    assert summary["median_cd_median_all_x1e3"] == 70.0              # 50, 70, inf
+    assert summary["median_minutes_to_val_acc_cmd_95"] == 4.0          # 2, 4, inf
+    assert summary["median_minutes_to_val_acc_param_80"] is None       # 5, inf, inf
+    s = summary["stats"]["minutes_to_val_acc_param_80"]
+    assert (s["min"], s["max"], s["n"], s["never"]) == (5.0, None, 1, 2)
+    s = summary["stats"]["cd_median_all_x1e3"]
+    assert (s["min"], s["median"], s["max"], s["n"], s["never"]) == (50.0, 70.0, None, 2, 1)
+    assert bench.never_stats([]) is None
+    assert bench.never_stats([1.0, 3.0])["median"] == 2.0
+    assert bench.never_stats([1.0, None])["median"] is None
+    assert bench._minutes(rows[0], "minutes_to_val_acc_param_80") == "never"
+    assert bench._minutes(rows[3], "minutes_to_val_acc_param_80") == "-"
+    assert bench._minutes(rows[0], "minutes_to_val_acc_cmd_95") == "2.00"
+
+
 @pytest.mark.parametrize("args, message", [
     (["--busy", "0"], "go with --seeds"),
     (["--side-by-side"], "go with --seeds"),
@@ -118,6 +210,22 @@ def _check_seed_rows(summary: dict, out: Path, k: int) -> None:
         assert written["plateau"]["validations"] == plateau["validations"] > 0
         assert written["plateau_end_step"] == plateau["end_step"] == r["plateau_end_step"]
         assert written["plateau"]["reference_step"] == plateau["reference_step"]
+        # the time to quality, from the same log: every validation carries its minutes,
+        # rising, within the run's training minutes
+        curve = val_curve(run / "csv" / "metrics.csv")
+        quality = written["time_to_quality"]
+        assert quality == {**time_to_quality(curve), "log": quality["log"]}
+        assert quality["timed_validations"] == quality["validations"] == len(curve) > 0
+        minutes = [p["time/minutes"] for p in curve]
+        assert all(a < b for a, b in zip(minutes, minutes[1:]))
+        assert 0 < minutes[-1] <= written["minutes"]
+        for key, _, _ in QUALITY_TARGETS:
+            assert r[key] == written[key] == quality[key]["minutes"]
+        _check_over_all(r, run)
+    for key in ("median_minutes_to_val_acc_cmd_95", "median_minutes_to_val_acc_param_80",
+                "median_cd_median_all_x1e3", "median_close_share"):
+        assert key in summary
+    assert summary["median_close_share"] == summary["stats"]["close_share"]["median"]
 
 
 def test_seeds_side_by_side(tmp_path):

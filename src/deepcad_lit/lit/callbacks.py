@@ -5,7 +5,8 @@ its own, sizes the learning-rate schedule to that time: a linear warm-up over th
 ``warmup`` share of the budget, then a cosine decay to ``final`` x the base rate at its end.
 A step-based schedule (the paper's 2000-step warm-up, its 1000 epochs) cannot fit a budget
 whose step count depends on the machine; a schedule in time fits any machine. The elapsed time
-is saved in the checkpoint, so a resumed run continues its budget and its schedule. In a
+is saved in the checkpoint, so a resumed run continues its budget and its schedule. Its clock
+also runs without a budget, and each validation of a fit logs it (``time/minutes``). In a
 distributed fit every process follows the clock of global rank 0.
 """
 
@@ -17,8 +18,14 @@ import time
 from typing import Any
 
 import lightning as L
+from lightning.pytorch.trainer.states import TrainerFn
 
 log = logging.getLogger(__name__)
+
+#: The logged value of :class:`TimeBudget` at each validation of a fit: wall-clock minutes
+#: since training started (after the sanity check), validation included; a resumed run goes
+#: on from its checkpoint's minutes.
+TIME_KEY = "time/minutes"
 
 
 def budget_lr_factor(fraction: float, warmup: float = 0.05, final: float = 0.05) -> float:
@@ -35,9 +42,10 @@ def budget_lr_factor(fraction: float, warmup: float = 0.05, final: float = 0.05)
 
 
 class TimeBudget(L.Callback):
-    """Stop a fit after ``minutes`` of wall-clock time (None: no bound, the callback does
-    nothing), and shape the learning rate to the budget (``shape_lr``; only where the module
-    configured no scheduler of its own, else its schedule is kept and only the bound holds).
+    """Stop a fit after ``minutes`` of wall-clock time (None: no bound, only the clock runs),
+    log the minutes so far at each validation (:data:`TIME_KEY`), and shape the learning
+    rate to the budget (``shape_lr``; only where the module configured no scheduler of its
+    own, else its schedule is kept and only the bound holds).
 
     Args:
         minutes: the budget of the fit (validation included).
@@ -72,9 +80,9 @@ class TimeBudget(L.Callback):
         return self.elapsed() / self.seconds if self.active else 0.0
 
     def on_train_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        self._start = time.monotonic()     # the clock runs with no budget too (time/minutes)
         if not self.active:
             return
-        self._start = time.monotonic()
         self._shaping = self.shape_lr and not trainer.lr_scheduler_configs
         if self._shaping:
             self._base_lrs = [[g.get("initial_lr", g["lr"]) for g in opt.param_groups]
@@ -117,6 +125,18 @@ class TimeBudget(L.Callback):
         part) and stop at one step (or those that go on wait for the others forever)."""
         return trainer.strategy.broadcast(value) if trainer.world_size > 1 else value
 
+    def on_validation_epoch_end(self, trainer: L.Trainer,
+                                pl_module: L.LightningModule) -> None:
+        """Log :data:`TIME_KEY`, the fit's wall-clock minutes so far by this clock, beside
+        each validation's figures (the same row of the CSV log), so a validation curve says
+        when a quality was reached, measured rather than estimated from steps. Not in the
+        sanity check, nor in ``trainer.validate`` outside a fit."""
+        if (self._start is None or trainer.sanity_checking
+                or trainer.state.fn != TrainerFn.FITTING):
+            return
+        pl_module.log(TIME_KEY, self.elapsed() / 60.0, on_step=False, on_epoch=True,
+                      sync_dist=True)       # every process's clock: one value (their mean)
+
     def state_dict(self) -> dict[str, Any]:
         return {"elapsed": self.elapsed(), "seconds": self.seconds}
 
@@ -124,4 +144,4 @@ class TimeBudget(L.Callback):
         self.elapsed_before = float(state_dict.get("elapsed", 0.0))
 
 
-__all__ = ["TimeBudget", "budget_lr_factor"]
+__all__ = ["TimeBudget", "budget_lr_factor", "TIME_KEY"]

@@ -22,10 +22,18 @@ job's recipe) and ``budget=5.4`` it trains exactly as ``python -m deepcad_lit`` 
 ``threads=N`` sets torch's threads (the benchmark's ``--side-by-side`` runs: 1); by default
 (``auto``) the cores free at start (:func:`~deepcad_lit.machine.choose_threads`).
 
-Writes ``equal_budget.json``: the row (fractions; CD unscaled, as ``median_cd``), the strict
-row, the steps, the minutes, the precision trained in, the machine, the overrides of the run,
-and where the validation loss left its early plateau (:func:`plateau_end`, from the run's CSV
-log: ``plateau_end_step``, None if it never did, and ``plateau``, the points it used).
+Writes ``equal_budget.json``: the row (fractions; CD unscaled, as ``median_cd``; beside it,
+over all test models with an invalid one as infinite, ``cd_median_all_x1e3``, x 10^3 as its
+name says, null when half or more are invalid, and ``close_share``, the share within CD
+20 x 10^-3), the strict row, the steps, the minutes, the precision trained in, the machine,
+the overrides of the run, where the validation loss left its early plateau
+(:func:`plateau_end`, from the run's CSV log: ``plateau_end_step``, None if it never did, and
+``plateau``, the points it used), and the time to quality (:func:`time_to_quality` of the
+same log): ``minutes_to_val_acc_cmd_95`` and ``minutes_to_val_acc_param_80``, the wall-clock
+minutes of training (the time budget's clock, logged as ``time/minutes`` at each
+validation) at the first validation with ACC_cmd >= 95% / ACC_param >= 80%, null where none
+reached it; ``time_to_quality`` has their steps and the validations it read (null without a
+CSV log: not measured).
 """
 
 from __future__ import annotations
@@ -105,6 +113,9 @@ def _row(summary: dict[str, Any]) -> dict[str, Any]:
             "median_cd": cd(summary.get("cd_median_x1e3")),
             "mean_cd": cd(summary.get("cd_mean_x1e3")),
             "invalid_ratio": frac(summary.get("invalid_ratio")),
+            # over all test models (task=evaluate_ae's figures, as it names them: x 10^3)
+            "cd_median_all_x1e3": frac(summary.get("cd_median_all_x1e3")),
+            "close_share": frac(summary.get("close_share")),
             "protocol": summary.get("protocol")}
 
 
@@ -155,14 +166,93 @@ def plateau_end(points: list[tuple[int, float]], reference_step: int = 50,
     return out
 
 
+def _csv_log(run_dir: Path) -> Path | None:
+    """The run's own CSV log (``<run>/csv/**/metrics.csv``, the newest), or None."""
+    logs = sorted(run_dir.glob("csv/**/metrics.csv"), key=lambda p: p.stat().st_mtime)
+    return logs[-1] if logs else None
+
+
 def run_plateau(run_dir: Path, reference_step: int = 50, drop: float = 0.1
                 ) -> dict[str, Any] | None:
     """:func:`plateau_end` of the run's own CSV log (``<run>/csv/**/metrics.csv``, the
     newest); None without one (``logger=none``)."""
-    logs = sorted(run_dir.glob("csv/**/metrics.csv"), key=lambda p: p.stat().st_mtime)
-    if not logs:
+    log_path = _csv_log(run_dir)
+    if log_path is None:
         return None
-    return {**plateau_end(val_losses(logs[-1]), reference_step, drop), "log": str(logs[-1])}
+    return {**plateau_end(val_losses(log_path), reference_step, drop), "log": str(log_path)}
+
+
+# --- time to quality ---------------------------------------------------------------------
+
+#: (the key of equal_budget.json, the validation figure, the level it has to reach): the
+#: wall-clock minutes of the first validation at or above the level (issue 23, item 3)
+QUALITY_TARGETS = (("minutes_to_val_acc_cmd_95", "val/acc_cmd", 0.95),
+                   ("minutes_to_val_acc_param_80", "val/acc_param", 0.80))
+
+
+def val_curve(csv_path: str | Path, names: tuple[str, ...] | None = None
+              ) -> list[dict[str, Any]]:
+    """Every validation of a CSV log: ``{"step", name: value or None}`` for ``names`` (the
+    figures of :data:`QUALITY_TARGETS` and :data:`~deepcad_lit.lit.callbacks.TIME_KEY`, the
+    minutes :class:`~deepcad_lit.lit.callbacks.TimeBudget` logs in the same row), sorted by
+    step; a row is a validation's where it has any of the figures; a step logged twice (a
+    resumed run) keeps its first row."""
+    from deepcad_lit.lit.callbacks import TIME_KEY
+
+    names = names or (*dict.fromkeys(metric for _, metric, _ in QUALITY_TARGETS), TIME_KEY)
+    figures = [n for n in names if n != TIME_KEY]
+    points: dict[int, dict[str, Any]] = {}
+    with open(csv_path, newline="", encoding="utf-8") as f:
+        for row in csv.DictReader(f):
+            step = row.get("step")
+            if step in (None, "") or all(row.get(n) in (None, "") for n in figures):
+                continue
+            values: dict[str, Any] = {}
+            for name in names:
+                v = row.get(name)
+                values[name] = float(v) if v not in (None, "") and math.isfinite(
+                    float(v)) else None
+            points.setdefault(int(float(step)), values)
+    return [{"step": step, **values} for step, values in sorted(points.items())]
+
+
+def time_to_quality(curve: list[dict[str, Any]],
+                    targets: tuple[tuple[str, str, float], ...] = QUALITY_TARGETS
+                    ) -> dict[str, Any]:
+    """When each of ``targets`` was first reached on a validation curve (:func:`val_curve`):
+    ``{key: {"metric", "level", "step", "minutes"}}`` -- the step and the logged wall-clock
+    minutes of the first validation whose figure is at or above the level, both None where no
+    validation reached it (``minutes`` also where that validation carries no time) -- and
+    ``validations``, ``timed_validations`` (those with minutes).
+
+    >>> curve = [{"step": 19, "val/acc_cmd": 0.90, "time/minutes": 0.4},
+    ...          {"step": 39, "val/acc_cmd": 0.951, "time/minutes": 0.8},
+    ...          {"step": 59, "val/acc_cmd": 0.97, "time/minutes": 1.2}]
+    >>> out = time_to_quality(curve, (("to_95", "val/acc_cmd", 0.95),
+    ...                               ("to_99", "val/acc_cmd", 0.99)))
+    >>> out["to_95"]["step"], out["to_95"]["minutes"], out["to_99"]["minutes"]
+    (39, 0.8, None)
+    """
+    from deepcad_lit.lit.callbacks import TIME_KEY
+
+    out: dict[str, Any] = {"validations": len(curve),
+                           "timed_validations": sum(p.get(TIME_KEY) is not None for p in curve)}
+    for key, metric, level in targets:
+        first = next((p for p in curve if p.get(metric) is not None and p[metric] >= level),
+                     None)
+        out[key] = {"metric": metric, "level": level,
+                    "step": first["step"] if first else None,
+                    "minutes": first.get(TIME_KEY) if first else None}
+    return out
+
+
+def run_time_to_quality(run_dir: Path) -> dict[str, Any] | None:
+    """:func:`time_to_quality` of the run's own CSV log, with its path; None without a log
+    (``logger=none``: not measured, which is not "never reached")."""
+    log_path = _csv_log(run_dir)
+    if log_path is None:
+        return None
+    return {**time_to_quality(val_curve(log_path)), "log": str(log_path)}
 
 
 def run(cfg: DictConfig) -> dict[str, Any]:
@@ -210,15 +300,20 @@ def run(cfg: DictConfig) -> dict[str, Any]:
                           float(opts.get("drop", 0.1)))
     result["plateau"] = plateau
     result["plateau_end_step"] = plateau["end_step"] if plateau else None
+    quality = run_time_to_quality(run_dir)
+    result["time_to_quality"] = quality
+    for key, _, _ in QUALITY_TARGETS:
+        result[key] = quality[key]["minutes"] if quality else None
     if int(cfg.get("n_train_scored") or 0) > 0:
         result["train"] = train_accuracy(best, cfg, int(cfg.n_train_scored))
         result["train_test_gap_acc_cmd"] = result["train"]["acc_cmd"] - (result["acc_cmd"] or 0)
         result["train_test_gap_acc_param"] = (result["train"]["acc_param"]
                                               - (result["acc_param"] or 0))
     write_json(run_dir / RESULT_NAME, result)
-    log.info("equal budget: %s", {k: result[k] for k in ("acc_cmd", "acc_param", "median_cd",
-                                                         "invalid_ratio", "steps", "minutes",
-                                                         "plateau_end_step")})
+    log.info("equal budget: %s", {k: result[k] for k in (
+        "acc_cmd", "acc_param", "median_cd", "cd_median_all_x1e3", "close_share",
+        "invalid_ratio", "steps", "minutes", "plateau_end_step",
+        *(key for key, _, _ in QUALITY_TARGETS))})
     return result
 
 
