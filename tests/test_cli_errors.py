@@ -59,6 +59,24 @@ def test_no_data_at_data_root(tmp_path):
     assert "data.tar" in fix and f"task=convert source=JSON_DIR out={empty}" in fix
 
 
+def test_a_failed_job_leaves_why_in_its_folder(tmp_path):
+    """A job that raises writes failed.json into its run folder (task=collect shows such a
+    run as failed); a new attempt in the same folder that succeeds removes it."""
+    run = tmp_path / "run"
+    error, _ = user_error(["task=collect", f"runs={tmp_path / 'nothing'}",
+                           f"hydra.run.dir={run}"])
+    record = json.loads((run / "failed.json").read_text())
+    assert (record["task"], record["error"]) == ("collect", "FileNotFoundError")
+    assert record["message"] == error == f"runs folder {tmp_path / 'nothing'} does not exist"
+    runs = tmp_path / "runs" / "0"
+    runs.mkdir(parents=True)
+    (runs / "metrics.json").write_text(json.dumps({"method": "Ours", "metrics": {}}))
+    proc = run_cli(["task=collect", f"runs={runs.parent}", f"hydra.run.dir={run}"],
+                   timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert not (run / "failed.json").exists()
+
+
 def test_no_split_file(procedural_root, tmp_path):
     root = tmp_path / "data"
     shutil.copytree(procedural_root / "cad_vec", root / "cad_vec")
@@ -186,6 +204,7 @@ def test_evaluate_with_a_corrupt_result_file(procedural_root, tmp_path):
     metrics = json.loads((run_dir / "metrics.json").read_text())
     assert metrics["models"] == 3 and metrics["unreadable_files"] == 1
     assert metrics["invalid"] == 1 and metrics["acc_cmd"] == 1.0
+
 
 
 ONE_PROCESS = {   # task: (what else it needs, the start of its fix)

@@ -184,21 +184,110 @@ def test_collect_task_through_its_config(tmp_path):
         collect.collect(tmp_path / "empty")
 
 
+#: the release's network (issue 25's recipe for the ablations), small
+TINY_RELEASE = ["model=autoencoder_release", "model.net.d_model=64", "model.net.n_heads=4",
+                "model.net.n_layers_enc=1", "model.net.n_layers_dec=1", "model.net.dim_ff=128",
+                "model.net.d_z=64"]
+
+
+def _job_folder(folder: Path, task: str, method: str | None = None) -> Path:
+    """A folder as a Hydra job leaves it: .hydra/config.yaml (and hydra.yaml's choices)."""
+    (folder / ".hydra").mkdir(parents=True)
+    config = {"task_name": task, **({"method": method} if method else {}),
+              "data": {"representation": "ours"}}
+    (folder / ".hydra" / "config.yaml").write_text(json.dumps(config))    # JSON is YAML
+    (folder / ".hydra" / "hydra.yaml").write_text(json.dumps(
+        {"hydra": {"runtime": {"choices": {"experiment": "ablation_trans"}}}}))
+    return folder
+
+
+def test_collect_marks_failed_and_unfinished_runs(tmp_path):
+    """A job folder with failed.json is a failed row with its reason; one of a training
+    task with no metrics.json (killed) is a failed row too (named as task=train names a
+    run: its method, else its experiment); a run
+    that trained and then failed keeps its figures, marked failed; task=collect's own folder
+    and other tasks' folders are no rows; the evaluation's figures over all models come
+    through."""
+    from deepcad_lit.run_status import write_failure
+    runs = tmp_path / "runs"
+    done = _job_folder(runs / "0", "equal_budget", "Ours")
+    (done / train.METRICS_NAME).write_text(json.dumps(
+        {"method": "Ours", "metrics": {"test/acc_cmd": 0.9, "test/acc_param": 0.8}}))
+    (done / "evaluate_ae").mkdir()
+    (done / "evaluate_ae" / train.METRICS_NAME).write_text(json.dumps(
+        {"method": "Ours", "protocol": "release", "acc_cmd": 0.9, "acc_param": 0.8,
+         "cd_median_x1e3": 50.0, "invalid_ratio": 0.25, "cd_median_all_x1e3": 80.5,
+         "close_share": 0.125}))
+    write_failure(_job_folder(runs / "1", "train", "Alt-Rel"), RuntimeError("out of | memory"),
+                  "train", "Alt-Rel")
+    _job_folder(runs / "2", "train", "Alt-Trans")         # killed: no result, no record
+    _job_folder(runs / "5", "train")        # the same with no method: named as task=train
+    half = _job_folder(runs / "3", "train", "Alt-ArcMid")
+    (half / train.METRICS_NAME).write_text(json.dumps(
+        {"method": "Alt-ArcMid", "metrics": {"test/acc_cmd": 0.7, "test/acc_param": 0.6}}))
+    write_failure(half, KeyboardInterrupt(), "train", "Alt-ArcMid")
+    _job_folder(runs / "collect", "collect")              # task=collect's own run folder
+    _job_folder(runs / "4", "render")                     # a task that writes no metrics
+    result = collect.collect(runs, tmp_path / "out")
+    rows = {r["method"]: r for r in result["rows"]}
+    assert set(rows) == {"Ours", "Alt-Rel", "Alt-Trans", "Alt-ArcMid", "ablation_trans"}
+    assert rows["ablation_trans"]["status"] == "failed"        # its experiment's name
+    assert rows["Ours"]["status"] == "ok" and rows["Ours"]["cd_median_all_x1e3"] == 80.5
+    assert rows["Alt-Rel"]["reason"] == "RuntimeError: out of | memory"
+    assert rows["Alt-Trans"]["status"] == "failed"
+    assert rows["Alt-Trans"]["reason"].startswith("no metrics.json")
+    assert rows["Alt-ArcMid"]["status"] == "failed" and rows["Alt-ArcMid"]["acc_cmd"] == 0.7
+    lines = (tmp_path / "out" / "table.md").read_text().splitlines()
+    assert "| Ours (release protocol) | 90.00 | 80.00 | 50.000 | 25.00 | 80.500 | 12.50 |" \
+        in lines
+    assert "| Alt-Rel (failed: RuntimeError: out of / memory) | - | - | - | - | - | - |" in lines
+    assert any(line.startswith("| Alt-Trans (failed: no metrics.json") for line in lines)
+    assert "| Alt-ArcMid (failed: KeyboardInterrupt) | 70.00 | 60.00 | - | - | - | - |" in lines
+    assert all(len(line.split("|")) == 9 for line in lines)   # 7 cells a row, pipes escaped
+
+
 def test_joblib_sweep_through_the_cli_then_collect(data_root, tmp_path):
-    """``python -m deepcad_lit -m hydra/launcher=joblib +experiment=a,b``: two jobs in
-    parallel, each a run folder with metrics.json; collect tabulates them."""
+    """``python -m deepcad_lit -m hydra/launcher=joblib +experiment=a,b,c``: three jobs, two
+    at a time, each a run folder. On the release's network Alt-Regr's run fails (that
+    network has no regression head) while Ours and Alt-Rel train: the sweep ends with that
+    error, the failed job's folder holds failed.json, and collect shows Alt-Regr as a
+    failed row with the reason, not as a missing one (issue 25, item 3)."""
     sweep = tmp_path / "sweep"
-    cli(["-m", "hydra/launcher=joblib", "hydra.launcher.n_jobs=2",
-         "+experiment=ours,ablation_rel", "trainer=fdr", *small_run(data_root),
-         "callbacks=none", f"hydra.sweep.dir={sweep}"], cwd=tmp_path)
+    proc = run_cli(["-m", "hydra/launcher=joblib", "hydra.launcher.n_jobs=2",
+                    "+experiment=ours,ablation_rel,ablation_regr", "trainer=fdr",
+                    *(o for o in small_run(data_root) if not o.startswith("model=")),
+                    *TINY_RELEASE, "callbacks=none", f"hydra.sweep.dir={sweep}"],
+                   cwd=tmp_path, debug=False)
+    # the sweep ends with the failed job's error (joblib's processes send it back without
+    # its cause, so it comes with Hydra's trace)
+    assert proc.returncode != 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    assert "the release's network has no regression head" in proc.stderr
     # (rglob: a run folder is named after its overrides, so a path value nests it deeper)
     written = sorted(sweep.rglob(train.METRICS_NAME))
     assert len(written) == 2
     assert {json.loads(p.read_text())["method"] for p in written} == {"Ours", "Alt-Rel"}
-    collect.collect(sweep)
+    (failed,) = sweep.rglob("failed.json")
+    record = json.loads(failed.read_text())
+    assert (record["task"], record["method"], record["error"]) == ("train", "Alt-Regr",
+                                                                   "ValueError")
+    assert not (failed.parent / train.METRICS_NAME).exists()
+    result = collect.collect(sweep)
     table = (sweep / "table.md").read_text().splitlines()
-    assert [line.split("|")[1].strip() for line in table[2:]] == ["Ours", "Ours (paper)",
-                                                                   "Alt-Rel", "Alt-Rel (paper)"]
+    assert table[0].endswith("| invalid % | median CD, all | close % |")
+    names = [line.split("|")[1].strip() for line in table[2:]]
+    assert names[:4] == ["Ours", "Ours (paper)", "Alt-Rel", "Alt-Rel (paper)"]
+    assert names[4].startswith("Alt-Regr (failed: ValueError: the release's network has no "
+                               "regression head")
+    assert names[5] == "Alt-Regr (paper)" and len(names) == 6
+    failed_cells = [c.strip() for c in table[6].split("|")[2:-1]]
+    assert failed_cells == ["-"] * 6                      # nothing invented for it
+    status = {r["method"]: r["status"] for r in result["rows"]}
+    assert status == {"Ours": "ok", "Alt-Rel": "ok", "Alt-Regr": "failed"}
+    import csv as csv_module
+    with open(sweep / "table.csv", newline="") as f:
+        by_status = {r["status"]: r for r in csv_module.DictReader(f)}
+    assert by_status["failed"]["reason"].startswith("ValueError: the release's network")
+    assert Path(by_status["failed"]["run"]) == failed.parent
 
 
 def test_ddp_on_two_cpu_processes_agrees_with_one(data_root, tmp_path):

@@ -15,6 +15,9 @@ What this entry adds around the job:
 - The allocator: :func:`deepcad_lit.machine.keep_freed_memory` (large CPU tensors reuse
   their pages instead of faulting them in every step; ``DEEPCAD_MALLOC=default`` leaves it).
 - torchrun: its processes agree on one run folder (:func:`torchrun_processes_agree`).
+- Failed jobs: a job that raises leaves ``failed.json`` in its run folder (the error and
+  its message; :mod:`deepcad_lit.run_status`), so ``task=collect`` shows a
+  failed run of a multirun as failed; a new attempt in the same folder removes it first.
 - Errors. A mistake in the command (an unknown option or key, a missing value, a path with
   no data, a checkpoint that does not fit, no GPU for ``trainer=gpu``) prints
   ``error: ...`` and ``fix: ...`` on stderr and exits with status 2, with no stack trace.
@@ -38,6 +41,7 @@ from hydra.utils import get_method
 from omegaconf import DictConfig
 
 from deepcad_lit.machine import keep_freed_memory
+from deepcad_lit.run_status import clear_failure, write_failure
 
 USAGE_EXIT = 2
 
@@ -164,8 +168,30 @@ def main(cfg: DictConfig):
     _task_name = cfg.get("task_name")
     keep_freed_memory()             # large tensors reuse their pages (machine.py says why)
     quiet_console()
-    check_devices(cfg)
-    return get_method(cfg.entry)(cfg)
+    run_dir = _output_dir(cfg)
+    if run_dir is not None:            # this attempt's verdict replaces an earlier one's
+        clear_failure(run_dir)
+    try:
+        check_devices(cfg)
+        return get_method(cfg.entry)(cfg)
+    except (Exception, KeyboardInterrupt) as exc:
+        if run_dir is not None:        # task=collect shows the run as failed, with why
+            try:
+                write_failure(run_dir, exc, _task_name, cfg.get("method"))
+            except OSError as e:
+                logging.getLogger(__name__).warning("could not record the failure in %s: %s",
+                                                    run_dir, e)
+        raise
+
+
+def _output_dir(cfg: DictConfig):
+    """The job's run folder (``paths.output_dir``), or None where there is none to resolve."""
+    from pathlib import Path
+    try:
+        folder = cfg.paths.output_dir
+    except Exception:                 # no paths group, or no Hydra runtime to resolve it
+        return None
+    return Path(str(folder)) if folder else None
 
 
 # --- errors ------------------------------------------------------------------------------

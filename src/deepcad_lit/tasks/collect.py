@@ -4,13 +4,20 @@
 
 Reads every ``metrics.json`` under ``runs``: a training run's (``task=train``: the test split's
 ``test/acc_cmd``, ``test/acc_param``, else the validation values) and an evaluation's
-(``task=evaluate_ae``: ``acc_cmd``, ``acc_param``, ``cd_median_x1e3``, ``invalid_ratio``).
+(``task=evaluate_ae``: ``acc_cmd``, ``acc_param``, ``cd_median_x1e3``, ``invalid_ratio``, and
+over all test models ``cd_median_all_x1e3`` and ``close_share``).
 An evaluation belongs to the training run whose folder holds it, else to the one training run
 of its method; an evaluation with no such run is a row of its own. Writes ``table.md`` and
 ``table.csv`` into ``out`` (default: ``runs``), the rows as ``task=evaluate_ae`` prints its
-line: ACC in %, median CD x 10^3, invalid in %, each labelled by the protocol of its evaluation,
-and the paper's Table 2 line of the method after ours. A value no run has is "-": nothing is
-invented.
+line: ACC in %, median CD x 10^3, invalid in %, then the median CD x 10^3 over all test models
+(an invalid one as infinite) and the close share in %, each labelled by the protocol of its
+evaluation, and the paper's Table 2 line of the method after ours. A value no run has is "-":
+nothing is invented.
+
+A run that failed is a row too, marked ``failed`` with its reason, not left out: a Hydra job
+folder (``.hydra/config.yaml``) of a training or evaluation task that holds ``failed.json``
+(:mod:`deepcad_lit.run_status`: the CLI writes it when the job raises; a multirun goes on
+with the other jobs), or that has no ``metrics.json`` at all (killed; or still running).
 Rows follow the paper's order of methods (Ours+Aug, Ours, Alt-ArcMid, Alt-Trans, Alt-Rel,
 Alt-Regr), then any other method by name; several runs of one method are listed each.
 """
@@ -27,6 +34,8 @@ from typing import Any
 
 from omegaconf import DictConfig
 
+from deepcad_lit.run_status import failure_record, read_failure
+
 from .evaluate_ae import TABLE_HEADER, TABLE_RULE, table_line
 from .train import METRICS_NAME
 
@@ -38,7 +47,12 @@ PAPER_TABLE2 = {
     "Ours+Aug": (0.9950, 0.9798, 0.752, 0.0272), "Ours": (0.9936, 0.9747, 0.787, 0.0330),
     "Alt-ArcMid": (0.9934, 0.9731, 0.790, 0.0326), "Alt-Trans": (0.9933, 0.9756, 0.792, 0.0330),
     "Alt-Rel": (0.9933, 0.9766, 0.863, 0.0351), "Alt-Regr": (None, None, 2.142, 0.0432)}
-VALUES = ("acc_cmd", "acc_param", "cd_median_x1e3", "invalid_ratio")
+VALUES = ("acc_cmd", "acc_param", "cd_median_x1e3", "invalid_ratio", "cd_median_all_x1e3",
+          "close_share")
+#: the tasks whose run folders are rows of the table (a folder of theirs without a result
+#: is a failed run)
+COLLECTED_TASKS = ("train", "equal_budget", "evaluate_ae")
+REASON_CHARS = 90            # of a failure's reason in the table (the CSV has all of it)
 
 
 def _number(value: Any) -> float | None:
@@ -66,7 +80,7 @@ def read_metrics(path: Path) -> dict[str, Any]:
         record.update(kind="train",
                       acc_cmd=_first(metrics, "test/acc_cmd", "val/acc_cmd"),
                       acc_param=_first(metrics, "test/acc_param", "val/acc_param"),
-                      cd_median_x1e3=None, invalid_ratio=None)
+                      **{k: None for k in VALUES[2:]})
         record["method"] = record["method"] or data.get("experiment") or data.get("representation")
     else:                                                     # task=evaluate_ae
         record.update(kind="evaluate", protocol=data.get("protocol"),
@@ -84,18 +98,68 @@ def _owner(evaluation: dict, trains: list[dict]) -> dict | None:
     return same[0] if len(same) == 1 else None
 
 
+# --- failed runs -------------------------------------------------------------------------
+
+def _yaml(path: Path) -> dict:
+    import yaml
+    try:
+        with open(path, encoding="utf-8") as f:
+            data = yaml.safe_load(f)
+    except (OSError, yaml.YAMLError) as e:
+        log.warning("cannot read %s: %s", path, e)
+        return {}
+    return data if isinstance(data, dict) else {}
+
+
+def _job_method(folder: Path, config: dict) -> str:
+    """A job folder's method as ``task=train`` names it: ``method``, else the experiment
+    chosen, else the representation, else the folder's name."""
+    choices = ((_yaml(folder / ".hydra" / "hydra.yaml").get("hydra") or {}).get("runtime")
+               or {}).get("choices") or {}
+    return str(config.get("method") or choices.get("experiment")
+               or (config.get("data") or {}).get("representation") or folder.name)
+
+
+def failed_runs(runs: Path, results: list[Path]) -> list[dict[str, Any]]:
+    """The failed runs under ``runs`` (module doc): one record each (``kind`` failed,
+    ``method``, ``reason``, ``run``); ``results``: the ``metrics.json`` files found."""
+    out = []
+    for config_path in sorted(runs.rglob(".hydra/config.yaml")):
+        folder = config_path.parent.parent
+        config = _yaml(config_path)
+        if config.get("task_name") not in COLLECTED_TASKS:
+            continue                      # task=collect's own folder, other tasks' runs
+        data = failure_record(folder)
+        if data is not None:
+            reason = read_failure(folder)
+        elif not any(folder == r.parent or folder in r.parents for r in results):
+            data, reason = {}, (f"no {METRICS_NAME}: the run stopped before its end "
+                                "(killed), or it is still running")
+        else:
+            continue
+        out.append({"kind": "failed", "run": folder, "reason": reason,
+                    "method": str(data.get("method") or _job_method(folder, config)),
+                    **{k: None for k in VALUES}})
+    return out
+
+
+# --- the table ---------------------------------------------------------------------------
+
 def collect_runs(runs: str | os.PathLike) -> list[dict[str, Any]]:
-    """The table's rows (``method``, ``VALUES``, ``run``) for every run under ``runs``."""
+    """The table's rows (``method``, ``VALUES``, ``protocol``, ``status`` ok | failed,
+    ``reason``, ``run``) for every run under ``runs``."""
     runs = Path(runs)
     if not runs.is_dir():
         raise FileNotFoundError(f"runs folder {runs} does not exist")
     records = []
-    for path in sorted(runs.rglob(METRICS_NAME)):
+    paths = sorted(runs.rglob(METRICS_NAME))
+    for path in paths:
         try:
             records.append(read_metrics(path))
         except (OSError, ValueError) as e:             # json.JSONDecodeError is a ValueError
             log.warning("skipping %s: %s", path, e)
-    if not records:
+    failures = failed_runs(runs, paths)
+    if not records and not failures:
         raise FileNotFoundError(f"no readable {METRICS_NAME} under {runs}: nothing to collect")
     trains = [r for r in records if r["kind"] == "train"]
     rows = [dict(r) for r in trains]
@@ -110,10 +174,31 @@ def collect_runs(runs: str | os.PathLike) -> list[dict[str, Any]]:
             if row[key] is None:
                 row[key] = evaluation[key]
         row["protocol"] = evaluation.get("protocol")     # Lightning's test scores the same
+    for failure in failures:
+        # a run with a result and failed.json (e.g. trained, then its evaluation raised):
+        # its row keeps what it has and is marked failed; else the failure is a row of its own
+        mine = [r for r in rows if Path(r["run"]) == failure["run"]
+                or failure["run"] in Path(r["run"]).parents]
+        for row in mine:
+            row.update(status="failed", reason=failure["reason"])
+        if not mine:
+            rows.append(failure | {"status": "failed"})
     rank = {m: i for i, m in enumerate(PAPER_ORDER)}
     rows.sort(key=lambda r: (rank.get(r["method"], len(rank)), r["method"], str(r["run"])))
     return [{"method": r["method"], **{k: r[k] for k in VALUES}, "protocol": r.get("protocol"),
-             "run": str(r["run"])} for r in rows]
+             "status": r.get("status", "ok"), "reason": r.get("reason"), "run": str(r["run"])}
+            for r in rows]
+
+
+def row_label(row: dict[str, Any]) -> str:
+    """The method cell of a row: the method, and for a failed run ``(failed: REASON)``, the
+    reason cut to :data:`REASON_CHARS` and kept out of the Markdown table's syntax."""
+    if row.get("status") != "failed":
+        return row["method"]
+    reason = " ".join(str(row.get("reason") or "").split()).replace("|", "/")
+    if len(reason) > REASON_CHARS:
+        reason = reason[:REASON_CHARS - 3].rstrip() + "..."
+    return f"{row['method']} (failed: {reason})"
 
 
 def paper_line(method: str) -> str | None:
@@ -129,7 +214,7 @@ def to_markdown(rows: list[dict[str, Any]]) -> str:
     """Our rows in the paper's order, each method's paper line after its last row."""
     lines = [TABLE_HEADER, TABLE_RULE]
     for i, r in enumerate(rows):
-        lines.append(table_line(r["method"], r))
+        lines.append(table_line(row_label(r), r))
         last = i + 1 == len(rows) or rows[i + 1]["method"] != r["method"]
         if last and paper_line(r["method"]):
             lines.append(paper_line(r["method"]))
@@ -137,14 +222,15 @@ def to_markdown(rows: list[dict[str, Any]]) -> str:
 
 
 def to_csv(rows: list[dict[str, Any]]) -> str:
-    """The same cells as the Markdown table, and each row's run folder."""
+    """The same cells as the Markdown table, each row's status (ok | failed), the whole
+    reason of a failure, and its run folder."""
     buf = io.StringIO()
     writer = csv.writer(buf, lineterminator="\n")
     header = [c.strip() for c in TABLE_HEADER.strip("|").split("|")]
-    writer.writerow(header + ["run"])
+    writer.writerow(header + ["status", "reason", "run"])
     for r in rows:
-        cells = [c.strip() for c in table_line(r["method"], r).strip().strip("|").split("|")]
-        writer.writerow(cells + [r["run"]])
+        cells = [c.strip() for c in table_line(row_label(r), r).strip().strip("|").split("|")]
+        writer.writerow(cells + [r.get("status", "ok"), r.get("reason") or "", r["run"]])
     return buf.getvalue()
 
 
@@ -162,7 +248,11 @@ def collect(runs: str | os.PathLike, out: str | os.PathLike | None = None) -> di
     markdown = to_markdown(rows)
     _write_text(out / "table.md", markdown)
     _write_text(out / "table.csv", to_csv(rows))
-    log.info("%d runs -> %s\n%s", len(rows), out / "table.md", markdown)
+    failed = [r for r in rows if r["status"] == "failed"]
+    log.info("%d runs%s -> %s\n%s", len(rows), f", {len(failed)} failed" if failed else "",
+             out / "table.md", markdown)
+    for r in failed:
+        log.warning("failed run %s (%s): %s", r["run"], r["method"], r["reason"])
     return {"rows": rows, "markdown": markdown, "out": str(out)}
 
 
