@@ -130,3 +130,61 @@ def test_warm_up_in_steps_holds_on_a_slow_machine():
     for step, lr in seen:
         assert lr == pytest.approx(2e-4 * min(1.0, (step + 1) / 40)), (step, lr)
     assert seen[-1][1] < 2e-4 and len({lr for _, lr in seen}) > 5
+
+
+def _fit_counting_logs(model, tmp_path, **trainer_kw):
+    """Fit ``model`` on 64 toy latents (4 batches an epoch) with a CSV logger; the names it
+    passed to ``self.log`` and the CSV rows."""
+    import csv
+
+    from lightning.pytorch.loggers import CSVLogger
+
+    logged: list[str] = []
+    log = model.log
+
+    def counting(name, *args, **kwargs):
+        logged.append(name)
+        return log(name, *args, **kwargs)
+
+    model.log = counting
+    trainer = L.Trainer(logger=CSVLogger(tmp_path, name="csv", version=""),
+                        enable_checkpointing=False, enable_progress_bar=False,
+                        enable_model_summary=False, **trainer_kw)
+    trainer.fit(model, DataLoader(TensorDataset(torch.randn(64, 2)), batch_size=16,
+                                  drop_last=True))
+    path = tmp_path / "csv" / "metrics.csv"
+    rows = list(csv.DictReader(path.open(newline=""))) if path.is_file() else []
+    return trainer, logged, rows
+
+
+def test_the_figures_are_logged_where_the_loggers_write_them_and_at_the_end(tmp_path):
+    """15 iterations (75 critic steps) with log_every_n_steps=10: self.log runs at the steps
+    Lightning writes (10, 20, ..., 70) and at the last one (75), not at every step; every
+    written row holds the figures of its own step (train/iteration = critic steps // 5 there),
+    none a stale one; the end's figures are the callback metrics."""
+    model = small_gan(iterations=15)
+    trainer, logged, rows = _fit_counting_logs(model, tmp_path, max_epochs=10**6,
+                                               log_every_n_steps=10)
+    assert int(model.critic_steps) == 75
+    figures = {"train/loss_critic", "train/wasserstein", "train/grad_norm", "train/gp",
+               "train/iteration", "train/loss_generator"}
+    assert set(logged) == figures and len(logged) == 8 * len(figures)     # 7 + the last
+    steps = [int(r["step"]) + 1 for r in rows]                            # critic steps done
+    assert steps == [10, 20, 30, 40, 50, 60, 70, 75]
+    assert [float(r["train/iteration"]) for r in rows] == [s // 5 for s in steps]
+    assert all(r["train/wasserstein"] not in ("", None) for r in rows)
+    assert float(trainer.callback_metrics["train/iteration"]) == 15
+
+
+def test_a_fit_ended_by_max_steps_logs_its_last_step(tmp_path):
+    """max_steps counts both optimisers' steps: 24 = 20 critic + 4 generator steps. With a
+    logging interval longer than the fit, its last step is still logged, for the callback
+    metrics a task reports (Lightning writes no row for it: it is no step of the interval and
+    no stop)."""
+    model = small_gan(iterations=10**9)
+    trainer, logged, rows = _fit_counting_logs(model, tmp_path, max_steps=24,
+                                               log_every_n_steps=50)
+    assert int(model.critic_steps) == 20 and int(model.iterations_done) == 4
+    assert len(logged) == 6 and float(trainer.callback_metrics["train/iteration"]) == 4
+    assert math.isfinite(float(trainer.callback_metrics["train/loss_generator"]))
+    assert rows == []

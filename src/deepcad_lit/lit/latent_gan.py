@@ -10,10 +10,14 @@ Losses (Gulrajani et al. 2017): critic ``E[D(fake)] - E[D(real)] + lambda * GP``
 10; generator ``-E[D(fake)]``. Adam, lr 2e-4, betas (0.5, 0.9) (beta1 0.5 from the supplement,
 beta2 0.9 from the WGAN-gp paper), batch 256 (the data module's).
 
-Logged every step: ``train/loss_critic``, ``train/loss_generator`` (on generator steps),
+Logged: ``train/loss_critic``, ``train/loss_generator`` (of the latest generator step),
 ``train/wasserstein`` (E[D(real)] - E[D(fake)], the critic's estimate of the distance),
 ``train/grad_norm`` (the critic's mean gradient norm at the interpolates), ``train/gp``,
-``train/iteration``.
+``train/iteration`` -- each of the step the loggers write (every ``trainer.log_every_n_steps``
+critic steps and the last one of the fit; :meth:`LatentGANModule.on_train_batch_end`), not of
+every step: Lightning writes only those, and each ``self.log`` costs a fixed ~0.4 ms, which
+every step made the module 0.86-0.89x the speed of a plain torch loop of the same step at
+batch 256 on 2 cores (``benchmarks/latent_gan.py``).
 
 The checkpoint records the autoencoder it was trained against (``ae_ckpt`` path and
 ``ae_sha256``), so sampling later needs only this checkpoint (see ``lit/frozen.py``).
@@ -67,6 +71,8 @@ class LatentGANModule(L.LightningModule):
         self.generator, self.critic = generator, critic
         self.register_buffer("iterations_done", torch.zeros((), dtype=torch.long))
         self.register_buffer("critic_steps", torch.zeros((), dtype=torch.long))
+        self._figures: dict[str, torch.Tensor] = {}     # the latest step's, until logged
+        self._batch_size = 0
 
     @classmethod
     def from_release(cls, path) -> "LatentGANModule":
@@ -107,11 +113,10 @@ class LatentGANModule(L.LightningModule):
         opt_c.step()
         self.critic_steps += 1
 
-        log = dict(on_step=True, on_epoch=False, batch_size=n)
-        self.log("train/loss_critic", loss_critic.detach(), prog_bar=True, **log)
-        self.log("train/wasserstein", (score_real - score_fake).detach(), prog_bar=True, **log)
-        self.log("train/grad_norm", grad_norm.detach(), **log)
-        self.log("train/gp", gp.detach(), **log)
+        self._batch_size = n
+        self._figures.update({"train/loss_critic": loss_critic.detach(),
+                              "train/wasserstein": (score_real - score_fake).detach(),
+                              "train/grad_norm": grad_norm.detach(), "train/gp": gp.detach()})
 
         if int(self.critic_steps) % hp.n_critic == 0:
             self.critic.requires_grad_(False)        # the generator step needs no critic grads
@@ -122,10 +127,36 @@ class LatentGANModule(L.LightningModule):
             opt_g.step()
             self.critic.requires_grad_(True)
             self.iterations_done += 1
-            self.log("train/loss_generator", loss_generator.detach(), prog_bar=True, **log)
-        self.log("train/iteration", self.iterations_done.float(), **log)
+            self._figures["train/loss_generator"] = loss_generator.detach()
+        self._figures["train/iteration"] = self.iterations_done.float()
         if int(self.iterations_done) >= hp.iterations:
             self.trainer.should_stop = True
+
+    #: the figures shown on the progress bar
+    PROGRESS_BAR = ("train/loss_critic", "train/wasserstein", "train/loss_generator")
+
+    def on_train_batch_end(self, outputs: Any, batch: Any, batch_idx: int) -> None:
+        """Log the step's figures where the loggers write this step (module doc). Runs after
+        the callbacks' hook, so a stop set there (the time budget) counts."""
+        if self._figures and self._loggers_write_now():
+            for name, value in self._figures.items():
+                self.log(name, value, on_step=True, on_epoch=False, batch_size=self._batch_size,
+                         prog_bar=name in self.PROGRESS_BAR)
+            self._figures = {}
+
+    def _loggers_write_now(self) -> bool:
+        """Whether Lightning writes this training step's values to the loggers: every
+        ``log_every_n_steps`` batches (one critic step each), under ``fast_dev_run``, and at
+        the last step of the fit (a stop, ``max_steps`` reached, the last batch of the last
+        epoch), whose values are also the ``callback_metrics`` a task reports."""
+        t = self.trainer
+        every = int(t.log_every_n_steps or 0)
+        if t.fast_dev_run or t.should_stop or (every > 0 and int(self.critic_steps) % every == 0):
+            return True
+        if t.max_steps is not None and 0 <= t.max_steps <= t.global_step:
+            return True
+        return bool(t.is_last_batch and t.max_epochs is not None and 0 <= t.max_epochs
+                    <= t.current_epoch + 1)
 
     def configure_optimizers(self):
         hp = self.hparams
