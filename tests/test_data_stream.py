@@ -229,14 +229,15 @@ def test_stream_options_and_where_it_does_not_apply(fixed_root, tmp_path):
 # --- the tasks -------------------------------------------------------------------------------
 
 def test_the_stream_reaches_every_task_that_trains_on_procedural_data(monkeypatch, tmp_path):
-    """data.stream.enabled=true is in the training config of the main job's stage 1, of
-    task=equal_budget and of task=train, and their DataModule streams; off by default."""
+    """The stream is on by default in the training config of the main job's stage 1, of
+    task=equal_budget and of task=train on data=procedural, and their DataModule streams, from
+    a pool of 65,536 for the 2,000 models; data.stream.enabled=false turns it off."""
     from hydra.utils import instantiate
 
     from deepcad_lit.tasks import equal_budget, main
     from test_experiment_main import compose_run, training_cfg
 
-    on = ["data.stream.enabled=true"]
+    on: list[str] = []
     run_dir = tmp_path / "run"
     staged = {"main": (lambda c, d: main.train_autoencoder(c, d), on),
               "equal_budget": (lambda c, d: equal_budget.run(c),
@@ -244,11 +245,15 @@ def test_the_stream_reaches_every_task_that_trains_on_procedural_data(monkeypatc
     for name, (job, overrides) in staged.items():
         cfg = training_cfg(monkeypatch, job, compose_run(overrides, run_dir), run_dir)
         dm = instantiate(cfg.data)
-        assert dm.stream is not None and dm.stream["pool"] == S.STREAM_DEFAULTS["pool"], name
+        assert dm.stream is not None and dm.stream["pool"] == 65536, name
         assert dm.stream_path.parent == S.pool_folder(dm.root, 0, dm.stream["checked"])
     assert instantiate(compose_run(["task=train", *on], run_dir).data).stream is not None
-    for overrides in ([], ["task=train"], ["task=equal_budget", "budget=5.4"]):
+    off = ["data.stream.enabled=false"]
+    for overrides in (off, ["task=train", *off], ["task=equal_budget", "budget=5.4", *off]):
         assert instantiate(compose_run(overrides, run_dir).data).stream is None
+    # a smaller data set gets a smaller pool: 32x its models, a power of two
+    small = instantiate(compose_run(["task=train", "data.generate.n=48"], run_dir).data)
+    assert small.stream["pool"] == 2048
 
 
 # --- through the CLI ---------------------------------------------------------------------------

@@ -86,7 +86,7 @@ def test_main_job_and_benchmark_train_the_same_autoencoder(monkeypatch, tmp_path
         assert cfg.callbacks.time_budget.shape_lr is True
         assert cfg.model.net._target_.startswith(                 # the release's network
             "deepcad_lit.models.release.ReleaseCADTransformer")
-        assert cfg.model.net.d_model == 256
+        assert cfg.model.net.d_model == 128 and cfg.model.net.dropout == 0.0
         assert cfg.test is True and cfg.get("ckpt_path") is None
 
     # and everything the autoencoder's training reads is the same

@@ -12,16 +12,21 @@ generate:
   workers: null      # all cores
 batch_size: 512
 num_workers: 0
-# The training split as a stream (off until measured): the training loop reads models of a
-# pool far larger than one budget sees (the main job's 5.4 minutes read 30k-60k samples),
-# made on first use into root/stream/ (vectors only: ~4 ms of a core a model, ~2 minutes
-# for 65,536 on 2 cores, outside the budget) and kept for later runs; each epoch is as long
-# as the training split, the training seed decides its models; validation and test stay the
-# fixed splits. Turn on: data.stream.enabled=true (deepcad_lit/data/stream.py: why a pool,
-# the measured figures, what each key does).
+# The training split is a stream: the training loop reads models of a pool far larger than
+# one budget sees (the main job's 5.4 minutes read ~250k samples; the fixed split would cycle
+# its 1,800 models ~140 times and be memorised), made on first use into root/stream/ (vectors
+# only: ~4 ms of a core a model, ~2 minutes for 65,536 on 2 cores, outside the budget) and
+# kept for later runs; each epoch is as long as the training split, the training seed decides
+# its models; validation and test stay the fixed splits. Measured (issue 23, the main job's
+# stage, one seed each, Intel Xeon): the 128-wide network made 2,210 steps on the fixed split,
+# ACC_cmd / ACC_param 92.06 / 68.56 % with 80.85 % on its training models (memorised), and
+# 2,571 steps on the stream, 94.55 / 70.62 % (invalid 18 -> 12 %).
+# data.stream.enabled=false trains on the fixed split (deepcad_lit/data/stream.py: why a
+# pool, the measured figures, what each key does).
 stream:
-  enabled: false
-  pool: 65536        # models in the pool
+  enabled: true
+  pool: null         # models in the pool; null: 32x generate.n rounded up to a power of two
+                     # (65,536 for the 2,000 models here)
   seed: 0            # the pool's own seed (a seed space apart from the data set's models)
   checked: false     # true: each model's solid built and checked, as the data set's (2.6x
                      # the cost); vectors only differ in 2.3% of models' extrusion rows

@@ -5,24 +5,43 @@
 # autoencoder stage (budget 9 x shares.autoencoder 0.6 = 5.4 minutes) measured over seeds:
 #   benchmarks/equal_budget.py --minutes 5.4 --data procedural --seeds 8 +experiment=main
 # (tests/test_experiment_main.py checks that the two configs train the same way).
-# The network is the release's (conf/model/autoencoder_release.yaml: pre-norm blocks), Adam
-# 1e-3. Measured over 4 seeds each, two one-thread runs side by side (issue 17's lever table
-# in the README): the paper's post-norm network under this 5% warm-up sat on a plateau of
-# val loss ~6.3 (one seed of four never left it; ACC_cmd min / median 72.7 / 73.9 %); the
-# pre-norm network left it by step 144-173 in every seed (83.0 / 83.6 %). A warm-up of 200
-# steps also ends the post-norm plateau (81.4 / 83.3 %) but costs the pre-norm network
-# (75.2 / 77.6 %), so the warm-up stays 5% of the budget.
+# The network is the release's architecture (conf/model/autoencoder_release.yaml: pre-norm
+# blocks) sized to the budget: 128 wide, 2 + 2 blocks, feed-forward 256 (1.3M parameters
+# where the release's 256/4/512 has 5.9M), no dropout, ordinal targets and an ordinal start
+# for the level embedding; Adam 1e-3. Measured at the main job's budget (issue 23's lever
+# table in the README, Intel Xeon, one seed a screening row): the release's own size made 278
+# steps, ACC_cmd / ACC_param 88.65 / 63.28 %, median CD 217.8e-3; 2 + 2 blocks 716 steps
+# (90.65 / 64.82); 128/2/256 2,210 steps (92.06 / 68.56, its training models 80.85: it
+# memorises the fixed split); with the stream (data/procedural.yaml) 2,571 steps (94.55 /
+# 70.62); with the ordinal targets and start 94.24 / 71.39, median CD 66.1e-3; without
+# dropout 3,943 steps, 96.36 / 80.98, median CD 6.7e-3, 64% of the test models within CD
+# 20e-3. Dropout costs a CPU step time (its masks) and, with a stream that is never
+# memorised, buys nothing. On small real data (cad_json/0001) this recipe is not measured
+# yet: without dropout it may memorise 1,266 models sooner. The paper's post-norm network
+# under a 5% warm-up can sit on a plateau (issue 17's lever table), the pre-norm one does not.
 defaults:
   - override /model: autoencoder_release
+
+model:
+  ordinal_sigma: 1.0     # Gaussian targets over the neighbouring levels (models/loss.py)
+  net:
+    d_model: 128
+    n_layers_enc: 2
+    n_layers_dec: 2
+    dim_ff: 256
+    d_z: 256             # the latent GAN's (conf/model/latent_gan.yaml)
+    dropout: 0.0
+    attn_dropout: 0.0
+    arg_embed_init: ordinal   # neighbouring levels start close (models/embedding.py)
 
 data:
   representation: ours
   augment: false
   batch_size: 64         # more steps in a short budget than the paper's 512
 trainer:
-  precision: 32-true     # not auto: the one bf16-mixed run that stalled (at val loss 6.4)
-                         # was of the former post-norm network; bf16 with the release's
-                         # network is not yet measured across seeds (no bf16 CPU was at hand)
+  precision: 32-true     # not auto: fp32 is what every CPU runs; at this size bf16 gains
+                         # little where it exists (a step with dropout 111 against 137 ms on a
+                         # Xeon with AMX), not measured across seeds
   gradient_clip_val: 1.0
   check_val_every_n_epoch: 1   # validation after every epoch (~29 steps at batch 64 on the
                                # procedural data: fine enough for the plateau's end)

@@ -70,8 +70,8 @@ from .augment import Augmenter
 from .convert import REPORT_NAME, convert_tree, pack_tree
 from .dataset import CADVectorDataset, CollateVectors, SeededSampler, seed_worker
 from .store import PACKED_NAME, PackedStore, VectorStore, open_store
-from .stream import (StreamSampler, ensure_pool, excluded_ids, pool_folder, pool_path,
-                     stream_options)
+from .stream import (StreamSampler, default_pool, ensure_pool, excluded_ids, pool_folder,
+                     pool_path, stream_options)
 from .variants import get_representation
 
 log = logging.getLogger(__name__)
@@ -220,6 +220,8 @@ class CADDataModule(L.LightningDataModule):
             raise ValueError("data.stream draws models of the procedural generator in place of "
                              f"the training split of {root}, which has none (no data.generate):"
                              " it is for data=procedural; set data.stream.enabled=false")
+        if self.stream is not None and self.stream["pool"] is None:
+            self.stream["pool"] = default_pool(int(generate.get("n") or 0))
         self.stream_dataset: CADVectorDataset | None = None
         self.stream_excluded = 0
         self.point_store = None

@@ -99,7 +99,7 @@ POOL_DIR = "stream"
 META_NAME = "stream.json"
 REPORT_NAME = "stream_report.json"
 
-STREAM_DEFAULTS: dict[str, Any] = {"enabled": False, "pool": 65536, "seed": 0, "checked": False,
+STREAM_DEFAULTS: dict[str, Any] = {"enabled": False, "pool": None, "seed": 0, "checked": False,
                                    "epoch_size": None, "workers": None, "folder": None}
 
 
@@ -118,11 +118,27 @@ def stream_options(stream: Mapping | bool | None) -> dict | None:
     opts.update(stream)
     if not opts["enabled"]:
         return None
-    if int(opts["pool"]) < 1:
+    if opts["pool"] is not None and int(opts["pool"]) < 1:
         raise ValueError(f"data.stream.pool={opts['pool']}: expected at least 1 model")
     if opts["epoch_size"] is not None and int(opts["epoch_size"]) < 1:
         raise ValueError(f"data.stream.epoch_size={opts['epoch_size']}: expected >= 1 or null")
     return opts
+
+
+#: the pool's default size: this many times the fixed data set's models, rounded up to a power
+#: of two (65,536 for the built-in 2,000; a test's 48 models get 2,048)
+POOL_PER_MODEL = 32
+
+
+def default_pool(n_models: int) -> int:
+    """The pool of ``data.stream.pool: null``: the smallest power of two at least
+    :data:`POOL_PER_MODEL` times the data set's ``n_models`` (at least 512).
+
+    >>> default_pool(2000), default_pool(48), default_pool(1)
+    (65536, 2048, 512)
+    """
+    want = max(512, POOL_PER_MODEL * int(n_models))
+    return 1 << (want - 1).bit_length()
 
 
 def stream_rng(seed: int, index: int) -> np.random.Generator:
