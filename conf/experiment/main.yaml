@@ -8,14 +8,15 @@
 # The network is the release's architecture (conf/model/autoencoder_release.yaml: pre-norm
 # blocks) sized to the budget: 128 wide, 2 + 2 blocks, feed-forward 256 (1.3M parameters
 # where the release's 256/4/512 has 5.9M), no dropout, ordinal targets and an ordinal start
-# for the level embedding; Adam 1e-3. Measured at the main job's budget (issue 23's lever
+# for the level embedding; Adam 2e-3. Measured at the main job's budget (issue 23's lever
 # table in the README, Intel Xeon, one seed a screening row): the release's own size made 278
 # steps, ACC_cmd / ACC_param 88.65 / 63.28 %, median CD 217.8e-3; 2 + 2 blocks 716 steps
 # (90.65 / 64.82); 128/2/256 2,210 steps (92.06 / 68.56, its training models 80.85: it
 # memorises the fixed split); with the stream (data/procedural.yaml) 2,571 steps (94.55 /
 # 70.62); with the ordinal targets and start 94.24 / 71.39, median CD 66.1e-3; without
 # dropout 3,943 steps, 96.36 / 80.98, median CD 6.7e-3, 64% of the test models within CD
-# 20e-3. Dropout costs a CPU step time (its masks) and, with a stream that is never
+# 20e-3; with Adam 2e-3 in place of 1e-3, 3,685 steps, 97.14 / 83.09, 3.6e-3, 68%, 6%
+# invalid. Dropout costs a CPU step time (its masks) and, with a stream that is never
 # memorised, buys nothing. On small real data (cad_json/0001) this recipe is not measured
 # yet: without dropout it may memorise 1,266 models sooner. The paper's post-norm network
 # under a 5% warm-up can sit on a plateau (issue 17's lever table), the pre-norm one does not.
@@ -23,6 +24,8 @@ defaults:
   - override /model: autoencoder_release
 
 model:
+  optimizer:
+    lr: 2.0e-3           # the release: 1e-3 (one seed here: 83.09 against 80.98 ACC_param)
   ordinal_sigma: 1.0     # Gaussian targets over the neighbouring levels (models/loss.py)
   net:
     d_model: 128
