@@ -338,13 +338,18 @@ class CADDataModule(L.LightningDataModule):
         dataset = self.setup_stream()
         sampler = StreamSampler(len(dataset), self.stream_epoch_size, seed=self.seed,
                                 item_seeds=dataset.augmenter is not None)
+        return self._loader(dataset, sampler, drop_last=self.drop_last)
+
+    def _loader(self, dataset, sampler, drop_last: bool) -> DataLoader:
+        """The DataLoader of every split and the stream: the batches' collate, workers and
+        seeds."""
         return DataLoader(
             dataset, batch_size=self.batch_size, sampler=sampler,
             collate_fn=CollateVectors(self.n_args, bool(self._representation.quantized)),
             num_workers=self.num_workers, persistent_workers=self.num_workers > 0,
             worker_init_fn=seed_worker,
             generator=torch.Generator().manual_seed(self.seed),
-            pin_memory=self.pin_memory, drop_last=self.drop_last)
+            pin_memory=self.pin_memory, drop_last=drop_last)
 
     # --- point clouds ----------------------------------------------------------------
     @property
@@ -491,13 +496,7 @@ class CADDataModule(L.LightningDataModule):
                                     train and dataset.random_points))
         if shard:
             sampler = unpadded_shard(sampler, split)
-        return DataLoader(
-            dataset, batch_size=self.batch_size, sampler=sampler,
-            collate_fn=CollateVectors(self.n_args, bool(self._representation.quantized)),
-            num_workers=self.num_workers, persistent_workers=self.num_workers > 0,
-            worker_init_fn=seed_worker,
-            generator=torch.Generator().manual_seed(self.seed),
-            pin_memory=self.pin_memory, drop_last=self.drop_last and train)
+        return self._loader(dataset, sampler, drop_last=self.drop_last and train)
 
     def train_dataloader(self) -> DataLoader:
         if self.stream is not None:
