@@ -53,7 +53,7 @@ def make_module(representation: str = "ours", *overrides: str, seed: int = 0) ->
     """The LightningModule of conf/model/autoencoder_tiny.yaml (Hydra-instantiated)."""
     GlobalHydra.instance().clear()
     with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
-        cfg = compose("config", overrides=["model=autoencoder_tiny",
+        cfg = compose("config", overrides=["task=train", "model=autoencoder_tiny",
                                            f"data.representation={representation}",
                                            *overrides])
     torch.manual_seed(seed)

@@ -44,8 +44,9 @@ def proc(tmp_path_factory) -> Path:
 
 
 def _data(root: Path) -> list[str]:
-    return ["data=procedural", f"data.root={root}", "data.generate=null", "data.num_workers=0",
-            "logger=none"]
+    # a made data set without its generator: the fixed split (the stream needs the generator)
+    return ["data=procedural", f"data.root={root}", "data.generate=null",
+            "data.stream.enabled=false", "data.num_workers=0", "logger=none"]
 
 
 @pytest.fixture(scope="module")

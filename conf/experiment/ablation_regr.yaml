@@ -5,6 +5,10 @@
 defaults:
   - override /model: autoencoder
 
+model:
+  ordinal_sigma: 0.0   # regressed values have no levels for ordinal targets (a recipe such as
+                       # +experiment=main before this one may set them)
+
 method: Alt-Regr
 tags: [autoencoder, ablation, regr]
 
