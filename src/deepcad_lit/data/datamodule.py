@@ -301,25 +301,30 @@ class CADDataModule(L.LightningDataModule):
         """The stream's dataset (made once): the pool's models less those whose vector is a
         validation or test vector of the split (:attr:`stream_excluded` counts them)."""
         if self.stream_dataset is None:
-            if self.store is None:
-                self.setup("fit")
-            pool = PackedStore(self.prepare_stream())
-            splits = self._splits()
-            held_out = [self.store.get(i) for name in ("validation", "test")
-                        for i in splits[name] if i in self.store]
-            excluded = set(excluded_ids(pool, held_out))
-            ids = [i for i in pool.ids if i not in excluded]
-            if not ids:
-                raise ValueError(f"{pool.path}: no model left after leaving out the "
-                                 "validation and test vectors")
-            self.stream_excluded = len(excluded)
-            augmenter = Augmenter(p=self.augment_p) if self.augment else None
-            self.stream_dataset = CADVectorDataset(pool, ids, self._representation, augmenter,
-                                                   seed=self.seed)
+            self.stream_dataset, self.stream_excluded = self._pool_dataset(self.prepare_stream())
             log.info("stream: %d models of %s (%d left out: the vector of a validation or "
-                     "test model), %d an epoch", len(ids), pool.path, len(excluded),
+                     "test model), %d an epoch", len(self.stream_dataset),
+                     self.stream_dataset.store.path, self.stream_excluded,
                      self.stream_epoch_size)
         return self.stream_dataset
+
+    def _pool_dataset(self, path: Path) -> tuple[CADVectorDataset, int]:
+        """The dataset of a pool of procedural models (the stream's, the mix's) less those
+        whose vector is a vector of the split's validation or test ids, with their count."""
+        if self.store is None:
+            self.setup("fit")
+        pool = PackedStore(path)
+        splits = self._splits()
+        held_out = [self.store.get(i) for name in ("validation", "test")
+                    for i in splits[name] if i in self.store]
+        excluded = set(excluded_ids(pool, held_out))
+        ids = [i for i in pool.ids if i not in excluded]
+        if not ids:
+            raise ValueError(f"{pool.path}: no model left after leaving out the "
+                             "validation and test vectors")
+        augmenter = Augmenter(p=self.augment_p) if self.augment else None
+        dataset = CADVectorDataset(pool, ids, self._representation, augmenter, seed=self.seed)
+        return dataset, len(excluded)
 
     @property
     def stream_epoch_size(self) -> int:
