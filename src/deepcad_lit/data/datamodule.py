@@ -31,6 +31,12 @@ Data made on first use (:meth:`CADDataModule.prepare_data`, rank 0 only):
   validation and test stay the fixed splits, whose vectors the stream leaves out. Only
   ``train_dataloader`` streams: ``dataloader("train")`` stays the fixed split (latents,
   train-set scoring). With point clouds the stream is off (it has no solids), said in the log.
+- ``mix={share: S, ...}`` (off by default; a real training split only, no ``generate``):
+  the training loop reads the real training split plus procedural models of the stream's
+  pool, a share S of each epoch (:mod:`deepcad_lit.data.mix`: why, what an epoch is, the
+  options). The pool is made on first use where absent; validation and test stay the real
+  splits, whose vectors the pool leaves out; ``dataloader("train")`` stays the real split.
+  With point clouds the mix is off, said in the log.
 
 Point-cloud options (``points``, a mapping; every key optional):
 
@@ -69,6 +75,7 @@ from deepcad_lit.progress import progress_bar
 from .augment import Augmenter
 from .convert import REPORT_NAME, convert_tree, pack_tree
 from .dataset import CADVectorDataset, CollateVectors, SeededSampler, seed_worker
+from .mix import MixDataset, MixSampler, mix_options, procedural_per_epoch
 from .store import PACKED_NAME, PackedStore, VectorStore, open_store
 from .stream import (StreamSampler, default_pool, ensure_pool, excluded_ids, pool_folder,
                      pool_path, stream_options)
@@ -193,6 +200,7 @@ class CADDataModule(L.LightningDataModule):
         pin_memory, drop_last: DataLoader options (``drop_last`` for train only).
         points: point clouds in the batches (module doc); None: none.
         stream: train on a pool of procedural models (module doc); None: the fixed split.
+        mix: mix procedural models into the real training split (module doc); None: none.
     """
 
     def __init__(self, root: str, store: str | None = None, split_file: str | None = None,
@@ -203,12 +211,13 @@ class CADDataModule(L.LightningDataModule):
                  split_override: Mapping[str, Sequence[str]] | str | None = None,
                  convert_from: str | None = None, generate: Mapping | None = None,
                  pin_memory: bool = False, drop_last: bool = False,
-                 points: Mapping | None = None, stream: Mapping | bool | None = None):
+                 points: Mapping | None = None, stream: Mapping | bool | None = None,
+                 mix: Mapping | None = None):
         super().__init__()
         # Hydra hands these over as DictConfig / ListConfig; stored as they come, the
         # checkpoint would hold omegaconf objects that torch.load(weights_only=True) refuses
         ids, split_override, generate = _plain(ids), _plain(split_override), _plain(generate)
-        points, stream = _plain(points), _plain(stream)
+        points, stream, mix = _plain(points), _plain(stream), _plain(mix)
         self.save_hyperparameters(logger=False)
         self.points = point_options(points)
         self.stream = stream_options(stream)
@@ -223,6 +232,18 @@ class CADDataModule(L.LightningDataModule):
         if self.stream is not None and self.stream["pool"] is None:
             self.stream["pool"] = default_pool(int(generate.get("n") or 0))
         self.stream_dataset: CADVectorDataset | None = None
+        self.mix = mix_options(mix)
+        if self.mix is not None and self.points is not None:
+            log.info("data.mix is off with point clouds: the pool's models are vectors "
+                     "without solids or clouds; the real training split alone is used")
+            self.mix = None
+        if self.mix is not None and generate:
+            raise ValueError("data.mix adds procedural models to a real training split; the "
+                             f"training split of {root} is procedural already (data.generate):"
+                             " use data.stream there, data.mix on real data (data=shared0001,"
+                             " data=deepcad)")
+        self.mix_dataset: MixDataset | None = None
+        self.mix_excluded = 0
         self.stream_excluded = 0
         self.point_store = None
         self.dropped_points: dict[str, int] = {}
@@ -275,6 +296,8 @@ class CADDataModule(L.LightningDataModule):
             self.prepare_points()
         if self.stream is not None:
             self.prepare_stream()
+        if self.mix is not None:
+            self.prepare_mix()
 
     # --- the stream ------------------------------------------------------------------
 
@@ -345,9 +368,60 @@ class CADDataModule(L.LightningDataModule):
                                 item_seeds=dataset.augmenter is not None)
         return self._loader(dataset, sampler, drop_last=self.drop_last)
 
+    # --- the mix (deepcad_lit.data.mix) ---------------------------------------------------
+    @property
+    def mix_path(self) -> Path:
+        """The mix's packed pool: ``mix.folder``, else the stream's folder under
+        ``mix.root``."""
+        opts = self.mix or {}
+        folder = opts.get("folder") or pool_folder(opts.get("root") or self.root,
+                                                   int(opts.get("seed", 0)),
+                                                   bool(opts.get("checked", False)))
+        return pool_path(folder, int(opts.get("pool") or 0))
+
+    def prepare_mix(self) -> Path:
+        """Make the mix's pool if it is not on disk (resumable); its path. An existing pool
+        is only read."""
+        path, opts = self.mix_path, self.mix
+        if path.is_file():
+            return path
+        with progress_bar("mix pool models", None) as update:
+            def advance(done: int, total: int) -> None:
+                update(completed=done, total=total)
+            return ensure_pool(path.parent, int(opts["pool"]), int(opts["seed"]),
+                               bool(opts["checked"]), opts["workers"], progress=advance)
+
+    def setup_mix(self) -> MixDataset:
+        """The mix's dataset (made once): the real training split, then the pool's models
+        less those whose vector is a validation or test vector (:attr:`mix_excluded`)."""
+        if self.mix_dataset is None:
+            self.setup("fit")
+            real = self.datasets["train"]
+            if not len(real):
+                raise ValueError(f"data.mix: {self.store} has no real training model to mix "
+                                 "procedural ones into")
+            procedural, self.mix_excluded = self._pool_dataset(self.prepare_mix())
+            self.mix_dataset = MixDataset(real, procedural)
+            share = self.mix["share"]
+            log.info("mix: %d real + %d procedural models an epoch (share %.2f), drawn in order "
+                     "from %d models of the pool %s (%d left out: the vector of a validation "
+                     "or test model)", len(real), procedural_per_epoch(len(real), share), share,
+                     len(procedural), procedural.store.path, self.mix_excluded)
+        return self.mix_dataset
+
+    def mix_dataloader(self) -> DataLoader:
+        """The training DataLoader of the mix: :class:`MixSampler`'s order, the batches of
+        :meth:`dataloader` (collate, workers, seeds)."""
+        dataset = self.setup_mix()
+        n_real = dataset.n_real
+        sampler = MixSampler(n_real, len(dataset.procedural),
+                             procedural_per_epoch(n_real, self.mix["share"]), seed=self.seed,
+                             item_seeds=dataset.augmenter is not None)
+        return self._loader(dataset, sampler, drop_last=self.drop_last)
+
     def _loader(self, dataset, sampler, drop_last: bool) -> DataLoader:
-        """The DataLoader of every split and the stream: the batches' collate, workers and
-        seeds."""
+        """The DataLoader of every split, the stream and the mix: the batches' collate,
+        workers and seeds."""
         return DataLoader(
             dataset, batch_size=self.batch_size, sampler=sampler,
             collate_fn=CollateVectors(self.n_args, bool(self._representation.quantized)),
@@ -506,6 +580,8 @@ class CADDataModule(L.LightningDataModule):
     def train_dataloader(self) -> DataLoader:
         if self.stream is not None:
             return self.stream_dataloader()
+        if self.mix is not None:
+            return self.mix_dataloader()
         return self.dataloader("train")
 
     def val_dataloader(self) -> DataLoader:
