@@ -254,10 +254,11 @@ def test_mix_options_and_where_it_does_not_apply(real_root, pool_dir, tmp_path):
 
 # --- the configs and the CLI -------------------------------------------------------------------
 
-def test_the_configs_compose_the_mix(tmp_path):
+def test_the_configs_compose_the_mix(monkeypatch, tmp_path):
     from hydra.utils import instantiate
 
-    from test_experiment_main import ROOT, compose_run
+    from deepcad_lit.tasks import equal_budget
+    from test_experiment_main import ROOT, compose_run, training_cfg
 
     run = tmp_path / "run"
     cfg = compose_run(["task=train", "data=shared0001", "+experiment=main",
@@ -274,6 +275,11 @@ def test_the_configs_compose_the_mix(tmp_path):
         assert instantiate(compose_run(["task=train", f"data={data}"], run).data).mix is None
     with pytest.raises(Exception, match="procedural already"):
         instantiate(compose_run(["task=train", "data.mix.share=0.5"], run).data)
+    # the lever row's benchmark hands the mix to the training it runs
+    bench = compose_run(["task=equal_budget", "budget=15", "data=shared0001", "+experiment=main",
+                         "data.mix.share=0.5"], run)
+    trained = training_cfg(monkeypatch, lambda c, d: equal_budget.run(c), bench, run)
+    assert instantiate(trained.data).mix["share"] == 0.5
 
 
 def test_training_on_the_mix_through_the_cli(real_root, pool_dir, tmp_path):
