@@ -107,8 +107,8 @@ def procedural_per_epoch(n_real: int, share: float) -> int:
     """Procedural samples an epoch beside ``n_real`` real ones, so that ``share`` of the
     epoch is procedural.
 
-    >>> procedural_per_epoch(1266, 0.5), procedural_per_epoch(1266, 0.25), procedural_per_epoch(1266, 0.8)
-    (1266, 422, 5064)
+    >>> [procedural_per_epoch(1266, share) for share in (0.5, 0.25, 0.8)]
+    [1266, 422, 5064]
     """
     return int(round(n_real * share / (1.0 - share)))
 
