@@ -9,9 +9,11 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
+import torch
 import trimesh
 
 from deepcad_lit.cad import CADFormatError, InvalidSolidError, read_vec
+from deepcad_lit.cad.frame import frame_cloud
 from deepcad_lit.cad.points import (build_and_sample_normals, sample_points,
                                     sample_points_normals, split_points_normals)
 from deepcad_lit.cad.solid import build_solid
@@ -257,8 +259,20 @@ def test_datamodule_with_point_clouds(proc, tmp_path):
     assert len(PC.PointCloudStore(cache)) == n_ids          # the selected ids only
     train = next(iter(dm.train_dataloader()))
     assert train["points"].shape == (4, 128, 6) and train["points"].dtype.is_floating_point
-    # the JSON shape in the normalised frame: inside the cube, never centred
-    assert train["points"][..., :3].abs().max() <= 0.75 + 0.02 + 1e-4
+    # the box frame (the default): each cloud as drawn (noise included) centred, at 0.75
+    assert dm.points["frame"] == "bbox"
+    for cloud in train["points"].numpy():
+        lo, hi = cloud[:, :3].min(0), cloud[:, :3].max(0)
+        np.testing.assert_allclose((lo + hi) / 2, 0, atol=1e-6)
+        assert (hi - lo).max() / 2 == pytest.approx(0.75, rel=1e-5)
+    # frame=dataset: the same draws in the cache's frame, which the box frame maps in
+    as_cached = CADDataModule(root=str(proc), batch_size=4, points={**opts, "frame": "dataset"},
+                              max_train=4)
+    as_cached.setup()
+    raw = next(iter(as_cached.train_dataloader()))
+    assert raw["id"] == train["id"]
+    for cloud, framed in zip(raw["points"].numpy(), train["points"].numpy()):
+        np.testing.assert_allclose(frame_cloud(cloud, "bbox"), framed, atol=1e-6)
     # noise: one fixed draw per test model, a new one per training epoch
     test = [b["points"] for b in dm.test_dataloader()]
     again = [b["points"] for b in dm.test_dataloader()]
@@ -268,8 +282,8 @@ def test_datamodule_with_point_clouds(proc, tmp_path):
     e1 = {i: p for b in loader for i, p in zip(b["id"], b["points"])}
     assert all(not (e0[i] == e1[i]).all() for i in e0)
     clean = PC.PointCloudStore(cache)
-    mid = train["id"][0]
-    shift = (train["points"][0, :, :3].numpy() - clean.get(mid)[:, :3])
+    mid = raw["id"][0]
+    shift = (raw["points"][0, :, :3].numpy() - clean.get(mid)[:, :3])
     assert 0 < np.abs(shift).max() <= 0.02 + 1e-5
     # ids without a cloud are left out of their split
     with h5py.File(cache, "r") as f:
@@ -283,8 +297,10 @@ def test_datamodule_with_point_clouds(proc, tmp_path):
 
 def test_datamodule_draws_a_new_subset_of_a_dense_pool_each_epoch(proc, tmp_path):
     cache = tmp_path / "pool.h5"
+    # the cache's frame, so that a drawn point can be found in the pool
     opts = {"n": 256, "subsample": 64, "jitter": 0.005, "anisotropic": 0.05,
-            "noise_up_to": 0.02, "cache": str(cache), "workers": 1, "progress": False}
+            "noise_up_to": 0.02, "frame": "dataset", "cache": str(cache), "workers": 1,
+            "progress": False}
     dm = CADDataModule(root=str(proc), batch_size=4, points=opts, max_train=4)
     dm.prepare_data()
     dm.setup()
@@ -314,6 +330,8 @@ def test_point_options_are_checked(proc):
         CADDataModule(root=str(proc), points={"noize": 0.02})
     with pytest.raises(ValueError, match="source"):
         CADDataModule(root=str(proc), points={"source": "mesh"})
+    with pytest.raises(ValueError, match="points.frame='centred'"):
+        CADDataModule(root=str(proc), points={"frame": "centred"})
 
 
 # --- readers --------------------------------------------------------------------------------
@@ -406,16 +424,37 @@ def test_bad_input_gets_one_clear_error_naming_the_file(tmp_path):
         assert isinstance(info.value, ValueError)
 
 
-def test_fit_frame_maps_into_the_training_extent_and_back():
-    pts = np.random.default_rng(0).uniform([10, -5, 3], [50, 5, 4], size=(200, 3))
-    frame = PC.fit_frame(pts)
-    mapped = frame.apply(pts)
-    lo, hi = mapped.min(0), mapped.max(0)
-    np.testing.assert_allclose((lo + hi) / 2, 0, atol=1e-12)
-    assert np.abs(mapped).max() == pytest.approx(0.75)
-    np.testing.assert_allclose(frame.invert(mapped), pts, atol=1e-9)
-    with pytest.raises(ValueError):
-        PC.fit_frame(np.ones((5, 3)))
+def test_a_training_cloud_and_a_scan_of_the_same_part_are_read_alike(deepcad_json_dir,
+                                                                     tmp_path):
+    """A cached cloud of a real model (dataset frame, not centred) put in the box frame, and
+    an STL of the same part x 37, moved, read as task=pc2cad reads a scan: the same cloud up
+    to sampling (their Chamfer distance is that of two samples of one frame); in the
+    dataset frame the training cloud is 20x farther from the scan."""
+    from deepcad_lit.cad import load_json
+    from deepcad_lit.cad.points import to_trimesh
+    from deepcad_lit.metrics.functional import chamfer_distance
+    from deepcad_lit.tasks.pc2cad import Input, prepare_input
+
+    def cd(a, b) -> float:
+        return float(chamfer_distance(torch.as_tensor(a[None, :, :3], dtype=torch.float32),
+                                      torch.as_tensor(b[None, :, :3], dtype=torch.float32))[0])
+
+    solid = build_solid(load_json(deepcad_json_dir / "00010065.json").normalize())
+    cloud = sample_points_normals(solid, 2048, seed=0).astype(np.float32)   # as cached
+    train = PC.CloudPerturbation(frame="bbox")(cloud, np.random.default_rng(0))
+    mesh = to_trimesh(solid)
+    mesh.apply_scale(37.0)
+    mesh.apply_translation([-60.0, 80.0, 12.0])
+    mesh.export(tmp_path / "part.stl")
+    scan = Input(tmp_path / "part.stl", "part")
+    prepare_input(scan, 2048, 0, "bbox")
+    floor = cd(cloud, sample_points_normals(solid, 2048, seed=5))    # two samples, one frame
+    assert cd(train, scan.points) < 1.5 * floor
+    assert cd(cloud, scan.points) > 20 * cd(train, scan.points)
+    for pts in (train[:, :3], scan.points):
+        lo, hi = pts.min(0), pts.max(0)
+        np.testing.assert_allclose((lo + hi) / 2, 0, atol=1e-6)
+        assert (hi - lo).max() / 2 == pytest.approx(0.75, rel=1e-6)
 
 
 # --- non-finite numbers in scans and meshes of a real model (issue 19, item 6) ---------------

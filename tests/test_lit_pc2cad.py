@@ -173,6 +173,27 @@ def test_checkpoint_records_the_autoencoder_and_restores_alone(ae_ckpt, tmp_path
         PointCloudEncoderModule.load_from_checkpoint(path, ae_ckpt=str(other))
 
 
+def test_the_checkpoint_records_its_clouds_frame_and_an_older_one_is_the_dataset_frame(
+        ae_ckpt, tmp_path):
+    """cloud_frame=bbox comes back from the checkpoint; a checkpoint of before the option (no
+    ``cloud_frame`` among its hyperparameters) loads as the dataset frame it was trained on."""
+    model = _module(ae_ckpt, cloud_frame="bbox")
+    trainer = _trainer(tmp_path, max_epochs=1, limit_val_batches=0)
+    trainer.fit(model, train_dataloaders=_loader(_batch()))
+    path = tmp_path / "pc.ckpt"
+    trainer.save_checkpoint(path)
+    assert torch.load(path, map_location="cpu", weights_only=True)[
+        "hyper_parameters"]["cloud_frame"] == "bbox"
+    assert PointCloudEncoderModule.load_from_checkpoint(path).cloud_frame == "bbox"
+    raw = torch.load(path, map_location="cpu", weights_only=True)
+    del raw["hyper_parameters"]["cloud_frame"]
+    old = tmp_path / "old.ckpt"
+    torch.save(raw, old)
+    assert PointCloudEncoderModule.load_from_checkpoint(old).cloud_frame == "dataset"
+    with pytest.raises(ValueError, match="cloud_frame='centred'"):
+        _module(ae_ckpt, cloud_frame="centred")
+
+
 def test_bad_configurations_are_refused(ae_ckpt, tmp_path):
     with pytest.raises(ValueError, match="d_z = 16"):
         PointCloudEncoderModule(str(ae_ckpt), net=PointNet2Encoder(out_dim=8, **NET))

@@ -84,6 +84,9 @@ def test_train_pc2cad_on_cached_clouds(trained, proc):
     assert written["best_checkpoint"] == str(trained["pc"])
     final = torch.load(written["final_checkpoint"], map_location="cpu", weights_only=True)
     assert final["global_step"] == 2 and final["hyper_parameters"]["ae_sha256"]
+    # trained on clouds in the box frame (points.frame's default), which it records
+    assert final["hyper_parameters"]["cloud_frame"] == "bbox"
+    assert result["points"]["frame"] == "bbox"
 
 
 def test_the_small_data_recipe_is_what_its_benchmark_rows_ran(tmp_path):

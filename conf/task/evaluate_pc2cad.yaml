@@ -23,6 +23,7 @@ points:             # the input clouds: the data's point-cloud cache (as task=tr
   n: 2048
   seed: 0
   noise: 0.0        # replaced by each setting of `noise`
+  frame: null       # null: the checkpoint's (what it was trained on); bbox | dataset
   rotate: 0.0
   scale: 0.0
   cache: null

@@ -34,6 +34,10 @@ points:             # the data's point clouds (deepcad_lit.data.datamodule, poin
   noise_up_to: 0.0  # train augmentation: noise along the normal, amplitude U[0, a] a cloud
   subsample: null   # draw this many of the n cached points (n=8192 subsample=2048: a
                     # new 2,048 of a dense pool every epoch; val / test: one fixed draw)
+  frame: bbox       # the clouds' frame, every split (deepcad_lit.cad.frame): bbox = each
+                    # cloud's box centred, largest half-extent 0.75, as task=pc2cad frames a
+                    # scan | dataset = the DeepCAD normalised frame (before issue 24); the
+                    # checkpoint records it, and task=pc2cad / evaluate_pc2cad follow it
   cache: null       # null: <data.root>/points_<source>_<n>.h5
   json_root: null   # null: data.convert_from, else <data.root>/cad_json
   workers: null     # sampling processes; null: all cores

@@ -21,9 +21,10 @@ Data made on first use (:meth:`CADDataModule.prepare_data`, rank 0 only):
   exists and its ``generate_report.json`` shows the same ``n``, then packed.
 - ``points={...}`` (off by default): point clouds of every selected id of the three splits,
   sampled into one cache beside the vectors (:mod:`deepcad_lit.data.pointclouds`; computed
-  once, resumable, atomic), and batches gain ``points`` (B, n, 6) float32 (points then
-  normals, DeepCAD normalised frame). Ids without a cloud (the kernel cannot build or sample
-  their solid) are left out of their split, counted in :attr:`CADDataModule.dropped_points`.
+  once, resumable, atomic, in the DeepCAD normalised frame), and batches gain ``points``
+  (B, n, 6) float32 (points then normals, in the frame ``points.frame`` names). Ids without
+  a cloud (the kernel cannot build or sample their solid) are left out of their split,
+  counted in :attr:`CADDataModule.dropped_points`.
 - ``stream={enabled: true, ...}`` (with ``generate`` only; off by default): the training loop
   reads models of a pool of the procedural generator far larger than the training split, made
   on first use into ``root/stream/`` and kept (:mod:`deepcad_lit.data.stream`:
@@ -43,6 +44,11 @@ Point-cloud options (``points``, a mapping; every key optional):
   ``noise_up_to`` (0.0): random rotation, isotropic / per-axis scaling, Gaussian jitter, noise
   along the normal of a random amplitude up to this, train split only
   (:func:`deepcad_lit.data.pointclouds.perturb_cloud`);
+- ``frame`` (``bbox``): the frame of the batches' clouds (:mod:`deepcad_lit.cad.frame`),
+  applied to each cloud as drawn, every split: ``bbox`` its bounding box centred and its
+  largest half-extent 0.75 (the frame ``task=pc2cad`` puts a scan into); ``dataset`` the
+  cache's, the DeepCAD normalised frame (the clouds of encoders trained before the option);
+  null: the default;
 - ``subsample`` (null): draw this many of each cached cloud's ``n`` points (train: a new
   draw each epoch; the other splits: one fixed draw per model), e.g. ``n=8192
   subsample=2048``: a dense pool per model, so no two epochs see the same points;
@@ -64,6 +70,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Sampler
 
+from deepcad_lit.cad.frame import BBOX, check_frame
 from deepcad_lit.progress import progress_bar
 
 from .augment import Augmenter
@@ -152,8 +159,8 @@ def _plain(value):
 
 POINT_DEFAULTS = {"source": "json", "n": 2048, "seed": 0, "noise": 0.0, "rotate": 0.0,
                   "scale": 0.0, "jitter": 0.0, "anisotropic": 0.0, "noise_up_to": 0.0,
-                  "subsample": None, "cache": None, "json_root": None, "workers": None,
-                  "timeout": 60.0, "progress": True}
+                  "subsample": None, "frame": BBOX, "cache": None, "json_root": None,
+                  "workers": None, "timeout": 60.0, "progress": True}
 
 
 def point_options(points: Mapping | None) -> dict | None:
@@ -168,6 +175,7 @@ def point_options(points: Mapping | None) -> dict | None:
     opts.update(points)
     if opts["source"] not in ("json", "vec"):
         raise ValueError(f"points.source={opts['source']!r}: expected json or vec")
+    opts["frame"] = check_frame(opts["frame"] or BBOX, "points.frame")
     return opts
 
 
@@ -394,8 +402,8 @@ class CADDataModule(L.LightningDataModule):
 
     def perturbation(self, split: str):
         """What the clouds of ``split`` go through: every option on the training split;
-        ``noise`` (the input setting) and ``subsample`` only on the others (one fixed draw
-        per model there). None without point clouds."""
+        ``noise`` (the input setting), ``subsample`` and ``frame`` only on the others (one
+        fixed draw per model there). None without point clouds."""
         if self.points is None:
             return None
         from .pointclouds import CloudPerturbation
@@ -404,6 +412,7 @@ class CADDataModule(L.LightningDataModule):
         subsample = opts.get("subsample")
         return CloudPerturbation(
             noise=float(opts["noise"]), subsample=int(subsample) if subsample else None,
+            frame=opts["frame"],
             **{key: float(opts[key]) if train else 0.0
                for key in ("rotate", "scale", "jitter", "anisotropic", "noise_up_to")})
 

@@ -12,9 +12,10 @@ collate function leaves it out, so the batch is one shorter instead of failing. 
 whose every item is bad comes out empty (B = 0).
 
 Point clouds (optional, :mod:`deepcad_lit.data.pointclouds`): with a ``points`` store the
-item also has ``points`` (n, 6) float32, points then normals, subsampled and perturbed by
-:class:`~deepcad_lit.data.pointclouds.CloudPerturbation` (a subset of a denser cloud, noise
-along the normals, jitter, rotation, scale) when asked; the batch stacks them to (B, n, 6).
+item also has ``points`` (n, 6) float32, points then normals, subsampled, perturbed and
+framed by :class:`~deepcad_lit.data.pointclouds.CloudPerturbation` (a subset of a denser
+cloud, noise along the normals, jitter, rotation, scale; the encoder's frame) when asked;
+the batch stacks them to (B, n, 6).
 An id without a cloud becomes None like an unreadable vector (the DataModule leaves such
 ids out of its splits beforehand).
 
@@ -68,7 +69,7 @@ class CADVectorDataset(Dataset):
 
     Point clouds: ``points`` (a store with ``get(id) -> (n, 6)``, e.g.
     :class:`deepcad_lit.data.pointclouds.PointCloudStore`) adds ``points`` to each item,
-    subsampled and perturbed by ``perturbation``
+    subsampled, perturbed and framed by ``perturbation``
     (:class:`deepcad_lit.data.pointclouds.CloudPerturbation`), drawn from
     ``default_rng([item_seed, 1])`` when the sampler gives item seeds (a new draw each epoch),
     else from ``(seed, crc32(id))`` (the same draw every time: a fixed noisy test set).
@@ -121,7 +122,7 @@ class CADVectorDataset(Dataset):
             except KeyError:
                 self._warn(mid, CADFormatError("no point cloud", mid))
                 return None
-            if self.random_points:
+            if self.perturbation is not None and not self.perturbation.identity:
                 rng = np.random.default_rng(
                     [self.seed, zlib.crc32(mid.encode()), 1] if item_seed is None
                     else [item_seed, 1])

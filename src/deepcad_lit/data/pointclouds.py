@@ -32,6 +32,12 @@ amplitude of its own per cloud; Gaussian jitter; random rotation about a random 
 ``rotate`` degrees, isotropic or per-axis scaling (all off by default); a fresh subset of a
 denser cached cloud (``subsample``: e.g. 2,048 of 8,192, so no two epochs see the same points).
 
+The frame the encoder reads (``points.frame``, :mod:`deepcad_lit.cad.frame`): the cache stays
+in the dataset frame whatever the option, and the :class:`CloudPerturbation` puts each cloud
+in its frame last, after its subset and noise are drawn (``bbox``, the default: its own
+bounding box centred, largest half-extent 0.75, as ``task=pc2cad`` frames a scan; ``dataset``:
+as cached). One cache serves both frames, so the two never mix in it.
+
 Readers (:func:`read_point_cloud`): ``.ply`` (points or a mesh), ``.xyz`` (text, 3 or 6
 columns), ``.npy`` ((N, 3) or (N, 6)), ``.stl`` / ``.obj`` meshes (sampled by area). Bad input
 raises :class:`PointCloudInputError` (a CADFormatError) naming the file and the reason; a
@@ -56,6 +62,7 @@ import numpy as np
 
 from deepcad_lit.cad import macro as M
 from deepcad_lit.cad.errors import CADFormatError
+from deepcad_lit.cad.frame import DATASET, check_frame, frame_cloud
 from deepcad_lit.progress import progress_bar
 
 log = logging.getLogger(__name__)
@@ -357,9 +364,13 @@ def subsample_cloud(cloud: np.ndarray, n: int, rng: np.random.Generator) -> np.n
 @dataclass(frozen=True)
 class CloudPerturbation:
     """What a dataset does to each cached cloud (the ``points`` options of the DataModule):
-    draw ``subsample`` of its points (None: all), then :func:`perturb_cloud` with the rest.
-    The DataModule gives the training split every option and the others ``noise`` and
-    ``subsample`` only (a fixed draw per model there: :class:`CADVectorDataset`)."""
+    draw ``subsample`` of its points (None: all), then :func:`perturb_cloud` with the rest,
+    then put it in ``frame`` (:func:`deepcad_lit.cad.frame.frame_cloud`: ``bbox`` fits the box
+    frame to the cloud as drawn, as ``task=pc2cad`` fits it to a scan as read; ``dataset``
+    leaves it in the cache's frame). The DataModule gives the training split every option and
+    the others ``noise``, ``subsample`` and ``frame`` only (a fixed draw per model there:
+    :class:`CADVectorDataset`). In the box frame a ``scale`` draw is undone by the framing
+    (the frame fixes the size), an ``anisotropic`` one only in part."""
 
     noise: float = 0.0
     rotate: float = 0.0
@@ -368,18 +379,34 @@ class CloudPerturbation:
     anisotropic: float = 0.0
     noise_up_to: float = 0.0
     subsample: int | None = None
+    frame: str = DATASET
+
+    def __post_init__(self):
+        check_frame(self.frame, "points.frame")
+
+    @property
+    def _perturbs(self) -> bool:
+        return any((self.noise, self.rotate, self.scale, self.jitter, self.anisotropic,
+                    self.noise_up_to))
 
     @property
     def active(self) -> bool:
-        return bool(self.subsample) or any(
-            (self.noise, self.rotate, self.scale, self.jitter, self.anisotropic,
-             self.noise_up_to))
+        """Whether it draws anything (then the sampler gives item seeds: new draws each
+        epoch)."""
+        return bool(self.subsample) or self._perturbs
+
+    @property
+    def identity(self) -> bool:
+        """Whether it leaves every cloud as it is."""
+        return not self.active and self.frame == DATASET
 
     def __call__(self, cloud: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         if self.subsample:
             cloud = subsample_cloud(cloud, int(self.subsample), rng)
-        return perturb_cloud(cloud, rng, self.noise, self.rotate, self.scale, self.jitter,
-                             self.anisotropic, self.noise_up_to)
+        if self._perturbs:
+            cloud = perturb_cloud(cloud, rng, self.noise, self.rotate, self.scale, self.jitter,
+                                  self.anisotropic, self.noise_up_to)
+        return frame_cloud(np.asarray(cloud, np.float32), self.frame)
 
 
 # --- files of scans and meshes ---------------------------------------------------------------

@@ -14,6 +14,11 @@ restores both (the autoencoder is found at its recorded path and checked against
 ``ae_ckpt=OTHER`` points elsewhere, the hash still has to match). Checkpoints load with
 torch's ``weights_only=True``.
 
+The frame (``cloud_frame``, :mod:`deepcad_lit.cad.frame`): the frame of the clouds the
+encoder learns from (``bbox`` or ``dataset``), recorded in the hyperparameters so that
+``task=pc2cad`` and ``task=evaluate_pc2cad`` give it clouds in the same frame. A checkpoint that does not
+record one was trained before the option, on clouds in the dataset frame, and loads as such.
+
 Logged: ``train/mse`` (per step and epoch), ``val/mse`` every validation (and
 ``train/decoder_ce``, ``val/decoder_ce`` with ``decoder_loss``); every
 ``acc_every_n_epochs`` epochs (and on the last) ``val/acc_cmd`` / ``val/acc_param`` through the
@@ -30,6 +35,7 @@ import lightning as L
 import torch
 import torch.nn.functional as F
 
+from ..cad.frame import DATASET, check_frame
 from ..metrics import CommandAccuracy, ParameterAccuracy
 from ..models.pointnet2 import PointNet2Encoder
 from .frozen import AutoencoderRef, load_frozen_autoencoder
@@ -55,6 +61,10 @@ class PointCloudEncoderModule(L.LightningModule):
             cross-entropy (eq. 3) of decoding z_hat against the model's ground truth
             (gradients through the frozen decoder into z_hat: the directions of z the
             decoder is sensitive to count more); 0 (default): MSE to z alone, the supplement.
+        cloud_frame: the frame of the clouds it reads (module doc); the default,
+            ``dataset``, is what a checkpoint without the key was trained on
+            (``task=train_pc2cad`` passes its ``points.frame``; not ``frame``, a name
+            Lightning leaves out of the hyperparameters).
         net_config: the encoder's constructor arguments (filled in from ``net``).
         ae: an autoencoder module to use as it is (tests; not recorded beyond its path).
     """
@@ -64,8 +74,10 @@ class PointCloudEncoderModule(L.LightningModule):
                  optimizer: Callable[..., torch.optim.Optimizer] | None = None,
                  scheduler: Callable[..., Any] | None = None, use_normals: bool = False,
                  acc_every_n_epochs: int = 5, tolerance: float = 3,
-                 decoder_loss: float = 0.0, net_config: Mapping | None = None, ae=None):
+                 decoder_loss: float = 0.0, cloud_frame: str = DATASET,
+                 net_config: Mapping | None = None, ae=None):
         super().__init__()
+        self.cloud_frame = check_frame(cloud_frame, "cloud_frame")
         if ae is None:                    # an autoencoder: task=train's or the release's
             from .checkpoints import AUTOENCODERS, expect
             expect(ae_ckpt, AUTOENCODERS, "ae_ckpt")

@@ -4,7 +4,8 @@
 
 For each input setting (``noise``: 0 is the clean row ``Ours``, 0.02 the noisy
 ``Ours-noise``, uniform in [-0.02, 0.02] along the normal, one fixed draw per model): the
-encoder maps every test model's cloud (the data's point-cloud cache, ``points``) to z, the
+encoder maps every test model's cloud (the data's point-cloud cache, ``points``, put in the
+frame its checkpoint records unless ``points.frame`` says otherwise) to z, the
 autoencoder decodes it, and the predictions (``predictions_<row>/``, the release's result
 layout) are scored by :func:`deepcad_lit.tasks.evaluate_ae.evaluate_predictions` exactly as
 the autoencoder is: ACC_cmd, ACC_param (eta 3), median CD x 10^3 against the unquantised
@@ -97,12 +98,18 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     if cfg.get("ae_reference", True):
         settings.append(("Autoencoder (same ids)", 0.0, True))
     protocols = config_protocols(cfg)
+    # the clouds in the frame the encoder was trained on (its checkpoint says), unless told
+    frame = cfg.points.get("frame") or model.cloud_frame
+    if frame != model.cloud_frame:
+        log.warning("points.frame=%s: the encoder was trained on clouds in the %s frame",
+                    frame, model.cloud_frame)
     rows, details = [], {}
     ids: list[str] | None = None
     for name, noise, use_ae in settings:
         # only the test split is scored: no clouds are sampled for the others
         datamodule = build_datamodule(cfg, points={**dict(OmegaConf.to_container(
-            cfg.points, resolve=True)), "noise": noise}, max_train=0, max_val=0)
+            cfg.points, resolve=True)), "noise": noise, "frame": frame},
+            max_train=0, max_val=0)
         datamodule.prepare_data()
         datamodule.setup("test")
         if ids is None:
@@ -127,7 +134,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         details[name] = rows[-len(protocols)]
     text = table(rows + PAPER_ROWS)
     write_text(out_dir / "table.md", text + "\n")
-    result = {"ckpt": str(cfg.ckpt), "ae_ckpt": model.hparams["ae_ckpt"],
+    result = {"ckpt": str(cfg.ckpt), "frame": frame, "ae_ckpt": model.hparams["ae_ckpt"],
               "ae_sha256": model.hparams["ae_sha256"], "test_ids": len(ids or []),
               "gt_json": gt_json, "rows": rows, "paper": PAPER_ROWS}
     write_json(out_dir / "metrics.json", result)

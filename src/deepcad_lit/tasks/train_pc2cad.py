@@ -4,9 +4,10 @@
         [points.noise=0.02] ['+trainer.max_time="00:00:30:00"'] [threads=1]
 
 The structure of ``task=train``: seeds everything, builds the datamodule with point clouds
-(``points``: sampled on first use into a cache beside the vectors), the module
+(``points``: sampled on first use into a cache beside the vectors, each cloud read in
+``points.frame``, :mod:`deepcad_lit.cad.frame`), the module
 (``encoder``: conf/model/pc2cad.yaml, its network sized to the autoencoder's d_z, the
-autoencoder frozen), the
+autoencoder frozen, the clouds' frame recorded in its hyperparameters), the
 callbacks, loggers and trainer from their groups; fits (resuming from ``ckpt_path`` or the
 run folder's ``checkpoints/last.ckpt``), then tests the best checkpoint (by ``monitor``,
 val/mse) when ``test`` is true; ``checkpoints/final.ckpt`` keeps the weights as training left
@@ -89,7 +90,9 @@ def run(cfg: DictConfig) -> dict:
     datamodule = build_datamodule(cfg)
     _monitor(cfg)               # before the module: it may ask for val ACC every epoch
     log.info("model <%s>, autoencoder %s", cfg.encoder._target_, cfg.ae_ckpt)
-    model: L.LightningModule = hydra.utils.instantiate(cfg.encoder)
+    # the checkpoint records the frame of the clouds it learns from (task=pc2cad follows it)
+    model: L.LightningModule = hydra.utils.instantiate(
+        cfg.encoder, cloud_frame=datamodule.points["frame"])
     if datamodule.representation.name != model.ae.representation.name:
         raise ValueError(f"the autoencoder's representation {model.ae.representation.name!r} "
                          f"is not the data's {datamodule.representation.name!r} "
