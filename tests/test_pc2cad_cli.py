@@ -175,17 +175,40 @@ def test_pc2cad_on_a_scan_and_a_mesh_in_a_fresh_process(trained, inputs, tmp_pat
         box = solid.bounding_box()
         b_lo = np.array([box.min.X, box.min.Y, box.min.Z])
         b_hi = np.array([box.max.X, box.max.Y, box.max.Z])
-        # mapped back into the input's frame: where the input is, at its scale
-        assert (np.minimum(b_hi, hi) > np.maximum(b_lo, lo)).all()     # the boxes overlap
-        ratio = (b_hi - b_lo).max() / (hi - lo).max()
-        assert 0.4 < ratio < 2.5
+        # placed on the input's box: centred on it, its largest extent the input's (what the
+        # placement does whatever the barely trained encoder decodes)
+        size = (hi - lo).max()
+        np.testing.assert_allclose((b_lo + b_hi) / 2, (lo + hi) / 2, atol=0.02 * size)
+        assert (b_hi - b_lo).max() == pytest.approx(size, rel=0.02)
         with h5py.File(run_dir / f"{name}.h5", "r") as f:
             vec = f["vec"][()]
             assert vec.shape[1] == 17 and f.attrs["valid"] and f["points"].shape == (2048, 3)
+            assert f.attrs["frame"] == "bbox" and f.attrs["normalize"] == "bbox"
+            np.testing.assert_allclose(f.attrs["placed_box"], [b_lo, b_hi], rtol=1e-3,
+                                       atol=1e-3 * size)
             np.testing.assert_allclose(np.abs(f["points"][()]).max(), 0.75, atol=1e-5)
         np.testing.assert_array_equal(read_vec(run_dir / f"{name}.h5"), vec)
         png = (run_dir / f"{name}.png").read_bytes()
         assert png[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_a_checkpoint_of_the_dataset_frame_still_runs_and_says_how_to_mend_it(
+        trained, inputs, tmp_path, caplog):
+    """A checkpoint of before points.frame (no frame among its hyperparameters): loaded as
+    the dataset frame; task=pc2cad runs it and warns, naming the fix."""
+    from deepcad_lit.tasks import pc2cad
+    raw = torch.load(trained["pc"], map_location="cpu", weights_only=True)
+    del raw["hyper_parameters"]["cloud_frame"]
+    old = tmp_path / "old.ckpt"
+    torch.save(raw, old)
+    assert pc2cad.load_model(old).cloud_frame == "dataset"
+    with caplog.at_level("WARNING"):
+        summary = pc2cad.run(compose_run(
+            ["task=pc2cad", f"input={inputs['folder'] / 'scan.ply'}", f"ckpt={old}",
+             "workers=0", "progress=false", f"out={tmp_path / 'out'}"], tmp_path / "run"))
+    assert summary["frame"] == "dataset" and summary["done"] + summary["invalid"] == 1
+    assert "trained on clouds in the dataset frame" in caplog.text
+    assert "points.frame=bbox" in caplog.text
 
 
 def test_one_bad_file_is_one_clear_error(trained, inputs, tmp_path):
@@ -215,6 +238,53 @@ def test_resume_skips_done_inputs(trained, inputs, tmp_path):
     assert first["done"] == 1
     second = pc2cad.run(compose_run(overrides, tmp_path / "b"))
     assert second["skipped"] == 1 and second["done"] == 0
+
+
+class _KnownVector(torch.nn.Module):
+    """A stand-in encoder whose decoder gives one known vector for every cloud."""
+
+    use_normals = False
+
+    def __init__(self, vec: np.ndarray, frame: str):
+        super().__init__()
+        from deepcad_lit.cad import macro as Mc
+        self.vec, self.cloud_frame = Mc.pad_vector(vec, Mc.MAX_TOTAL_LEN), frame
+
+    def forward(self, points):
+        return torch.zeros(len(points), 4)
+
+    def decode_vectors(self, z):
+        return torch.as_tensor(np.stack([self.vec] * len(z)))
+
+
+def test_the_solid_is_placed_where_the_scan_is(deepcad_json_dir, tmp_path, caplog):
+    """task=pc2cad on an STL of a real model x 40, moved, whose decoded vector is the model's
+    own (dataset frame, its box not centred): the STEP's box is the mesh's. A dataset-frame
+    encoder's solid is placed the same way, with a warning."""
+    from build123d import import_step
+
+    from deepcad_lit.cad import build_solid, load_json
+    from deepcad_lit.cad.points import to_trimesh
+    from deepcad_lit.tasks import pc2cad
+
+    vec = load_json(deepcad_json_dir / "00010065.json").to_vector("release")
+    mesh = to_trimesh(build_solid(vec))
+    mesh.apply_scale(40.0)
+    mesh.apply_translation([100.0, -20.0, 5.0])
+    (tmp_path / "in").mkdir()
+    mesh.export(tmp_path / "in" / "part.stl")
+    size = (mesh.bounds[1] - mesh.bounds[0]).max()
+    for frame in ("bbox", "dataset"):
+        with caplog.at_level("WARNING"):
+            (item,) = pc2cad.pc2cad(_KnownVector(vec, frame), [tmp_path / "in" / "part.stl"],
+                                    tmp_path / frame, workers=0, progress=False)
+        assert item.status == "done", item.reason
+        box = import_step(str(tmp_path / frame / "part.step")).bounding_box()
+        np.testing.assert_allclose([box.min.X, box.min.Y, box.min.Z], mesh.bounds[0],
+                                   atol=0.01 * size)
+        np.testing.assert_allclose([box.max.X, box.max.Y, box.max.Z], mesh.bounds[1],
+                                   atol=0.01 * size)
+        assert ("trained on clouds in the dataset frame" in caplog.text) == (frame == "dataset")
 
 
 def test_the_picture_shows_input_and_model_whole(deepcad_json_dir, tmp_path):
@@ -268,3 +338,4 @@ def test_the_solid_is_built_by_the_release_rules_as_generate_does(deepcad_json_d
     assert (tmp_path / "release.step").is_file()
     with pytest.raises(CADFormatError, match="after the last extrusion"):
         build_export_job(payload("strict", "strict"), 0, 0)
+

@@ -9,8 +9,10 @@ input: ???          # a file, or a folder of files
 ckpt: ???           # a checkpoint of task=train_pc2cad (it records its autoencoder)
 ae_ckpt: null       # the autoencoder, if it is no longer where the checkpoint says
 out: null           # null: the run dir
-normalize: bbox     # bbox: centre the bounding box, largest half-extent -> 0.75 (and back)
-                    # none: the input is already in the DeepCAD normalised frame
+normalize: bbox     # bbox: the box frame (deepcad_lit.cad.frame): the input's bounding box
+                    # centred, largest half-extent -> 0.75, as the training clouds; the solid
+                    # placed back on the input's box | none: the input as it is (already in
+                    # the checkpoint's frame), the solid as decoded (DeepCAD frame)
 n_points: 2048      # points read from each file (subsampled / topped up; meshes sampled)
 seed: 0
 protocol: release   # the solid's rows, as task=generate reads a decoded latent: release (sketch

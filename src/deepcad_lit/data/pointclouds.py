@@ -60,7 +60,6 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from deepcad_lit.cad import macro as M
 from deepcad_lit.cad.errors import CADFormatError
 from deepcad_lit.cad.frame import DATASET, check_frame, frame_cloud
 from deepcad_lit.progress import progress_bar
@@ -674,36 +673,7 @@ def _check_points(pts: np.ndarray, path, min_points: int) -> None:
         raise PointCloudInputError(path, "every point is at the same place")
 
 
-# --- the frame of the training clouds --------------------------------------------------------
-
-@dataclass(frozen=True)
-class CloudFrame:
-    """The map of a scan into the training clouds' frame: ``(p - center) * scale``."""
-
-    center: np.ndarray           # (3,)
-    scale: float
-
-    def apply(self, points: np.ndarray) -> np.ndarray:
-        return (np.asarray(points, np.float64) - self.center) * self.scale
-
-    def invert(self, points: np.ndarray) -> np.ndarray:
-        return np.asarray(points, np.float64) / self.scale + self.center
-
-
-def fit_frame(points: np.ndarray, extent: float = M.NORM_FACTOR) -> CloudFrame:
-    """The frame that centres the cloud's bounding box at the origin and scales its largest
-    half-extent to ``extent`` (0.75: what a centred model of the dataset measures after the
-    release's normalisation, ``0.75 / max |bbox corner|``)."""
-    points = np.asarray(points, np.float64)
-    lo, hi = points.min(0), points.max(0)
-    half = float((hi - lo).max()) / 2
-    if not half > 0:
-        raise ValueError("a cloud with no extent")
-    return CloudFrame((lo + hi) / 2, extent / half)
-
-
 __all__ = ["PointCloudStore", "PointCloudInputError", "build_point_cache", "cache_path",
            "read_cache_index", "perturb_cloud", "subsample_cloud", "CloudPerturbation",
-           "random_rotation", "read_point_cloud",
-           "fit_frame", "CloudFrame", "CacheReport", "N_POINTS", "SOURCES", "FORMATS",
+           "random_rotation", "read_point_cloud", "CacheReport", "N_POINTS", "SOURCES", "FORMATS",
            "POINT_FORMATS", "MESH_FORMATS", "MIN_POINTS"]

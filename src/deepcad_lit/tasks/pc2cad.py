@@ -7,28 +7,35 @@ uniformly by area), at any scale and position, or a folder of such files (a prog
 bad file is reported and skipped, the others done). ``ckpt``: a checkpoint of
 ``task=train_pc2cad`` (it names its autoencoder; ``ae_ckpt=PATH`` if that has moved).
 
-The frame. The encoder was trained on clouds in the DeepCAD normalised frame (each model
-scaled so that its bounding box fits [-0.75, 0.75]^3 about the origin, no centring). A scan
-comes in its own frame, so with ``normalize=bbox`` (default) it is mapped in by
+The frame (:mod:`deepcad_lit.cad.frame`, written down there once). A scan comes in its own
+position and scale. With ``normalize=bbox`` (default) it is mapped into the box frame,
 ``(p - c) * s``: ``c`` the centre of its bounding box, ``s`` the factor that makes its largest
-half-extent 0.75 (what a centred dataset model measures); the decoded solid is mapped back by
-the inverse, ``x / s + c``, so the STEP file lies where the scan does, in its units.
-``normalize=none`` takes the input as already in the normalised frame (e.g. clouds sampled
-from the dataset's vectors). ``n_points`` points (2048) are read from each file (a larger
-cloud subsampled, a smaller one topped up by repetition, seeded by ``seed``).
+half-extent 0.75 -- the frame the encoder's training clouds were put in
+(``points.frame=bbox``, which the checkpoint records). The decoder makes its model in the
+DeepCAD normalised frame (not centred), so the solid is placed back through its own bounding
+box: its box centred on the scan's with the scan's largest extent
+(:func:`deepcad_lit.cad.frame.place_solid`), and the STEP file lies where the scan does, in
+its units. A checkpoint trained on dataset-frame clouds (one that records no frame) still
+runs the same way, with a warning: its encoder never saw a centred cloud, so its solids are
+often invalid or off; retrain it (task=train_pc2cad, points.frame=bbox, the default).
+``normalize=none`` takes the input as it is, already in the checkpoint's frame, and writes the
+solid as decoded (the DeepCAD frame). ``n_points`` points (2048) are read from each file (a
+larger cloud subsampled, a smaller one topped up by repetition, seeded by ``seed``).
 
 Outputs per input ``NAME.EXT`` in ``out`` (default: the run dir), each written atomically:
 
 - ``NAME.h5``: ``vec`` (N, 17) int64, the CAD vector (normalised frame, up to its EOS;
-  ``read_vec`` reads it), ``z`` (d_z,), ``points`` (n, 3) float32 the normalised input;
-  attributes ``input``, ``center``, ``scale`` (the frame), ``ckpt``, ``valid``, ``reason``;
+  ``read_vec`` reads it), ``z`` (d_z,), ``points`` (n, 3) float32 the input as the encoder
+  read it; attributes ``input``, ``center``, ``scale`` (the scan's frame), ``frame`` (the
+  checkpoint's), ``normalize``, ``ckpt``, ``valid``, ``reason``, and for a solid
+  ``solid_box`` (its (2, 3) box as decoded) and ``placed_box`` (as written);
 - ``NAME.step``: the solid in the input's frame (absent where the vector makes no solid),
   built from the decoded rows by the release's rules (``protocol=release``, as
   ``task=generate``: sketch rows after the last extrusion dropped; ``protocol=strict``: the
   rows as decoded);
-- ``NAME.png``: the input points beside the solid, both in the normalised frame (the
-  network's view), each framed whole and the pair at one scale where their sizes allow (the
-  caption says where not; a placeholder with the reason where there is no solid);
+- ``NAME.png``: the input points beside the solid as written, both in the input's frame,
+  each framed whole and the pair at one scale where their sizes allow (the caption says where
+  not; a placeholder with the reason where there is no solid);
 
 and ``report.json`` (every input: done, invalid with the kernel's reason, or bad with the
 reader's). Solids are built, exported and drawn in the fault-isolated workers of
@@ -50,8 +57,8 @@ import numpy as np
 from omegaconf import DictConfig
 
 from deepcad_lit.cad.atomic import atomic_path, write_text
-from deepcad_lit.data.pointclouds import (FORMATS, CloudFrame, PointCloudInputError,
-                                          fit_frame, read_point_cloud)
+from deepcad_lit.cad.frame import DATASET, BoxFrame
+from deepcad_lit.data.pointclouds import FORMATS, PointCloudInputError, read_point_cloud
 from deepcad_lit.progress import progress_bar
 
 log = logging.getLogger(__name__)
@@ -66,9 +73,10 @@ class Input:
 
     path: Path
     name: str                                   # the outputs' stem
-    points: np.ndarray | None = None            # (n, 3) normalised
+    points: np.ndarray | None = None            # (n, 3) in the encoder's frame
     normals: np.ndarray | None = None
-    frame: CloudFrame | None = None
+    frame: BoxFrame | None = None               # the input's frame (identity: normalize=none)
+    boxes: np.ndarray | None = None             # (4, 3): the solid's box as decoded, placed
     z: np.ndarray | None = None
     vec: np.ndarray | None = None
     status: str = "pending"                     # done | invalid | bad | skipped
@@ -95,15 +103,17 @@ def output_names(paths: list[Path]) -> list[str]:
 
 
 def prepare_input(item: Input, n_points: int, seed: int, normalize: str) -> None:
-    """Read and normalise one file into ``item`` (raises PointCloudInputError)."""
+    """Read one file into ``item``, in the box frame (``normalize=bbox``) or as it is
+    (``none``); raises PointCloudInputError."""
     pts, normals = read_point_cloud(item.path, n_points=n_points, seed=seed)
     if normalize == "bbox":
-        frame = fit_frame(pts)
+        frame = BoxFrame.fit(pts)
     elif normalize == "none":
-        frame = CloudFrame(np.zeros(3), 1.0)
+        frame = BoxFrame.identity()
     else:
         raise ValueError(f"normalize={normalize!r}: expected bbox or none")
-    item.points, item.normals, item.frame = frame.apply(pts).astype(np.float32), normals, frame
+    item.points = frame.to_frame(pts).astype(np.float32)
+    item.normals, item.frame = normals, frame
 
 
 def encode(model, items: list[Input], device: str = "cpu", batch_size: int = 32) -> None:
@@ -126,7 +136,8 @@ def encode(model, items: list[Input], device: str = "cpu", batch_size: int = 32)
             it.z, it.vec = zi, cut_at_eos(v).astype(np.int64)
 
 
-def write_vector_file(path: Path, item: Input, ckpt: str, valid: bool, reason: str) -> None:
+def write_vector_file(path: Path, item: Input, ckpt: str, valid: bool, reason: str,
+                      frame: str, normalize: str) -> None:
     import h5py
 
     with atomic_path(path) as tmp, h5py.File(tmp, "w") as f:
@@ -134,8 +145,10 @@ def write_vector_file(path: Path, item: Input, ckpt: str, valid: bool, reason: s
         f.create_dataset("z", data=item.z.astype(np.float32))
         f.create_dataset("points", data=item.points.astype(np.float32))
         f.attrs.update({"input": str(item.path), "center": item.frame.center,
-                        "scale": item.frame.scale, "ckpt": str(ckpt), "valid": valid,
-                        "reason": reason})
+                        "scale": item.frame.scale, "frame": frame, "normalize": normalize,
+                        "ckpt": str(ckpt), "valid": valid, "reason": reason})
+        if valid and item.boxes is not None:
+            f.attrs.update({"solid_box": item.boxes[:2], "placed_box": item.boxes[2:]})
 
 
 # --- in the workers ------------------------------------------------------------------------
@@ -143,36 +156,38 @@ def write_vector_file(path: Path, item: Input, ckpt: str, valid: bool, reason: s
 def build_export_job(payload: dict, n_points: int, seed: int) -> np.ndarray:
     """A :data:`deepcad_lit.cad.workers.CloudJob`: build the solid of ``payload["vec"]`` (its
     rows read by ``payload["protocol"]``, as task=generate reads a decoded latent:
-    :func:`deepcad_lit.cad.sequence.generated_rows`), draw the PNG (input points beside it at one scale), map it back to the input's frame
-    and write the STEP file. Returns the (2, 3) bounding box of the written solid."""
+    :func:`deepcad_lit.cad.sequence.generated_rows`), place it in the input's frame
+    (``payload["place"]`` true: on the input's box, :func:`deepcad_lit.cad.frame.place_solid`
+    with the frame ``center`` / ``scale``; false: as decoded), write the STEP file and the PNG
+    (the input points, ``payload["points"]`` taken out of that frame, beside the placed solid
+    at one scale). Returns (4, 3): the solid's box as decoded (2 rows), then as written."""
     del n_points, seed
+    from deepcad_lit.cad.frame import place_solid, solid_box
     from deepcad_lit.cad.render import (pair_gallery, render_points_framed, render_solid_framed,
                                         save_png)
-    from deepcad_lit.cad.solid import build_solid, export_step
-
     from deepcad_lit.cad.sequence import generated_rows
+    from deepcad_lit.cad.solid import build_solid, export_step
 
     rows = generated_rows(np.asarray(payload["vec"]), payload.get("protocol", "release"),
                           payload["name"])
     solid = build_solid(rows, payload["name"])
+    frame = BoxFrame(np.asarray(payload["center"], np.float64), float(payload["scale"]))
+    placed = place_solid(solid, frame) if payload.get("place", False) else solid
     size = int(payload.get("size", PNG_SIZE))
-    points, points_frame = render_points_framed(payload["points"], size=size)
-    model, model_frame = render_solid_framed(solid, size=size)
+    points, points_frame = render_points_framed(frame.from_frame(payload["points"]), size=size)
+    model, model_frame = render_solid_framed(placed, size=size)
     picture = pair_gallery([points], [model], captions=[payload["name"]],
                            left_label="input points", right_label="CAD model",
                            left_frames=[points_frame], right_frames=[model_frame])
-    scale, center = float(payload["scale"]), [float(c) for c in payload["center"]]
-    placed = solid.scale(1.0 / scale).translate(center)
     export_step(placed, payload["step"])
     save_png(picture, payload["png"])
-    box = placed.bounding_box()
-    return np.array([[box.min.X, box.min.Y, box.min.Z], [box.max.X, box.max.Y, box.max.Z]],
-                    dtype=np.float32)
+    return np.concatenate([np.stack(solid_box(solid)), np.stack(solid_box(placed))]
+                          ).astype(np.float32)
 
 
 def _failure_png(item: Input, reason: str, path: Path, size: int = PNG_SIZE) -> None:
     from deepcad_lit.cad.render import pair_gallery, placeholder, render_points, save_png
-    save_png(pair_gallery([render_points(item.points, size=size)],
+    save_png(pair_gallery([render_points(item.frame.from_frame(item.points), size=size)],
                           [placeholder(f"no solid: {reason}", size)], captions=[item.name],
                           left_label="input points", right_label="CAD model"), path)
 
@@ -205,6 +220,12 @@ def pc2cad(model, inputs: list[Path], out: str | os.PathLike, ckpt: str = "",
            protocol: str = "release") -> list[Input]:
     """Run every input file through ``model`` (a PointCloudEncoderModule); write the outputs
     (module doc). A bad file is recorded (status ``bad``) and the others go on."""
+    frame = getattr(model, "cloud_frame", DATASET)
+    if normalize == "bbox" and frame == DATASET:
+        log.warning("%s was trained on clouds in the dataset frame (it records no points.frame"
+                    "): a scan is centred on its box, which that encoder never saw, so its "
+                    "solids are often invalid or off; retrain it with task=train_pc2cad "
+                    "(points.frame=bbox, the default)", ckpt or "the encoder")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     items = [Input(p, name) for p, name in zip(inputs, output_names(inputs))]
@@ -231,19 +252,22 @@ def pc2cad(model, inputs: list[Path], out: str | os.PathLike, ckpt: str = "",
         it.outputs = {k: str(out / f"{it.name}.{k}") for k in ("h5", "step", "png")}
         payloads[it.name] = {"vec": it.vec, "name": it.name, "points": it.points,
                              "center": it.frame.center, "scale": it.frame.scale,
+                             "place": normalize == "bbox",
                              "step": it.outputs["step"], "png": it.outputs["png"],
                              "protocol": protocol}
     results = build_all(payloads, workers, timeout, progress)
     for it in todo:
         r = results[it.name]
         valid = r.valid
+        it.boxes = r.points if valid else None
         it.status, it.reason = ("done", "") if valid else ("invalid", r.reason or "failed")
         if not valid:
             Path(it.outputs["step"]).unlink(missing_ok=True)    # an older run's
             del it.outputs["step"]
             _failure_png(it, it.reason, Path(it.outputs["png"]))
             log.warning("%s: no solid (%s)", it.path, it.reason)
-        write_vector_file(Path(it.outputs["h5"]), it, ckpt, valid, it.reason)
+        write_vector_file(Path(it.outputs["h5"]), it, ckpt, valid, it.reason, frame,
+                          normalize)
     return items
 
 
@@ -253,7 +277,8 @@ def report(items: list[Input], seconds: float) -> dict[str, Any]:
     return {"inputs": len(items), **counts, "seconds": seconds,
             "seconds_per_file": seconds / max(1, len(items) - counts["skipped"]),
             "files": [{"input": str(it.path), "status": it.status, "reason": it.reason,
-                       **it.outputs} for it in items]}
+                       **it.outputs, **({"placed_box": it.boxes[2:].tolist()}
+                                        if it.boxes is not None else {})} for it in items]}
 
 
 def load_model(ckpt: str | os.PathLike, ae_ckpt: str | None = None, device: str = "cpu",
@@ -301,7 +326,8 @@ def run(cfg: DictConfig) -> dict[str, Any]:
                    progress=bool(cfg.get("progress", True)),
                    batch_size=int(cfg.get("batch_size", 32)),
                    protocol=str(cfg.get("protocol") or "release"))
-    summary = report(items, time.perf_counter() - t0)
+    summary = {**report(items, time.perf_counter() - t0), "frame": model.cloud_frame,
+               "normalize": str(cfg.normalize)}
     write_text(out / REPORT_NAME, json.dumps(summary, indent=1))
     if single and items[0].status == "bad":
         raise PointCloudInputError(items[0].path, items[0].reason)
