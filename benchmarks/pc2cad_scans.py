@@ -13,11 +13,20 @@ by up to 100 in each axis (a part in millimetres, off the origin), written as ``
 as a scanner gives). Then ``python -m deepcad_lit task=pc2cad input=DIR/in ckpt=CKPT out=DIR/out``
 in a fresh process, and every ``.step`` it wrote is read back with build123d.
 
-Prints a row per input (valid, the STEP's faces and volume, the Chamfer distance of its surface
-to the input mesh's in the input's frame divided by the square of the part's scale -- in the
-normalised frame's units, x 10^3 -- and the pictures: ``out/NAME.png``, the input points beside
-the solid). The last line is one JSON object: ``inputs``, ``step_files``, ``step_read_back``,
-``rows`` and ``cpu``.
+Prints a row per input: valid, the STEP's faces and volume; how the placed solid fits the
+scan: its bounding box against the scan's (``extent_ratio``, the solid's extent over the scan's
+per axis; ``centre_offset``, the distance between the two boxes' centres over the scan's
+largest extent); the Chamfer distance of its surface to the input mesh's in the input's frame
+divided by the square of the part's scale (``cd_x1e3``: in the normalised frame's units, x
+10^3); beside it ``cd_dataset_x1e3``, the same model's Chamfer distance from its dataset-frame
+cloud, as ``task=evaluate_pc2cad`` scores it (2,048 points on the ground truth, put in the
+frame the checkpoint was trained in, encoded, decoded by the release's rules, against the
+ground truth in the dataset frame: the frame's cost is the ratio of the two); and the
+pictures: ``out/NAME.png``, the input points beside the solid, both in the scan's frame.
+The last line is one JSON object: ``inputs``, ``step_files``, ``step_read_back``, ``summary``
+(per kind of input, ``stl`` and ``ply``: STEP files read back, the medians of ``cd_x1e3`` and
+of ``cd_dataset_x1e3`` over the same models and their ratio, the median box errors), ``rows``,
+``frame`` (the checkpoint's) and ``cpu``.
 """
 
 from __future__ import annotations
@@ -88,9 +97,78 @@ def write_inputs(models: list[tuple[str, Path]], folder: Path) -> list[dict]:
         normals = mesh.face_normals[faces]
         pts = pts + normals * rng.uniform(-0.02, 0.02, (len(pts), 1)) * scale
         trimesh.PointCloud(pts).export(folder / f"{name}_scan.ply")
-        for stem in (name, f"{name}_scan"):
-            made.append({"id": mid, "name": stem, "mesh": mesh, "scale": scale})
+        for stem, kind, box in ((name, "stl", mesh.bounds),
+                                (f"{name}_scan", "ply", np.stack([pts.min(0), pts.max(0)]))):
+            made.append({"id": mid, "name": stem, "kind": kind, "mesh": mesh, "scale": scale,
+                         "box": np.asarray(box, np.float64)})
     return made
+
+
+def box_fit(placed: np.ndarray, scan: np.ndarray) -> dict:
+    """How a placed solid's box (2, 3) fits the scan's: the ratio of their extents per axis
+    and the offset of their centres over the scan's largest extent."""
+    extent = scan[1] - scan[0]
+    return {"extent_ratio": ((placed[1] - placed[0]) / extent).tolist(),
+            "centre_offset": float(np.linalg.norm(placed.mean(0) - scan.mean(0))
+                                   / extent.max())}
+
+
+def dataset_frame_reference(ckpt: str, models: list[tuple[str, Path]],
+                            workers: int | None) -> dict[str, dict]:
+    """{id: valid, reason, cd_dataset_x1e3}: each model's prediction from its dataset-frame
+    cloud (module doc), in process (the solids in the fault-isolated workers)."""
+    from deepcad_lit.cad.errors import CADFormatError
+    from deepcad_lit.cad.frame import frame_cloud
+    from deepcad_lit.cad.json_io import load_json
+    from deepcad_lit.cad.points import sample_points, sample_points_normals
+    from deepcad_lit.cad.sequence import generated_rows
+    from deepcad_lit.cad.solid import build_solid
+    from deepcad_lit.cad.workers import sample_clouds
+    from deepcad_lit.tasks.pc2cad import Input, encode, load_model
+
+    model = load_model(ckpt)
+    items, truth = [], {}
+    for mid, path in models:
+        solid = build_solid(load_json(path).normalize(), str(path))
+        cloud = frame_cloud(sample_points_normals(solid, 2048, seed=0), model.cloud_frame)
+        items.append(Input(Path(path), mid, points=cloud[:, :3].astype(np.float32),
+                           normals=cloud[:, 3:]))
+        truth[mid] = np.asarray(sample_points(solid, 2000, seed=0))
+    encode(model, items)
+    out, vectors = {}, {}
+    for it in items:
+        try:
+            vectors[it.name] = generated_rows(it.vec, "release", it.name)
+        except CADFormatError as e:
+            out[it.name] = {"valid": False, "reason": e.reason}
+    for mid, r in sample_clouds(vectors, n_points=2000, seed=0, workers=workers).items():
+        out[mid] = {"valid": r.valid, "reason": r.reason,
+                    **({"cd_dataset_x1e3": 1e3 * chamfer(r.points, truth[mid])}
+                       if r.valid else {})}
+    return out
+
+
+def summarize(rows: list[dict]) -> dict:
+    """Per kind of input: STEP files read back, median CDs (scan frame / dataset frame, the
+    same models) and their ratio, the median box errors."""
+    out = {}
+    for kind in ("stl", "ply"):
+        mine = [r for r in rows if r["kind"] == kind]
+        back = [r for r in mine if r.get("read_back")]
+        both = [r for r in back if r.get("cd_dataset_x1e3") is not None]
+        med = (lambda xs: float(np.median(xs)) if xs else None)
+        scan_cd = med([r["cd_x1e3"] for r in both])
+        data_cd = med([r["cd_dataset_x1e3"] for r in both])
+        out[kind] = {
+            "inputs": len(mine), "step_read_back": len(back),
+            "cd_median_x1e3": med([r["cd_x1e3"] for r in back]),
+            "cd_median_x1e3_same_models": scan_cd, "cd_dataset_median_x1e3": data_cd,
+            "cd_ratio": scan_cd / data_cd if scan_cd is not None and data_cd else None,
+            "models_in_ratio": len(both),
+            "extent_error_median": med([max(abs(x - 1) for x in r["extent_ratio"])
+                                        for r in back]),
+            "centre_offset_median": med([r["centre_offset"] for r in back])}
+    return out
 
 
 def chamfer(a: np.ndarray, b: np.ndarray) -> float:
@@ -99,6 +177,12 @@ def chamfer(a: np.ndarray, b: np.ndarray) -> float:
     from deepcad_lit.metrics.functional import chamfer_distance
     return float(chamfer_distance(torch.as_tensor(a[None], dtype=torch.float32),
                                   torch.as_tensor(b[None], dtype=torch.float32))[0])
+
+
+def report_frame(out: Path) -> str | None:
+    """The checkpoint's frame, as task=pc2cad's report.json gives it."""
+    path = out / "out" / "report.json"
+    return json.loads(path.read_text()).get("frame") if path.is_file() else None
 
 
 def main() -> None:
@@ -111,14 +195,16 @@ def main() -> None:
                         help="task=pc2cad's workers (default: all cores)")
     ns = parser.parse_args()
     import trimesh
+    from build123d import import_step
 
+    from deepcad_lit.cad.frame import solid_box
     from deepcad_lit.cad.points import sample_points
-    from deepcad_lit.cad.render import _import_step
     from deepcad_lit.machine import cpu_name
 
     out = Path(ns.out or ROOT / "logs" / "pc2cad_scans" /
                time.strftime("%Y-%m-%d_%H-%M-%S")).resolve()
-    inputs = write_inputs(test_models(ns.data, ns.models), out / "in")
+    models = test_models(ns.data, ns.models)
+    inputs = write_inputs(models, out / "in")
     cmd = [sys.executable, "-m", "deepcad_lit", "task=pc2cad", f"input={out / 'in'}",
            f"ckpt={Path(ns.ckpt).resolve()}", f"out={out / 'out'}", f"hydra.run.dir={out}",
            *([f"workers={ns.workers}"] if ns.workers is not None else [])]
@@ -128,31 +214,50 @@ def main() -> None:
     if (out / "out" / "report.json").is_file():
         report = {Path(f["input"]).stem: f for f in
                   json.loads((out / "out" / "report.json").read_text())["files"]}
+    reference = dataset_frame_reference(ns.ckpt, models, ns.workers)
     rows = []
     for item in inputs:
         step = out / "out" / f"{item['name']}.step"
         told = report.get(item["name"], {})
-        row = {"id": item["id"], "input": item["name"], "step": step.is_file(),
-               "status": told.get("status"), "reason": told.get("reason"),
-               "png": str(out / "out" / f"{item['name']}.png")}
+        ref = reference.get(item["id"], {})
+        row = {"id": item["id"], "input": item["name"], "kind": item["kind"],
+               "step": step.is_file(), "status": told.get("status"),
+               "reason": told.get("reason"), "png": str(out / "out" / f"{item['name']}.png"),
+               "cd_dataset_x1e3": ref.get("cd_dataset_x1e3"),
+               "dataset_reason": ref.get("reason")}
         if step.is_file():
             try:
-                shape = _import_step(str(step))
+                shape = import_step(str(step))
+                if shape is None or not shape.faces():
+                    raise ValueError("no shape in the STEP file")
                 row.update(read_back=True, faces=len(shape.faces()),
-                           volume=float(shape.volume))
+                           volume=float(shape.volume),
+                           **box_fit(np.stack(solid_box(shape)), item["box"]))
                 ours = sample_points(shape, 2000, seed=0)
-                ref = np.asarray(trimesh.sample.sample_surface(item["mesh"], 2000, seed=0)[0])
-                row["cd_x1e3"] = 1e3 * chamfer(ours, ref) / item["scale"] ** 2
+                truth = np.asarray(trimesh.sample.sample_surface(item["mesh"], 2000, seed=0)[0])
+                row["cd_x1e3"] = 1e3 * chamfer(ours, truth) / item["scale"] ** 2
             except Exception as e:
                 row.update(read_back=False, reason=f"{type(e).__name__}: {e}")
         rows.append(row)
+        ratio = "/".join(f"{x:.2f}" for x in row.get("extent_ratio", [])) or "-"
+        nan = float("nan")
         print(f"{item['name']:<28} STEP {'yes' if row['step'] else 'no ':<3} "
               f"read back {row.get('read_back', '-')!s:<5} faces {row.get('faces', '-')!s:>4} "
-              f"CD x1e3 {row.get('cd_x1e3', float('nan')):7.2f}   picture {row['png']}"
+              f"box x/y/z {ratio:<14} centre off {row.get('centre_offset', nan):5.3f} "
+              f"CD x1e3 {row.get('cd_x1e3', nan):7.2f} (dataset frame "
+              f"{row['cd_dataset_x1e3'] if row['cd_dataset_x1e3'] is not None else nan:7.2f})"
+              f"   picture {row['png']}"
               + (f"   ({row['status']}: {row['reason']})" if row.get("reason") else ""))
+    summary = summarize(rows)
+    for kind, s in summary.items():
+        print(f"{kind}: {s['step_read_back']} of {s['inputs']} read back; median CD x1e3 in "
+              f"the scan's frame {s['cd_median_x1e3_same_models']}, from the dataset-frame "
+              f"clouds {s['cd_dataset_median_x1e3']} ({s['models_in_ratio']} models with "
+              f"both; ratio {s['cd_ratio']})")
     result = {"inputs": len(inputs), "step_files": sum(r["step"] for r in rows),
               "step_read_back": sum(bool(r.get("read_back")) for r in rows),
-              "rows": rows, "cpu": cpu_name(), "ckpt": str(ns.ckpt), "exit_code": code}
+              "summary": summary, "frame": report_frame(out), "rows": rows, "cpu": cpu_name(),
+              "ckpt": str(ns.ckpt), "exit_code": code}
     print(json.dumps(result))
     sys.exit(code)
 

@@ -339,3 +339,31 @@ def test_the_solid_is_built_by_the_release_rules_as_generate_does(deepcad_json_d
     with pytest.raises(CADFormatError, match="after the last extrusion"):
         build_export_job(payload("strict", "strict"), 0, 0)
 
+
+def test_the_scans_benchmark_scores_the_fit_and_the_dataset_frame_reference(trained, proc):
+    """benchmarks/pc2cad_scans.py's figures: a model's prediction from its dataset-frame cloud
+    (in the checkpoint's frame), a placed box against the scan's, the per-kind summary."""
+    import importlib.util
+
+    from deepcad_lit.data.results import find_gt_json
+
+    spec = importlib.util.spec_from_file_location("pc2cad_scans_benchmark",
+                                                  ROOT / "benchmarks" / "pc2cad_scans.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    one = trained["one"]
+    ref = bench.dataset_frame_reference(str(trained["pc"]),
+                                        [(one, find_gt_json(proc / "cad_json", one))], 1)
+    assert ref[one]["valid"] and 0 <= ref[one]["cd_dataset_x1e3"] < np.inf
+    fit = bench.box_fit(np.array([[1.0, 1, 1], [3, 5, 3]]), np.array([[0.0, 0, 0], [2, 2, 2]]))
+    assert fit["extent_ratio"] == [1.0, 2.0, 1.0]
+    assert fit["centre_offset"] == pytest.approx(np.sqrt(6) / 2)
+    rows = [{"kind": "stl", "read_back": True, "cd_x1e3": 4.0, "cd_dataset_x1e3": 2.0,
+             "extent_ratio": [1.0, 1.1, 1.0], "centre_offset": 0.01},
+            {"kind": "stl", "read_back": False, "cd_dataset_x1e3": 1.0},
+            {"kind": "ply", "read_back": True, "cd_x1e3": 3.0, "cd_dataset_x1e3": None,
+             "extent_ratio": [1.0, 1.0, 1.0], "centre_offset": 0.0}]
+    summary = bench.summarize(rows)
+    assert summary["stl"]["step_read_back"] == 1 and summary["stl"]["cd_ratio"] == 2.0
+    assert summary["stl"]["extent_error_median"] == pytest.approx(0.1)
+    assert summary["ply"]["cd_ratio"] is None and summary["ply"]["cd_median_x1e3"] == 3.0
