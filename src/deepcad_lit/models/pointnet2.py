@@ -2,6 +2,7 @@
 of DeepCAD's point cloud to CAD (the supplement).
 
 Set abstraction levels at 512 / 256 / 128 centres with ball radii 0.1 / 0.2 / 0.4 (units of
+a frame whose largest half-extent is 0.75: the box frame of :mod:`deepcad_lit.cad.frame`, or
 the DeepCAD normalised frame), then a global level (a shared MLP on every remaining centre,
 max-pooled), then an MLP to the autoencoder's latent size with tanh (the autoencoder's z is
 tanh-bounded too). Every operation is batched and device-agnostic (CPU and CUDA alike; no
