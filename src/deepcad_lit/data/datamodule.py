@@ -83,6 +83,7 @@ from .augment import Augmenter
 from .convert import REPORT_NAME, convert_tree, pack_tree
 from .dataset import CADVectorDataset, CollateVectors, SeededSampler, seed_worker
 from .mix import MixDataset, MixSampler, mix_options, procedural_per_epoch
+from .options import with_defaults
 from .store import PACKED_NAME, PackedStore, VectorStore, open_store
 from .stream import (StreamSampler, default_pool, ensure_pool, excluded_ids, pool_folder,
                      pool_path, stream_options)
@@ -174,12 +175,7 @@ def point_options(points: Mapping | None) -> dict | None:
     """The point-cloud options with their defaults filled in (None: no point clouds)."""
     if points is None or points is False:
         return None
-    opts = dict(POINT_DEFAULTS)
-    unknown = set(points) - set(opts)
-    if unknown:
-        raise ValueError(f"unknown point-cloud options {sorted(unknown)}; "
-                         f"expected some of {sorted(opts)}")
-    opts.update(points)
+    opts = with_defaults(POINT_DEFAULTS, points, "point-cloud options")
     if opts["source"] not in ("json", "vec"):
         raise ValueError(f"points.source={opts['source']!r}: expected json or vec")
     opts["frame"] = check_frame(opts["frame"] or BBOX, "points.frame")

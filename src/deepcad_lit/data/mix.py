@@ -65,6 +65,7 @@ from typing import Any
 import numpy as np
 from torch.utils.data import Dataset, Sampler
 
+from .options import with_defaults
 from .stream import StreamSampler
 
 #: the third word of the mix's shuffle seed, so it is not the real split's own order
@@ -82,12 +83,7 @@ def mix_options(mix: Mapping | None) -> dict | None:
     place for the pool (neither ``root`` nor ``folder``)."""
     if mix is None or mix is False:
         return None
-    opts = dict(MIX_DEFAULTS)
-    unknown = set(mix) - set(opts)
-    if unknown:
-        raise ValueError(f"unknown data.mix options {sorted(unknown)}; expected some of "
-                         f"{sorted(opts)}")
-    opts.update(mix)
+    opts = with_defaults(MIX_DEFAULTS, mix, "data.mix options")
     if not opts["share"]:
         return None
     share = float(opts["share"])

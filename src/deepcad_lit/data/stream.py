@@ -87,6 +87,7 @@ from deepcad_lit.cad.json_io import parse_json
 from deepcad_lit.machine import unpin, usable_cores
 
 from .convert import pack_vectors
+from .options import with_defaults
 from .store import PackedStore, VectorStore
 
 log = logging.getLogger(__name__)
@@ -108,14 +109,9 @@ def stream_options(stream: Mapping | bool | None) -> dict | None:
     (None, False, or ``enabled: false``). ``True`` is the defaults, enabled."""
     if stream is None or stream is False:
         return None
-    opts = dict(STREAM_DEFAULTS)
     if stream is True:
         stream = {"enabled": True}
-    unknown = set(stream) - set(opts)
-    if unknown:
-        raise ValueError(f"unknown data.stream options {sorted(unknown)}; expected some of "
-                         f"{sorted(opts)}")
-    opts.update(stream)
+    opts = with_defaults(STREAM_DEFAULTS, stream, "data.stream options")
     if not opts["enabled"]:
         return None
     if opts["pool"] is not None and int(opts["pool"]) < 1:
