@@ -32,6 +32,11 @@ amplitude of its own per cloud; Gaussian jitter; random rotation about a random 
 ``rotate`` degrees, isotropic or per-axis scaling (all off by default); a fresh subset of a
 denser cached cloud (``subsample``: e.g. 2,048 of 8,192, so no two epochs see the same points).
 
+Scan-like corruptions (:mod:`deepcad_lit.data.corrupt`, the ``corruption`` of a
+:class:`CloudPerturbation`; all off by default): uneven density, a missing side, a hole, a
+small misalignment, each with a probability and a magnitude, the count kept by refilling from
+what is left; where each sits against the frame, and why, is that module's doc.
+
 The frame the encoder reads (``points.frame``, :mod:`deepcad_lit.cad.frame`): the cache stays
 in the dataset frame whatever the option, and the :class:`CloudPerturbation` puts each cloud
 in its frame last, after its subset and noise are drawn (``bbox``, the default: its own
@@ -63,6 +68,8 @@ import numpy as np
 from deepcad_lit.cad.errors import CADFormatError
 from deepcad_lit.cad.frame import DATASET, check_frame, frame_cloud
 from deepcad_lit.progress import progress_bar
+
+from .corrupt import ScanCorruption, child_generator, random_rotation, refill
 
 log = logging.getLogger(__name__)
 
@@ -305,16 +312,6 @@ def _n_failed(path: Path, items: Iterable[str]) -> int:
 
 # --- noise and augmentation ----------------------------------------------------------------
 
-def random_rotation(rng: np.random.Generator, max_degrees: float) -> np.ndarray:
-    """A (3, 3) rotation about a uniformly random axis by an angle uniform in
-    [-max_degrees, max_degrees] (Rodrigues' formula)."""
-    axis = rng.normal(size=3)
-    axis /= np.linalg.norm(axis)
-    angle = np.deg2rad(rng.uniform(-max_degrees, max_degrees))
-    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
-    return np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * (k @ k)
-
-
 def perturb_cloud(cloud: np.ndarray, rng: np.random.Generator, noise: float = 0.0,
                   rotate: float = 0.0, scale: float = 0.0, jitter: float = 0.0,
                   anisotropic: float = 0.0, noise_up_to: float = 0.0) -> np.ndarray:
@@ -369,7 +366,14 @@ class CloudPerturbation:
     leaves it in the cache's frame). The DataModule gives the training split every option and
     the others ``noise``, ``subsample`` and ``frame`` only (a fixed draw per model there:
     :class:`CADVectorDataset`). In the box frame a ``scale`` draw is undone by the framing
-    (the frame fixes the size), an ``anisotropic`` one only in part."""
+    (the frame fixes the size), an ``anisotropic`` one only in part.
+
+    ``corruption`` (:class:`deepcad_lit.data.corrupt.ScanCorruption`; None or all off: none):
+    the scan-like corruptions, at their places around these steps (that module's doc): the
+    removals on the whole cached cloud, then a refill to the count the subset would have in
+    place of the subset; the misalignment's rotation after ``perturb_cloud``, before the
+    frame; its shift and scale after the frame. Their draws come from a child generator, so
+    the clean steps draw the same numbers with or without them."""
 
     noise: float = 0.0
     rotate: float = 0.0
@@ -379,6 +383,7 @@ class CloudPerturbation:
     noise_up_to: float = 0.0
     subsample: int | None = None
     frame: str = DATASET
+    corruption: ScanCorruption | None = None
 
     def __post_init__(self):
         check_frame(self.frame, "points.frame")
@@ -389,10 +394,14 @@ class CloudPerturbation:
                     self.noise_up_to))
 
     @property
+    def _corrupts(self) -> bool:
+        return self.corruption is not None and self.corruption.active
+
+    @property
     def active(self) -> bool:
         """Whether it draws anything (then the sampler gives item seeds: new draws each
         epoch)."""
-        return bool(self.subsample) or self._perturbs
+        return bool(self.subsample) or self._perturbs or self._corrupts
 
     @property
     def identity(self) -> bool:
@@ -400,12 +409,24 @@ class CloudPerturbation:
         return not self.active and self.frame == DATASET
 
     def __call__(self, cloud: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-        if self.subsample:
+        corruption = self.corruption if self._corrupts else None
+        scan_rng = child_generator(rng) if corruption is not None else None
+        keep = corruption.keep(cloud, scan_rng) if corruption is not None else None
+        if keep is not None:                 # a removal fired: the subset's count, refilled
+            n = min(int(self.subsample), len(cloud)) if self.subsample else len(cloud)
+            cloud = refill(cloud, keep, n, rng)
+        elif self.subsample:
             cloud = subsample_cloud(cloud, int(self.subsample), rng)
         if self._perturbs:
             cloud = perturb_cloud(cloud, rng, self.noise, self.rotate, self.scale, self.jitter,
                                   self.anisotropic, self.noise_up_to)
-        return frame_cloud(np.asarray(cloud, np.float32), self.frame)
+        misaligned = False
+        if corruption is not None:
+            cloud, misaligned = corruption.turn(cloud, scan_rng)
+        cloud = frame_cloud(np.asarray(cloud, np.float32), self.frame)
+        if misaligned:
+            cloud = corruption.jitter(cloud, scan_rng).astype(np.float32)
+        return cloud
 
 
 # --- files of scans and meshes ---------------------------------------------------------------
