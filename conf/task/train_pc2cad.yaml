@@ -34,6 +34,18 @@ points:             # the data's point clouds (deepcad_lit.data.datamodule, poin
   noise_up_to: 0.0  # train augmentation: noise along the normal, amplitude U[0, a] a cloud
   subsample: null   # draw this many of the n cached points (n=8192 subsample=2048: a
                     # new 2,048 of a dense pool every epoch; val / test: one fixed draw)
+  # scan-like corruptions, train split only (deepcad_lit.data.corrupt): each a probability
+  # a cloud gets it (0: off) and its magnitude; the count is kept (refilled from what is left)
+  density: 0.0              # uneven density: thinned by a smooth random field ...
+  density_contrast: 10.0    # ... the densest region this many times the sparsest's density
+  missing_side: 0.0         # a missing side: points facing away from a random view removed,
+  missing_side_angle: 90.0  # those whose normal is within this many degrees of away (90: all)
+  hole: 0.0                 # a hole: points within a ball at a random point removed, of
+  hole_radius: 0.2          # this radius (a share of the cloud's largest half-extent)
+  misalign: 0.0             # misalignment: a rotation by up to misalign_degrees (before the
+  misalign_degrees: 3.0     # frame: a turned scan framed as task=pc2cad frames it), a scale in
+  misalign_scale: 0.02      # [1 - s, 1 + s] and a shift up to misalign_shift per axis (after
+  misalign_shift: 0.02      # the frame, which would undo them; frame units: half-extent 0.75)
   frame: bbox       # the clouds' frame, every split (deepcad_lit.cad.frame): bbox = each
                     # cloud's box centred, largest half-extent 0.75, as task=pc2cad frames a
                     # scan | dataset = the DeepCAD normalised frame (before issue 24); the

@@ -50,6 +50,12 @@ Point-cloud options (``points``, a mapping; every key optional):
   ``noise_up_to`` (0.0): random rotation, isotropic / per-axis scaling, Gaussian jitter, noise
   along the normal of a random amplitude up to this, train split only
   (:func:`deepcad_lit.data.pointclouds.perturb_cloud`);
+- ``density`` / ``density_contrast`` (0.0 / 10), ``missing_side`` / ``missing_side_angle``
+  (0.0 / 90 degrees), ``hole`` / ``hole_radius`` (0.0 / 0.2 of the largest half-extent),
+  ``misalign`` / ``misalign_degrees``, ``misalign_shift``, ``misalign_scale`` (0.0 / 3, 0.02,
+  0.02): scan-like corruptions, train split only, each the probability that a cloud gets it
+  (0: off) and its magnitude (:mod:`deepcad_lit.data.corrupt`: what each does, the count kept,
+  where each sits against the frame);
 - ``frame`` (``bbox``): the frame of the batches' clouds (:mod:`deepcad_lit.cad.frame`),
   applied to each cloud as drawn, every split: ``bbox`` its bounding box centred and its
   largest half-extent 0.75 (the frame ``task=pc2cad`` puts a scan into); ``dataset`` the
@@ -81,6 +87,7 @@ from deepcad_lit.progress import progress_bar
 
 from .augment import Augmenter
 from .convert import REPORT_NAME, convert_tree, pack_tree
+from .corrupt import ScanCorruption
 from .dataset import CADVectorDataset, CollateVectors, SeededSampler, seed_worker
 from .mix import MixDataset, MixSampler, mix_options, procedural_per_epoch
 from .options import with_defaults
@@ -169,6 +176,7 @@ POINT_DEFAULTS = {"source": "json", "n": 2048, "seed": 0, "noise": 0.0, "rotate"
                   "scale": 0.0, "jitter": 0.0, "anisotropic": 0.0, "noise_up_to": 0.0,
                   "subsample": None, "frame": BBOX, "cache": None, "json_root": None,
                   "workers": None, "timeout": 60.0, "progress": True}
+POINT_DEFAULTS.update(ScanCorruption.defaults())     # the scan-like corruptions, off
 
 
 def point_options(points: Mapping | None) -> dict | None:
@@ -179,6 +187,7 @@ def point_options(points: Mapping | None) -> dict | None:
     if opts["source"] not in ("json", "vec"):
         raise ValueError(f"points.source={opts['source']!r}: expected json or vec")
     opts["frame"] = check_frame(opts["frame"] or BBOX, "points.frame")
+    ScanCorruption.from_options(opts)           # a probability or magnitude out of range
     return opts
 
 
@@ -476,18 +485,20 @@ class CADDataModule(L.LightningDataModule):
             timeout=opts["timeout"], progress=bool(opts["progress"]))
 
     def perturbation(self, split: str):
-        """What the clouds of ``split`` go through: every option on the training split;
-        ``noise`` (the input setting), ``subsample`` and ``frame`` only on the others (one
-        fixed draw per model there). None without point clouds."""
+        """What the clouds of ``split`` go through: every option on the training split (the
+        scan-like corruptions included); ``noise`` (the input setting), ``subsample`` and
+        ``frame`` only on the others (one fixed draw per model there). None without point
+        clouds."""
         if self.points is None:
             return None
         from .pointclouds import CloudPerturbation
         opts = self.points
         train = split == "train"
         subsample = opts.get("subsample")
+        corruption = ScanCorruption.from_options(opts)
         return CloudPerturbation(
             noise=float(opts["noise"]), subsample=int(subsample) if subsample else None,
-            frame=opts["frame"],
+            frame=opts["frame"], corruption=corruption if train and corruption.active else None,
             **{key: float(opts[key]) if train else 0.0
                for key in ("rotate", "scale", "jitter", "anisotropic", "noise_up_to")})
 
