@@ -3,7 +3,7 @@
 # clouds on (issue 24 item 2; deepcad_lit.data.corrupt): each training cloud, independently,
 # - thinned by a smooth random density field (densest region 10x the sparsest), p 0.3;
 # - its side facing away from a random view removed (a single-view scan), p 0.2;
-# - a hole: the points within a ball at a random point removed (0.2 of its size), p 0.2;
+# - a hole: the points within a ball at a random point removed (0.3 of its half-extent), p 0.2;
 # - misaligned: turned by up to 3 degrees before the frame, scaled by up to 2% and shifted by
 #   up to 0.02 per axis after it, p 0.5;
 # the count kept (2,048, refilled from what is left of the 8,192-point pool). Validation and

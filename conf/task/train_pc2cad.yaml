@@ -41,7 +41,7 @@ points:             # the data's point clouds (deepcad_lit.data.datamodule, poin
   missing_side: 0.0         # a missing side: points facing away from a random view removed,
   missing_side_angle: 90.0  # those whose normal is within this many degrees of away (90: all)
   hole: 0.0                 # a hole: points within a ball at a random point removed, of
-  hole_radius: 0.2          # this radius (a share of the cloud's largest half-extent)
+  hole_radius: 0.3          # this radius (a share of the cloud's largest half-extent)
   misalign: 0.0             # misalignment: a rotation by up to misalign_degrees (before the
   misalign_degrees: 3.0     # frame: a turned scan framed as task=pc2cad frames it), a scale in
   misalign_scale: 0.02      # [1 - s, 1 + s] and a shift up to misalign_shift per axis (after

@@ -235,7 +235,7 @@ class ScanCorruption:
     missing_side: float = 0.0
     missing_side_angle: float = 90.0
     hole: float = 0.0
-    hole_radius: float = 0.2
+    hole_radius: float = 0.3
     misalign: float = 0.0
     misalign_degrees: float = 3.0
     misalign_shift: float = 0.02

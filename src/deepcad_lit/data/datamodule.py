@@ -51,7 +51,7 @@ Point-cloud options (``points``, a mapping; every key optional):
   along the normal of a random amplitude up to this, train split only
   (:func:`deepcad_lit.data.pointclouds.perturb_cloud`);
 - ``density`` / ``density_contrast`` (0.0 / 10), ``missing_side`` / ``missing_side_angle``
-  (0.0 / 90 degrees), ``hole`` / ``hole_radius`` (0.0 / 0.2 of the largest half-extent),
+  (0.0 / 90 degrees), ``hole`` / ``hole_radius`` (0.0 / 0.3 of the largest half-extent),
   ``misalign`` / ``misalign_degrees``, ``misalign_shift``, ``misalign_scale`` (0.0 / 3, 0.02,
   0.02): scan-like corruptions, train split only, each the probability that a cloud gets it
   (0: off) and its magnitude (:mod:`deepcad_lit.data.corrupt`: what each does, the count kept,
