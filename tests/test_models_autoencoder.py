@@ -278,11 +278,19 @@ def encoded_batch(rep, vectors) -> tuple[torch.Tensor, torch.Tensor]:
             torch.from_numpy(np.stack([a for _, a in pairs])))
 
 
-def test_regression_network_and_loss(real_vectors):
-    """Alt-Regr: values regressed (MSE), discrete parameters classified (CE)."""
+@pytest.mark.parametrize("arch", ["paper", "release"])
+def test_regression_network_and_loss(real_vectors, arch):
+    """Alt-Regr: values regressed (MSE), discrete parameters classified (CE); on the paper's
+    network and on the release's with the same head (Table 2's methods share one network)."""
+    from deepcad_lit.models import ReleaseCADTransformer, build_network
     rep = get_representation("regr")
-    net = CADTransformer.from_representation(rep, **SMALL)
+    cls = CADTransformer if arch == "paper" else ReleaseCADTransformer
+    net = cls.from_representation(rep, **SMALL)
     assert not net.quantized and net.discrete_args == rep.discrete_args
+    assert net.n_discrete_classes == 4 and net.config["quantized"] is False
+    assert not hasattr(net.embedding, "arg")            # values go through a Linear
+    rebuilt = build_network(net.config)                 # what a checkpoint's config rebuilds
+    rebuilt.load_state_dict(net.state_dict())
     command, args = encoded_batch(rep, real_vectors[:8])
     assert args.dtype == torch.float32
     cmd_logits, out = net(command, args)
@@ -305,6 +313,41 @@ def test_regression_network_and_loss(real_vectors):
     p_disc = p_used & discrete
     assert (pa[p_disc] == pa[p_disc].round()).all()
     assert ((pa[p_disc] >= 0) & (pa[p_disc] < net.n_discrete_classes)).all()
+
+
+@pytest.mark.parametrize("arch", ["paper", "release"])
+def test_regression_refuses_the_ordinal_levers(arch):
+    """The ordinal targets and the ordinal start are for levels: with the regression
+    representation each is refused with the reason and the key, not ignored."""
+    from deepcad_lit.models import ReleaseCADTransformer
+    rep = get_representation("regr")
+    cls = CADTransformer if arch == "paper" else ReleaseCADTransformer
+    with pytest.raises(ValueError, match="regression representation has none.*"
+                                         "model.net.arg_embed_init"):
+        cls.from_representation(rep, **SMALL, arg_embed_init="ordinal")
+    with pytest.raises(ValueError, match="not the regression representation.*"
+                                         "model.ordinal_sigma=0"):
+        CADLoss(rep.cmd_args_mask, quantized=False, discrete_args=rep.discrete_args,
+                ordinal_sigma=1.0)
+
+
+@pytest.mark.parametrize("name", ["ours", "rel", "trans", "arcmid"])
+def test_ordinal_levers_fit_every_quantised_representation(real_vectors, name):
+    """The recipe's ordinal targets and start on each quantised representation of Table 2
+    (the release's network, as the recipe): the discrete parameters (f, b, u; arcmid has no
+    f) keep one-hot targets, the loss is finite and a step's gradient reaches the levels."""
+    from deepcad_lit.models import ReleaseCADTransformer
+    rep = get_representation(name)
+    torch.manual_seed(0)
+    net = ReleaseCADTransformer.from_representation(rep, **SMALL, arg_embed_init="ordinal")
+    loss = CADLoss(rep.cmd_args_mask, quantized=True, discrete_args=rep.discrete_args,
+                   ordinal_sigma=1.0)
+    assert loss.discrete.nonzero().flatten().tolist() == sorted(rep.discrete_args)
+    command, args = encoded_batch(rep, real_vectors[:8])
+    out = loss(*net(command, args), command, args)
+    assert torch.isfinite(out["loss"]) and out["loss_args"] > 0
+    out["loss"].backward()
+    assert net.embedding.arg.weight.grad[1:].abs().sum() > 0
 
 
 def test_predict_writes_levels_for_used_parameters_only(batch):

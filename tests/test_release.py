@@ -258,3 +258,17 @@ def test_export_of_another_architecture_names_the_one_it_needs(procedural_root, 
     assert "of the 'paper' architecture" in proc.stderr
     assert "model=autoencoder_release" in proc.stderr
     assert not (tmp_path / "x.pth").exists()
+
+
+def test_a_regression_network_of_the_release_architecture_does_not_export(tmp_path):
+    """Alt-Regr on the release's network (Table 2's methods share it) has a regression head
+    the release never had: export_release refuses it, saying why, and writes nothing."""
+    net = ReleaseCADTransformer.from_representation("regr", d_model=32, n_heads=8, dim_ff=64,
+                                                    n_layers_enc=1, n_layers_dec=1, d_z=32,
+                                                    arg_embed_dim=8)
+    path = tmp_path / "regr.ckpt"
+    torch.save({"state_dict": {f"net.{k}": v for k, v in net.state_dict().items()},
+                "hyper_parameters": {"net_config": net.config}}, path)
+    with pytest.raises(ck.CheckpointError, match="regression network"):
+        ck.export_release_autoencoder(path, tmp_path / "out.pth")
+    assert not (tmp_path / "out.pth").exists()

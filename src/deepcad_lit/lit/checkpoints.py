@@ -308,6 +308,11 @@ def export_release_autoencoder(ckpt: str | os.PathLike, out: str | os.PathLike) 
             "release's format holds only the 'release' architecture",
             "train with model=autoencoder_release (or import a release file with "
             "task=import_release) and export that checkpoint")
+    if net_config.get("quantized") is False:
+        raise CheckpointError(
+            f"ckpt={source.path} is a regression network (Alt-Regr); the release's format "
+            "holds a classification head of 257 levels a parameter",
+            "export a checkpoint of a quantised representation")
     if net_config.get("n_heads") != RELEASE_HEADS:
         raise CheckpointError(
             f"ckpt={source.path} has {net_config.get('n_heads')} attention heads; the "

@@ -29,7 +29,7 @@ and what a checkpoint holds are the same (the release's network still exports ex
 
 For the regression representation (Alt-Regr, continuous parameters in [-1, 1]) the parameters
 are not classes: ``e_param = W_a p`` on the raw values (unused = -1, which the command embedding
-disambiguates).
+disambiguates). It has no W_b, so an ``ordinal`` start is refused rather than ignored.
 """
 
 from __future__ import annotations
@@ -94,6 +94,10 @@ class CommandEmbedding(nn.Module):
         super().__init__()
         if arg_init not in ARG_INITS:
             raise ValueError(f"arg_init must be one of {ARG_INITS}, got {arg_init!r}")
+        if arg_init == "ordinal" and not quantized:
+            raise ValueError("arg_init='ordinal' starts the table of parameter levels (W_b); "
+                             "the regression representation has none (its values go "
+                             "through a Linear): use 'normal' (model.net.arg_embed_init)")
         self.n_args, self.n_arg_classes, self.quantized = n_args, n_arg_classes, quantized
         self.padding_idx = padding_idx
         self.command = nn.Embedding(n_commands, d_model)

@@ -70,7 +70,8 @@ class CADLoss(nn.Module):
             raise ValueError(f"ordinal_sigma must be >= 0, got {ordinal_sigma}")
         if self.ordinal_sigma > 0 and not quantized:
             raise ValueError("ordinal_sigma is for quantised parameters (not the regression "
-                             "representation)")
+                             "representation, whose values are regressed): set "
+                             "model.ordinal_sigma=0")
         if self.ordinal_sigma > 0 and not len(discrete_args):
             raise ValueError("ordinal_sigma needs discrete_args (the parameters that keep "
                              "one-hot targets: f, b, u)")

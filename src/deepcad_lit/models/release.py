@@ -16,6 +16,13 @@ paper's reading, ``arch="paper"``):
 - Dropout 0.1 on the attention weights while training (``attn_dropout``), as the release's
   ``nn.MultiheadAttention``.
 
+Not in the release: a regression head for the regression representation (Alt-Regr,
+``quantized=False``), so that Table 2's six methods train on one network. It is the base
+class's, as :class:`~.autoencoder.CADTransformer` has it: each parameter embedded by value
+through one Linear (no level table to start ordinally) and a head of ``1 +
+n_discrete_classes`` numbers a parameter (the value, then the logits of f, b, u). Such a
+network has no counterpart in the release's files: it does not export.
+
 The heads, the parameter head's masked form and the argmax prediction are the base class's,
 so the LightningModule, the loss and every task treat both networks alike. The speed levers of
 ours hold here with exact results: the encoder runs on its valid rows only, in groups of
@@ -36,7 +43,8 @@ import torch
 from torch import nn
 
 from ..cad import macro
-from .autoencoder import CADNetwork, Dropout, LengthGroups, Packing, SelfAttention
+from .autoencoder import (N_DISCRETE_CLASSES, CADNetwork, Dropout, LengthGroups, Packing,
+                          SelfAttention)
 from .embedding import CommandEmbedding, extrusion_groups
 
 
@@ -94,7 +102,10 @@ class ReleaseCADTransformer(CADNetwork):
     Args: as :class:`~.autoencoder.CADTransformer`'s, with the release's defaults, and
         n_positions: rows of the encoder's position table (the release's max_len + 2).
         n_groups: rows of the group table (the release's max_len / 2 + 2).
-    Quantised representations only (the release has no regression head).
+    ``quantized=False`` (the regression representation) gives a regression head, which the
+    release does not have (module docstring): parameter outputs (B, L, n, 1 +
+    n_discrete_classes), ``n_discrete_classes`` 0 then meaning the paper network's
+    :data:`~.autoencoder.N_DISCRETE_CLASSES`.
     """
 
     arch = "release"
@@ -109,27 +120,26 @@ class ReleaseCADTransformer(CADNetwork):
                  n_positions: int | None = None, n_groups: int | None = None,
                  arg_embed_init: str = "normal"):
         super().__init__()
-        if not quantized:
-            raise ValueError("the release's network has no regression head: train the "
-                             "regression representation with the paper's network "
-                             "(model=autoencoder)")
+        if not quantized and not n_discrete_classes:
+            n_discrete_classes = N_DISCRETE_CLASSES     # f, b, u keep a classification head
         n_positions = n_positions or max_len + 2
         n_groups = n_groups or max_len // 2 + 2
         self.config = dict(
             arch=self.arch, n_args=n_args, d_model=d_model, n_heads=n_heads,
             n_layers_enc=n_layers_enc, n_layers_dec=n_layers_dec, dim_ff=dim_ff,
             dropout=dropout, d_z=d_z, arg_embed_dim=arg_embed_dim, n_commands=n_commands,
-            max_len=max_len, n_arg_classes=n_arg_classes, quantized=True,
+            max_len=max_len, n_arg_classes=n_arg_classes, quantized=bool(quantized),
             discrete_args=[int(i) for i in discrete_args],
             n_discrete_classes=n_discrete_classes, attn_dropout=attn_dropout,
             n_positions=n_positions, n_groups=n_groups,
             arg_embed_init=arg_embed_init)
-        self.n_args, self.max_len, self.quantized = n_args, max_len, True
-        self.n_arg_classes, self.n_out = n_arg_classes, n_arg_classes
+        self.n_args, self.max_len, self.quantized = n_args, max_len, bool(quantized)
+        self.n_arg_classes = n_arg_classes
+        self.n_out = n_arg_classes if quantized else 1 + n_discrete_classes
         self.discrete_args = tuple(int(i) for i in discrete_args)
         self.n_discrete_classes = n_discrete_classes
         self.embedding = CommandEmbedding(n_args, d_model, arg_embed_dim, n_commands, max_len,
-                                          n_arg_classes, True, dropout,
+                                          n_arg_classes, self.quantized, dropout,
                                           n_positions=n_positions, n_groups=n_groups,
                                           padding_idx=0,
                                           arg_init=arg_embed_init)
@@ -146,11 +156,12 @@ class ReleaseCADTransformer(CADNetwork):
             for _ in range(n_layers_dec))
         self.decoder_norm = nn.LayerNorm(d_model)
         self.command_head = nn.Linear(d_model, n_commands)
-        self.args_head = nn.Linear(d_model, n_args * n_arg_classes)
+        self.args_head = nn.Linear(d_model, n_args * self.n_out)
 
     # --- encoder ---------------------------------------------------------------------
     def encode(self, command: torch.Tensor, args: torch.Tensor) -> torch.Tensor:
-        """command (B, L) int, args (B, L, n) int levels -> z (B, d_z).
+        """command (B, L) int, args (B, L, n) int levels (float values for
+        regression) -> z (B, d_z).
 
         Only the rows before the first EOS are embedded and encoded (packed in groups of
         similar length, :class:`LengthGroups`): the release masks the other keys and
