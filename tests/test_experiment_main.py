@@ -141,3 +141,116 @@ def test_the_schedule_follows_a_budget_only(monkeypatch, tmp_path):
     trained = compose_run(["task=train", "+experiment=main"], run_dir)
     assert trained.data.batch_size == 64 and trained.trainer.precision == "32-true"
     assert trained.budget is None
+
+
+# --- Table 2's methods: the recipe, and only their own keys ------------------------------
+
+#: Table 2's experiments (conf/experiment/, the paper's order), their method, and the keys of
+#: the recipe (main.yaml) each changes, resolved: nothing else may differ
+TABLE2 = {
+    "ours_aug": ("Ours+Aug", {"data.augment": True}),
+    "ours": ("Ours", {}),
+    "ablation_arcmid": ("Alt-ArcMid", {"data.representation": "arcmid"}),
+    "ablation_trans": ("Alt-Trans", {"data.representation": "trans"}),
+    "ablation_rel": ("Alt-Rel", {"data.representation": "rel"}),
+    # no levels to regress: the ordinal targets and start are off (they refuse regr)
+    "ablation_regr": ("Alt-Regr", {"data.representation": "regr", "model.ordinal_sigma": 0.0,
+                                   "model.net.arg_embed_init": "normal"}),
+    # Ours on the paper's network, the recipe's size (the row beside Ours)
+    "ours_paper": ("Ours, paper's network", {
+        "model.net._target_": "deepcad_lit.models.autoencoder.CADTransformer"
+                              ".from_representation",
+        "model.net.arg_embed_dim": 256}),
+}
+#: a run of the README's Table 2 sweep, less its experiment (threads=1: no sampling here)
+SWEEP = ["task=equal_budget", "budget=10", "data=shared0001", "seed=1", "threads=1"]
+
+
+def _flat(tree, prefix: str = "") -> dict:
+    if not isinstance(tree, dict):
+        return {prefix[:-1]: tree}
+    out = {}
+    for key, value in tree.items():
+        out.update(_flat(value, f"{prefix}{key}."))
+    return out
+
+
+def _trained_keys(cfg: DictConfig) -> dict:
+    """Everything the autoencoder's training reads, resolved, as dotted keys."""
+    tree = {k: _resolved(cfg, k) for k in ("model", "data", "trainer", "callbacks", "logger")}
+    return {**_flat(tree), "seed": cfg.seed, "budget": cfg.budget}
+
+
+@pytest.mark.parametrize("experiment", list(TABLE2))
+def test_table2_methods_train_with_the_recipe(experiment, monkeypatch, tmp_path):
+    """Each Table 2 experiment, as the README's sweep runs it (task=equal_budget budget=10
+    data=shared0001), trains what +experiment=main trains in the same run, but for its own
+    keys (TABLE2): the release's network at 128 / 2 + 2 / 256 (d_z 256, no dropout), Adam
+    2e-3, batch 64, clipping, validation every epoch, and the budget's schedule (no
+    scheduler of the model's own; the warm-up and decay sized to the 10 minutes)."""
+    from deepcad_lit.tasks.collect import PAPER_NETWORK_OURS
+    run_dir = tmp_path / "run"
+    stage = lambda c, d: equal_budget.run(c)                          # noqa: E731
+    recipe = training_cfg(monkeypatch, stage, compose_run([*SWEEP, "+experiment=main"],
+                                                          run_dir), run_dir)
+    cfg = training_cfg(monkeypatch, stage, compose_run([*SWEEP, f"+experiment={experiment}"],
+                                                       run_dir), run_dir)
+    method, changes = TABLE2[experiment]
+    assert cfg.method == method
+    if experiment == "ours_paper":
+        assert method == PAPER_NETWORK_OURS               # task=collect lists it after Ours
+    # the recipe
+    net = cfg.model.net
+    assert (net.d_model, net.n_layers_enc, net.n_layers_dec, net.dim_ff, net.d_z) == \
+        (128, 2, 2, 256, 256)
+    assert net.dropout == net.attn_dropout == 0.0
+    assert cfg.model.optimizer.lr == 2.0e-3 and cfg.data.batch_size == 64
+    assert cfg.trainer.gradient_clip_val == 1.0 and cfg.trainer.check_val_every_n_epoch == 1
+    # bounded by the budget, and the learning rate follows it
+    assert cfg.budget == 10 and cfg.callbacks.time_budget.minutes == 10
+    assert cfg.model.scheduler is None
+    assert (cfg.callbacks.time_budget.warmup, cfg.callbacks.time_budget.final) == (0.05, 0.05)
+    assert cfg.callbacks.time_budget.shape_lr is True
+    # and nothing else differs from +experiment=main
+    ours, theirs = _trained_keys(recipe), _trained_keys(cfg)
+    differ = {k for k in ours.keys() | theirs.keys() if ours.get(k) != theirs.get(k)}
+    derived = ({"model.representation", "model.net.representation"}   # ${data.representation}
+               if "data.representation" in changes else set())
+    assert differ == set(changes) | derived
+    assert {k: theirs[k] for k in changes} == changes
+
+
+def _readme_command(*needles: str) -> list[str]:
+    """The overrides of the README's command line holding every one of ``needles``."""
+    import shlex
+    for line in (ROOT / "README.md").read_text(encoding="utf-8").splitlines():
+        if line.startswith("python -m deepcad_lit ") and all(n in line for n in needles):
+            return shlex.split(line.split(" #")[0])[3:]
+    raise AssertionError(f"no README command with {needles}")
+
+
+def test_the_readme_table2_sweep(tmp_path):
+    """The README's Table 2 command: a multirun of the six methods (the paper's order) x
+    seeds 0 and 1, seeds outermost (a sweep cut short has whole seeds), one run at a time
+    (Hydra's basic launcher), 10 minutes each on cad_json/0001; Ours on the paper's network
+    goes into a folder under it, so task=collect of that folder has both Ours rows."""
+    args = _readme_command("-m", "task=equal_budget", "ablation_regr")
+    assert args[0] == "-m"
+    sweeps = [(o.split("=", 1)[0], o.split("=", 1)[1].split(",")) for o in args if "," in o]
+    assert sweeps == [("seed", ["0", "1"]), ("+experiment", list(TABLE2)[:6])]
+    fixed = [o for o in args[1:] if "," not in o]
+    for override in ("budget=10", "data=shared0001", "hydra/launcher=basic"):
+        assert override in fixed
+    folder = next(o.split("=", 1)[1] for o in fixed if o.startswith("hydra.sweep.dir="))
+    paper = _readme_command("-m", "task=equal_budget", "+experiment=ours_paper")
+    assert [o for o in paper if "," in o] == ["seed=0,1"]
+    assert f"hydra.sweep.dir={folder}/ours_paper" in paper
+    assert _readme_command("task=collect", f"runs={folder}")
+    assert {o for o in paper[1:] if "," not in o and not o.startswith("+experiment")
+            and not o.startswith("hydra.sweep")} == {o for o in fixed
+                                                    if not o.startswith("hydra.sweep")}
+    for run in (["seed=0", "+experiment=ours_aug"], ["seed=1", "+experiment=ablation_regr"]):
+        cfg = compose_run([o for o in args[1:] if "," not in o] + run, tmp_path / "run")
+        assert cfg.hydra.launcher._target_.endswith("BasicLauncher")
+        assert cfg.task_name == "equal_budget" and cfg.budget == 10
+        assert cfg.data.convert_from.endswith("cad_json/0001")

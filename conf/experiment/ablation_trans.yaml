@@ -1,8 +1,10 @@
 # @package _global_
 # Alt-Trans (Table 2): the extrusion also carries the loop's start point (s_x, s_y), so
-# n_args = 18; the network is sized from the representation (CADTransformer.from_representation).
+# n_args = 18; the network is sized from the representation (from_representation). The main
+# job's recipe (main.yaml; ours.yaml says what of it and of budget=null).
 defaults:
-  - override /model: autoencoder
+  - main
+  - _self_
 
 method: Alt-Trans
 tags: [autoencoder, ablation, trans]
@@ -10,4 +12,4 @@ tags: [autoencoder, ablation, trans]
 data:
   representation: trans
   augment: false
-budget: null       # the paper's schedule (1000 epochs); budget=MINUTES bounds it
+budget: null       # the model's own schedule; budget=MINUTES bounds it (ours.yaml)

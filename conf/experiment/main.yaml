@@ -5,6 +5,10 @@
 # autoencoder stage (budget 9 x shares.autoencoder 0.6 = 5.4 minutes) measured over seeds:
 #   benchmarks/equal_budget.py --minutes 5.4 --data procedural --seeds 8 +experiment=main
 # (tests/test_experiment_main.py checks that the two configs train the same way).
+# Table 2's six methods (ours_aug, ours, ablation_arcmid, ablation_trans, ablation_rel,
+# ablation_regr) compose this file too and change only their own keys (representation,
+# augmentation; Alt-Regr also turns the two ordinal levers off: it has no levels), so they
+# train on this network with this schedule; ours_paper is Ours on the paper's network.
 # The network is the release's architecture (conf/model/autoencoder_release.yaml: pre-norm
 # blocks) sized to the budget: 128 wide, 2 + 2 blocks, feed-forward 256 (1.3M parameters
 # where the release's 256/4/512 has 5.9M), no dropout, ordinal targets and an ordinal start

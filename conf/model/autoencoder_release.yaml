@@ -5,7 +5,9 @@
 # checkpoints load from and export to the release's ckpt_epoch*.pth (task=import_release,
 # task=export_release). Trained by the same module, loss, data and tasks as model=autoencoder;
 # the release's own recipe: Adam 1e-3, a 2000-step linear warm-up, gradient clipping 1.0.
-#   python -m deepcad_lit task=train +experiment=ours model=autoencoder_release
+# The main job's recipe (conf/experiment/main.yaml) and with it Table 2's six experiments use
+# it at 128 / 2 + 2 / 256; quantised representations, and Alt-Regr's regression head, which
+# the release does not have (models/release.py).
 defaults:
   - autoencoder
   - _self_

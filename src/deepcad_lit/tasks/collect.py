@@ -19,7 +19,8 @@ folder (``.hydra/config.yaml``) of a training or evaluation task that holds ``fa
 (:mod:`deepcad_lit.run_status`: the CLI writes it when the job raises; a multirun goes on
 with the other jobs), or that has no ``metrics.json`` at all (killed; or still running).
 Rows follow the paper's order of methods (Ours+Aug, Ours, Alt-ArcMid, Alt-Trans, Alt-Rel,
-Alt-Regr), then any other method by name; several runs of one method are listed each.
+Alt-Regr), Ours on the paper's network (``+experiment=ours_paper``) after Ours, then any other
+method by name; several runs of one method are listed each.
 """
 
 from __future__ import annotations
@@ -47,6 +48,10 @@ PAPER_TABLE2 = {
     "Ours+Aug": (0.9950, 0.9798, 0.752, 0.0272), "Ours": (0.9936, 0.9747, 0.787, 0.0330),
     "Alt-ArcMid": (0.9934, 0.9731, 0.790, 0.0326), "Alt-Trans": (0.9933, 0.9756, 0.792, 0.0330),
     "Alt-Rel": (0.9933, 0.9766, 0.863, 0.0351), "Alt-Regr": (None, None, 2.142, 0.0432)}
+#: Ours trained on the paper's own network (conf/experiment/ours_paper.yaml), where the six
+#: methods train on the release's: listed after Ours (the paper has no row of its own for it)
+PAPER_NETWORK_OURS = "Ours, paper's network"
+ROW_ORDER = (*PAPER_ORDER[:2], PAPER_NETWORK_OURS, *PAPER_ORDER[2:])
 VALUES = ("acc_cmd", "acc_param", "cd_median_x1e3", "invalid_ratio", "cd_median_all_x1e3",
           "close_share")
 #: the tasks whose run folders are rows of the table (a folder of theirs without a result
@@ -183,7 +188,7 @@ def collect_runs(runs: str | os.PathLike) -> list[dict[str, Any]]:
             row.update(status="failed", reason=failure["reason"])
         if not mine:
             rows.append(failure | {"status": "failed"})
-    rank = {m: i for i, m in enumerate(PAPER_ORDER)}
+    rank = {m: i for i, m in enumerate(ROW_ORDER)}
     rows.sort(key=lambda r: (rank.get(r["method"], len(rank)), r["method"], str(r["run"])))
     return [{"method": r["method"], **{k: r[k] for k in VALUES}, "protocol": r.get("protocol"),
              "status": r.get("status", "ok"), "reason": r.get("reason"), "run": str(r["run"])}
