@@ -13,6 +13,7 @@ from pathlib import Path
 
 import lightning as L
 import pytest
+import torch
 from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
 from hydra.core.hydra_config import HydraConfig
@@ -45,6 +46,12 @@ def small_run(data_root: Path) -> list[str]:
     """Overrides for a small run on the 64 real models."""
     return ["task=train", "data=deepcad", f"data.root={data_root}", "data.batch_size=16",
             "data.num_workers=0", "model=autoencoder_tiny", "logger=none"]
+
+
+def small_recipe_run(data_root: Path) -> list[str]:
+    """:func:`small_run` on the recipe's network (the release's, which Table 2's experiments
+    train on through conf/experiment/main.yaml), small."""
+    return [*(o for o in small_run(data_root) if not o.startswith("model=")), *TINY_RELEASE]
 
 
 def compose_run(overrides: list[str], output_dir: Path) -> DictConfig:
@@ -109,10 +116,13 @@ def tiny_run(data_root: Path) -> list[str]:
 
 @pytest.mark.parametrize("experiment", EXPERIMENTS)
 def test_experiment_trains_and_writes_its_metrics(experiment, data_root, tmp_path_factory):
-    """Each Table 2 experiment composes (its representation, augmentation, head), trains a
-    batch (fast_dev_run), tests, and writes metrics.json."""
+    """Each Table 2 experiment composes (its representation, augmentation, head) on the
+    recipe's network (the release's; Alt-Regr with its regression head), trains a batch
+    (fast_dev_run), tests, and writes metrics.json."""
     out = tmp_path_factory.getbasetemp() / "table2" / experiment
-    cfg = compose_run([f"+experiment={experiment}", "trainer=fdr", *small_run(data_root)], out)
+    cfg = compose_run([f"+experiment={experiment}", "trainer=fdr",
+                       *small_recipe_run(data_root)], out)
+    assert cfg.model.net._target_.startswith("deepcad_lit.models.release.")
     result = train.run(cfg)
     written = json.loads((out / train.METRICS_NAME).read_text())
     assert written == json.loads(json.dumps(result))
@@ -132,7 +142,7 @@ def test_collect_builds_table_2(data_root, tmp_path_factory, tmp_path):
     for experiment in missing:                    # when run alone
         out = runs / experiment
         train.run(compose_run([f"+experiment={experiment}", "trainer=fdr",
-                               *small_run(data_root)], out))
+                               *small_recipe_run(data_root)], out))
     # an evaluation of one run (task=evaluate_ae writes its own metrics.json) fills CD/invalid
     evaluation = runs / "ours" / "evaluate" / train.METRICS_NAME
     evaluation.parent.mkdir(exist_ok=True)
@@ -248,20 +258,21 @@ def test_collect_marks_failed_and_unfinished_runs(tmp_path):
 
 def test_joblib_sweep_through_the_cli_then_collect(data_root, tmp_path):
     """``python -m deepcad_lit -m hydra/launcher=joblib +experiment=a,b,c``: three jobs, two
-    at a time, each a run folder. On the release's network Alt-Regr's run fails (that
-    network has no regression head) while Ours and Alt-Rel train: the sweep ends with that
-    error, the failed job's folder holds failed.json, and collect shows Alt-Regr as a
+    at a time, each a run folder. With the ordinal targets asked of every method
+    (model.ordinal_sigma=1.0 on the command line) Alt-Regr's run fails (regressed values
+    have no levels: refused, not ignored) while Ours and Alt-Rel train: the sweep ends with
+    that error, the failed job's folder holds failed.json, and collect shows Alt-Regr as a
     failed row with the reason, not as a missing one (issue 25, item 3)."""
     sweep = tmp_path / "sweep"
     proc = run_cli(["-m", "hydra/launcher=joblib", "hydra.launcher.n_jobs=2",
                     "+experiment=ours,ablation_rel,ablation_regr", "trainer=fdr",
-                    *(o for o in small_run(data_root) if not o.startswith("model=")),
-                    *TINY_RELEASE, "callbacks=none", f"hydra.sweep.dir={sweep}"],
+                    *small_recipe_run(data_root), "model.ordinal_sigma=1.0",
+                    "callbacks=none", f"hydra.sweep.dir={sweep}"],
                    cwd=tmp_path, debug=False)
     # the sweep ends with the failed job's error (joblib's processes send it back without
     # its cause, so it comes with Hydra's trace)
     assert proc.returncode != 0, proc.stdout[-3000:] + proc.stderr[-3000:]
-    assert "the release's network has no regression head" in proc.stderr
+    assert "ordinal_sigma is for quantised parameters" in proc.stderr
     # (rglob: a run folder is named after its overrides, so a path value nests it deeper)
     written = sorted(sweep.rglob(train.METRICS_NAME))
     assert len(written) == 2
@@ -276,8 +287,8 @@ def test_joblib_sweep_through_the_cli_then_collect(data_root, tmp_path):
     assert table[0].endswith("| invalid % | median CD, all | close % |")
     names = [line.split("|")[1].strip() for line in table[2:]]
     assert names[:4] == ["Ours", "Ours (paper)", "Alt-Rel", "Alt-Rel (paper)"]
-    assert names[4].startswith("Alt-Regr (failed: ValueError: the release's network has no "
-                               "regression head")
+    assert names[4].startswith("Alt-Regr (failed: ValueError: ordinal_sigma is for "
+                               "quantised parameters")
     assert names[5] == "Alt-Regr (paper)" and len(names) == 6
     failed_cells = [c.strip() for c in table[6].split("|")[2:-1]]
     assert failed_cells == ["-"] * 6                      # nothing invented for it
@@ -286,8 +297,38 @@ def test_joblib_sweep_through_the_cli_then_collect(data_root, tmp_path):
     import csv as csv_module
     with open(sweep / "table.csv", newline="") as f:
         by_status = {r["status"]: r for r in csv_module.DictReader(f)}
-    assert by_status["failed"]["reason"].startswith("ValueError: the release's network")
+    assert by_status["failed"]["reason"].startswith("ValueError: ordinal_sigma is for")
     assert Path(by_status["failed"]["run"]) == failed.parent
+
+
+def test_table2_sweep_path_at_toy_size_then_collect(procedural_root, tmp_path):
+    """The README's Table 2 command at toy size through the CLI: ``-m task=equal_budget
+    hydra/launcher=basic seed=0 +experiment=ablation_regr``, the method that differs most
+    from the recipe (a regression head on the release's network, no ordinal levers), two
+    steps of the recipe's network, small; the run trains with the budget's schedule (no
+    scheduler of the model's own in its checkpoint), is scored, and collect makes it an ok
+    row with its CD beside the paper's."""
+    sweep = tmp_path / "table2"
+    cli(["-m", "task=equal_budget", "data=deepcad", f"data.root={procedural_root}",
+         "budget=0.5", "hydra/launcher=basic", f"hydra.sweep.dir={sweep}", "seed=0",
+         "+experiment=ablation_regr", *TINY_RELEASE, "data.batch_size=27",
+         "data.num_workers=0", "trainer.max_epochs=1", "n_train_scored=0", "eval_workers=1",
+         "logger=none", "threads=1"], cwd=tmp_path)
+    (row,) = [json.loads(p.read_text()) for p in sweep.rglob("equal_budget.json")]
+    assert (row["method"], row["seed"], row["steps"], row["budget"]) == ("Alt-Regr", 0, 2, 0.5)
+    state = torch.load(row["best_checkpoint"], map_location="cpu", weights_only=True)
+    assert state["lr_schedulers"] == []                  # the budget shapes the lr
+    net = state["hyper_parameters"]["net_config"]
+    assert (net["arch"], net["quantized"], net["arg_embed_init"]) == ("release", False,
+                                                                      "normal")
+    assert state["hyper_parameters"]["ordinal_sigma"] == 0.0
+    result = collect.collect(sweep)
+    (ours,) = result["rows"]
+    assert (ours["method"], ours["status"]) == ("Alt-Regr", "ok")
+    assert ours["cd_median_x1e3"] is not None or ours["invalid_ratio"] == 1.0
+    table = (sweep / "table.md").read_text().splitlines()
+    assert [line.split("|")[1].strip() for line in table[2:]] == [
+        "Alt-Regr (release protocol)", "Alt-Regr (paper)"]
 
 
 def test_ddp_on_two_cpu_processes_agrees_with_one(data_root, tmp_path):
