@@ -188,3 +188,78 @@ def test_a_fit_ended_by_max_steps_logs_its_last_step(tmp_path):
     assert len(logged) == 6 and float(trainer.callback_metrics["train/iteration"]) == 4
     assert math.isfinite(float(trainer.callback_metrics["train/loss_generator"]))
     assert rows == []
+
+
+# --- the truncation of the noise (issue 26, item 3) --------------------------------------
+
+def test_truncated_noise_stays_within_tau_and_is_the_truncated_normal():
+    """Every coordinate within [-tau, tau]; the ones the plain draw had inside keep their
+    values (a redraw, not a clamp); the distribution is the normal truncated there: its
+    standard deviation is the closed form, no mass piled at the bound."""
+    from deepcad_lit.models.latent_gan import truncated_normal
+
+    plain = torch.randn(1000, 64, generator=torch.Generator().manual_seed(5))
+    for tau in (3.0, 1.0, 0.5, 0.1):
+        x = truncated_normal((1000, 64), tau, torch.Generator().manual_seed(5))
+        assert x.shape == (1000, 64) and float(x.abs().max()) <= tau
+        inside = plain.abs() <= tau
+        assert torch.equal(x[inside], plain[inside])
+        # Var of N(0, 1) truncated to [-t, t]: 1 - 2 t phi(t) / (2 Phi(t) - 1)
+        phi = math.exp(-tau * tau / 2) / math.sqrt(2 * math.pi)
+        mass = math.erf(tau / math.sqrt(2))
+        assert float(x.std()) == pytest.approx(math.sqrt(1 - 2 * tau * phi / mass), rel=0.01)
+        assert float((x.abs() > 0.99 * tau).float().mean()) < 0.02     # no pile at the bound
+
+
+def test_truncated_noise_is_reproducible_by_seed_and_none_is_the_plain_draw():
+    from deepcad_lit.models.latent_gan import truncated_normal
+
+    def draw(tau, seed):
+        return truncated_normal((256, 64), tau, torch.Generator().manual_seed(seed))
+    assert torch.equal(draw(0.5, 1), draw(0.5, 1))
+    assert not torch.equal(draw(0.5, 1), draw(0.5, 2))
+    assert torch.equal(draw(None, 1), torch.randn(256, 64, generator=torch.Generator()
+                                                  .manual_seed(1)))       # bitwise
+
+
+def test_the_gans_samples_with_truncation_none_are_the_samples_of_before():
+    """sample(truncation=None) and task=generate's decode_batch give bitwise the draws they
+    gave before the option (the generator on N(0, 1) noise of the same seeded stream); a
+    truncation changes them and keeps the noise within its bound."""
+    from deepcad_lit.tasks.generate import decode_batch
+
+    gan = small_gan(d_z=3).eval()
+    g = lambda: torch.Generator().manual_seed(11)     # noqa: E731
+    before = gan.generator(torch.randn(7, 4, generator=g()))
+    assert torch.equal(gan.sample(7, g()), before)
+    assert torch.equal(gan.sample(7, g(), truncation=None), before)
+    assert not torch.equal(gan.sample(7, g(), truncation=0.5), before)
+    assert float(gan.generator.sample_noise(500, g(), truncation=0.5).abs().max()) <= 0.5
+
+    class Identity:                       # "decodes" z into itself
+        def decode_vectors(self, z):
+            return z
+    state = int(np.random.SeedSequence([3, 2]).generate_state(1)[0])
+    old = gan.generator(torch.randn(5, 4, generator=torch.Generator().manual_seed(state)))
+    old = old.detach()
+    np.testing.assert_array_equal(decode_batch(gan, Identity(), 2, 5, 3), old.numpy())
+    np.testing.assert_array_equal(decode_batch(gan, Identity(), 2, 5, 3, None), old.numpy())
+    np.testing.assert_array_equal(decode_batch(gan, Identity(), 2, 5, 3, 0.5),
+                                  decode_batch(gan, Identity(), 2, 5, 3, 0.5))
+
+
+@pytest.mark.parametrize("tau", [0, 0.0, -1.0, float("nan"), True, "half"])
+def test_a_bad_truncation_is_refused_naming_the_key(tau):
+    from deepcad_lit.cad.errors import UsageError
+    from deepcad_lit.models.latent_gan import truncated_normal
+    from deepcad_lit.tasks.generate import check_truncation
+
+    with pytest.raises(ValueError, match="a number > 0"):
+        truncated_normal((2, 2), tau)
+    with pytest.raises(UsageError, match=r"^truncation=.* is not a truncation of the GAN's "
+                                         r"noise: it must be a number > 0") as e:
+        check_truncation(tau)
+    assert "truncation=null" in e.value.fix
+    with pytest.raises(UsageError, match="^gan_truncation="):
+        check_truncation(tau, key="gan_truncation")
+    assert check_truncation(None) is None and check_truncation(1) == 1.0

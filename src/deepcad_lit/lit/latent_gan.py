@@ -89,9 +89,14 @@ class LatentGANModule(L.LightningModule):
 
     # --- sampling ----------------------------------------------------------------------
     @torch.no_grad()
-    def sample(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
-        """(n, d_z) latents from fresh noise (on ``generator``'s stream when given)."""
-        return self.generator(self.generator.sample_noise(n, generator, self.device))
+    def sample(self, n: int, generator: torch.Generator | None = None,
+               truncation: float | None = None) -> torch.Tensor:
+        """(n, d_z) latents from fresh N(0, 1) noise (on ``generator``'s stream when given);
+        ``truncation=tau``: the noise truncated to [-tau, tau]
+        (:func:`~deepcad_lit.models.latent_gan.truncated_normal`; None, the default, is the
+        paper's noise). Training always draws the untruncated noise."""
+        return self.generator(self.generator.sample_noise(n, generator, self.device,
+                                                          truncation))
 
     def forward(self, noise: torch.Tensor) -> torch.Tensor:
         return self.generator(noise)

@@ -15,6 +15,12 @@ Decisions the supplement leaves open, and ours:
   saturating output slows a Wasserstein critic's signal; the critic learns the box from the
   data. Decoding clips nothing: the decoder accepts any z.
 
+- The noise: N(0, 1) of ``d_noise`` (64) in training and, by default, in sampling, as the paper
+  ("a random vector from a multivariate Gaussian") and the release do. Sampling may instead
+  truncate it (``truncation=tau``: :func:`truncated_normal`, each coordinate resampled while
+  |n| > tau), an option for samples nearer the modes of the generator; it is not the paper's
+  protocol, and every report of a truncated sample says so.
+
 The release's GAN (format.md section 8; ``conf/model/latent_gan_release.yaml``) is the same
 classes with ``n_hidden=3``, ``slope=0.01`` and ``tanh=True``; its state-dict keys are ours
 with ``main.`` for ``net.`` (:func:`state_dict_from_release`, :func:`state_dict_to_release`).
@@ -22,8 +28,43 @@ with ``main.`` for ``net.`` (:func:`state_dict_from_release`, :func:`state_dict_
 
 from __future__ import annotations
 
+import math
+
 import torch
 from torch import nn
+
+
+def check_tau(tau: float | None) -> float | None:
+    """``tau`` as a float (None: no truncation); a ValueError unless it is a number > 0."""
+    if tau is None:
+        return None
+    if isinstance(tau, bool) or not isinstance(tau, (int, float)) or math.isnan(tau) \
+            or tau <= 0:
+        raise ValueError(f"truncation {tau!r} is not a bound of the noise: a number > 0 "
+                         "(each coordinate resampled while |n| > it), or None for none")
+    return float(tau)
+
+
+def truncated_normal(shape: tuple[int, ...], tau: float | None,
+                     generator: torch.Generator | None = None,
+                     device: torch.device | str | None = None) -> torch.Tensor:
+    """Standard normal noise of ``shape``, each coordinate with |n| > ``tau`` drawn again (from
+    the same stream) until |n| <= tau: the normal truncated to [-tau, tau] (the "truncation
+    trick" of BigGAN, Brock et al. 2019). ``tau=None``: ``torch.randn`` itself, the same draws
+    bitwise. The first draw is the untruncated noise, so coordinates already inside the bound
+    keep their values; each round redraws those still outside, of which a share P(|n| > tau)
+    stays outside (tau 1: 32%, tau 0.5: 62%), so a batch takes a few dozen small rounds."""
+    tau = check_tau(tau)
+    x = torch.randn(shape, generator=generator, device=device)
+    if tau is None:
+        return x
+    flat = x.view(-1)
+    idx = torch.nonzero(flat.abs() > tau).squeeze(1)
+    while idx.numel():
+        fresh = torch.randn(idx.numel(), generator=generator, device=device)
+        flat[idx] = fresh
+        idx = idx[fresh.abs() > tau]
+    return x
 
 
 def mlp(d_in: int, d_hidden: int, n_hidden: int, d_out: int, slope: float = 0.2,
@@ -56,12 +97,14 @@ class LatentGenerator(nn.Module):
         return self.net(noise)
 
     def sample_noise(self, n: int, generator: torch.Generator | None = None,
-                     device: torch.device | str | None = None) -> torch.Tensor:
-        """(n, d_noise) standard normal noise (on ``generator``'s stream when given)."""
+                     device: torch.device | str | None = None,
+                     truncation: float | None = None) -> torch.Tensor:
+        """(n, d_noise) standard normal noise (on ``generator``'s stream when given);
+        ``truncation=tau``: each coordinate within [-tau, tau] (:func:`truncated_normal`)."""
         device = device if device is not None else next(self.parameters()).device
         if generator is not None and generator.device != torch.device(device):
-            return torch.randn(n, self.d_noise, generator=generator).to(device)
-        return torch.randn(n, self.d_noise, generator=generator, device=device)
+            return truncated_normal((n, self.d_noise), truncation, generator).to(device)
+        return truncated_normal((n, self.d_noise), truncation, generator, device)
 
 
 class LatentCritic(nn.Module):
@@ -118,4 +161,5 @@ def state_dict_to_release(state: dict[str, torch.Tensor]) -> dict[str, torch.Ten
 
 
 __all__ = ["LatentGenerator", "LatentCritic", "gradient_penalty", "mlp", "mlp_config",
+           "check_tau", "truncated_normal",
            "state_dict_from_release", "state_dict_to_release"]
