@@ -12,6 +12,7 @@ import os
 import subprocess
 import sys
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -166,9 +167,12 @@ class _Decoded:
     def __init__(self, vectors):
         from deepcad_lit.cad import macro as M
         self.vectors = [M.pad_vector(v) for v in vectors]
+        self.truncations: list = []
+        self.net = SimpleNamespace(config={"d_z": 1})     # baseline (a) draws z of 1: vector 0
 
-    def sample(self, n, generator=None):
+    def sample(self, n, generator=None, truncation=None):
         import torch
+        self.truncations.append(truncation)          # what reached the sampler, in order
         return torch.arange(n, dtype=torch.float32)[:, None]
 
     def decode_vectors(self, z):
@@ -304,3 +308,145 @@ def test_generate_and_the_main_job_report_both_counts(decoded, tmp_path, monkeyp
     md = main.write_markdown(tmp_path, main_cfg, result).read_text()
     assert "3 valid (75.00 %, release protocol); strict (the decoded rows as they are): 2 " \
            "valid (50.00 %)" in md
+
+
+# --- the truncation of the GAN's noise (issue 26, item 3) ------------------------------------
+
+@pytest.fixture(scope="module")
+def small_data(deepcad_json_dir, tmp_path_factory) -> Path:
+    """A data folder of 12 real models (cad_vec/ tree): 6 train, 6 test."""
+    from deepcad_lit.cad import write_vec
+    root = tmp_path_factory.mktemp("small_data")
+    vecs = convert_vectors(sorted(deepcad_json_dir.glob("*.json"))[:14])
+    ids = [f"0001/{stem}" for stem in list(vecs)[:12]]
+    for mid in ids:
+        write_vec(root / "cad_vec" / f"{mid}.h5", vecs[mid.split("/")[1]])
+    (root / "train_val_test_split.json").write_text(
+        json.dumps({"train": ids[:6], "validation": [], "test": ids[6:]}))
+    return root
+
+
+@pytest.fixture(scope="module")
+def tiny_gan(tmp_path_factory) -> Path:
+    """An untrained tiny latent GAN checkpoint naming an untrained tiny autoencoder's (path
+    and hash), both as a trainer writes them: the plumbing is what the CLI tests check."""
+    import lightning as L
+    import torch
+
+    from deepcad_lit.lit import CADAutoencoder, LatentGANModule
+    from deepcad_lit.lit.frozen import file_sha256
+    from deepcad_lit.models import CADTransformer, LatentCritic, LatentGenerator
+
+    def save(module, path):
+        trainer = L.Trainer(logger=False, enable_checkpointing=False, enable_progress_bar=False)
+        trainer.strategy.connect(module)
+        trainer.save_checkpoint(path)
+        return path
+
+    d = tmp_path_factory.mktemp("tiny_gan")
+    torch.manual_seed(0)
+    ae = save(CADAutoencoder(CADTransformer(d_model=32, n_heads=2, n_layers_enc=1,
+                                            n_layers_dec=1, dim_ff=32, d_z=16,
+                                            arg_embed_dim=8)), d / "ae.ckpt")
+    return save(LatentGANModule(LatentGenerator(d_noise=8, d_z=16, d_hidden=16, n_hidden=1),
+                                LatentCritic(d_z=16, d_hidden=16, n_hidden=1),
+                                ae_ckpt=str(ae), ae_sha256=file_sha256(ae)), d / "lgan.ckpt")
+
+
+def test_truncation_reaches_generate_through_the_cli(tiny_gan, tmp_path):
+    out = tmp_path / "out"
+    proc = _cli("task=generate", f"ckpt={tiny_gan}", "n=4", f"out={out}", "workers=1",
+                "truncation=0.5", "stl=false", "step=false", "size=64", "progress=false",
+                run_dir=tmp_path / "run")
+    report = json.loads((out / "report.json").read_text())
+    assert report["truncation"] == 0.5 and report["drawn"] == 4
+    assert report["noise"].startswith("N(0, 1) noise truncated to |n| <= 0.5")
+    assert "not the paper's protocol" in report["noise"]
+    assert report["sampling"].endswith("every draw kept") and not report["valid_only"]
+    assert "sampling: N(0, 1) noise truncated to |n| <= 0.5" in proc.stdout
+    assert (out / "gallery.png").is_file()
+
+
+def test_a_truncation_sweep_in_evaluate_gen_through_the_cli(tiny_gan, small_data, tmp_path):
+    """truncation=[null,0.5]: one GAN row each from the one checkpoint, labelled, beside the
+    baselines, in metrics.json and the table."""
+    run = tmp_path / "eval"
+    _cli("task=evaluate_gen", f"ckpt={tiny_gan}", f"reference={small_data}",
+         "reference_points=vec", "n_generated=3", "n_reference=3", "repeats=1",
+         "n_points=128", "baselines=true", "workers=1", "progress=false",
+         "truncation=[null,0.5]", f"cache_dir={tmp_path / 'clouds'}", run_dir=run)
+    metrics = json.loads((run / "metrics.json").read_text())
+    methods = metrics["methods"]
+    assert list(methods) == ["DeepCAD", "DeepCAD (truncation 0.5)", "(a) uniform z, decoded",
+                             "(b) training models"]
+    assert metrics["truncations"] == [None, 0.5] and metrics["truncation"] is None
+    assert methods["DeepCAD"]["noise"] == "N(0, 1) noise (the paper's)"
+    t = methods["DeepCAD (truncation 0.5)"]
+    assert t["truncation"] == 0.5 and "not the paper's protocol" in t["noise"]
+    assert "truncation" not in methods["(b) training models"]
+    assert len(list((run / "generated_truncation_0.5").glob("*.h5"))) == 3
+    assert len(list((run / "generated").glob("*.h5"))) == 3
+    table = (run / "table.md").read_text()
+    assert "| DeepCAD (truncation 0.5) | " in table and "NOT the paper's protocol" in table
+
+
+@pytest.mark.parametrize("args", [["task=generate", "ckpt=lgan.ckpt"],
+                                  ["task=evaluate_gen", "ckpt=lgan.ckpt"],
+                                  []])                                   # the main job
+def test_a_bad_truncation_is_refused_through_the_cli(args, tmp_path):
+    from test_cli_errors import user_error
+    error, fix = user_error([*args, "truncation=-1", f"hydra.run.dir={tmp_path / 'run'}"])
+    assert error.startswith("truncation=-1 is not a truncation of the GAN's noise: it must "
+                            "be a number > 0"), error
+    assert "truncation=null" in fix
+    assert not (tmp_path / "run" / "checkpoints").exists()      # refused before any training
+
+
+def test_truncation_reaches_the_sampler_of_every_task(decoded, small_data, tmp_path,
+                                                      monkeypatch):
+    """task=generate, task=evaluate_gen (a sweep) and the main job's generation pass the
+    config's truncation to the GAN's sampler; a folder goes on only with its truncation;
+    valid_only is labelled as resampling."""
+    from test_train_cli import compose_run
+
+    from deepcad_lit.cad.errors import UsageError
+    from deepcad_lit.tasks import evaluate_gen as E
+    from deepcad_lit.tasks import generate as G
+    from deepcad_lit.tasks import main, train_lgan
+
+    stub = _Decoded(decoded)
+    monkeypatch.setattr(G, "load_generator", lambda *a, **k: (stub, stub))
+    quick = ["workers=1", "progress=false"]
+    out = tmp_path / "gen"
+    cfg = compose_run(["task=generate", "ckpt=unused.ckpt", f"out={out}", "n=4", "stl=false",
+                       "step=false", "png=false", "truncation=0.5", *quick], tmp_path / "run")
+    assert G.run(cfg)["truncation"] == 0.5 and stub.truncations == [0.5]
+    with pytest.raises(UsageError, match=r"drawn from N\(0, 1\) noise truncated to \|n\| "
+                                         r"<= 0.5.*asks for N\(0, 1\) noise \(the paper's\)"):
+        G.generate(stub, stub, out, 4, workers=1, progress=False)
+    report = G.generate(stub, stub, tmp_path / "valid", 2, workers=1, valid_only=True,
+                        stl=False, step=False, png=False, progress=False)
+    assert report["truncation"] is None and "valid_only" in report["sampling"]
+    assert "resampling" in report["sampling"]
+
+    stub.truncations.clear()
+    cfg = compose_run(["task=evaluate_gen", "ckpt=unused.ckpt", f"reference={small_data}",
+                       "reference_points=vec", "n_generated=2", "n_reference=2", "repeats=1",
+                       "n_points=64", "truncation=[1.0,null,0.25]", "novelty=false",
+                       f"cache_dir={tmp_path / 'clouds'}", *quick], tmp_path / "eval")
+    result = E.run(cfg)
+    assert stub.truncations == [1.0, None, 0.25]
+    assert list(result["methods"]) == ["DeepCAD (truncation 1)", "DeepCAD",
+                                       "DeepCAD (truncation 0.25)"]
+    assert result["truncation"] == 1.0 and result["method"] == "DeepCAD (truncation 1)"
+    with pytest.raises(UsageError, match="holds shapes drawn already"):
+        E.run(compose_run(["task=evaluate_gen", f"generated={tmp_path}", "truncation=0.5",
+                           *quick], tmp_path / "eval2"))
+
+    stub.truncations.clear()
+    monkeypatch.setattr(train_lgan, "run", lambda cfg: {"checkpoint": "lgan.ckpt",
+                                                         "iterations": 1})
+    cfg = compose_run(["truncation=0.25", "n_generate=2", *quick], tmp_path / "main")
+    gen = main.train_and_generate(cfg, tmp_path / "main", "ae.ckpt")
+    assert stub.truncations == [0.25] and gen["generate"]["truncation"] == 0.25
+    assert compose_run([], tmp_path / "main2").truncation is None      # off by default

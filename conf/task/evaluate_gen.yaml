@@ -2,12 +2,18 @@
 # COV, MMD, JSD of generated shapes against the test set (the paper's Table 3, its units:
 # COV in %, MMD and JSD x 10^2); metrics.json and table.md in the run dir.
 #   python -m deepcad_lit task=evaluate_gen generated=DIR [reference=DATA_ROOT] [method=DeepCAD]
+#   python -m deepcad_lit task=evaluate_gen ckpt=LGAN.ckpt baselines=true 'truncation=[null,1,0.5]'
 task_name: evaluate_gen
 entry: deepcad_lit.tasks.evaluate_gen.run
 generated: null         # folder of h5 files, dataset out_vec or vec, one generated shape each
 ckpt: null              # or a latent GAN checkpoint: draw n_pool shapes from it
 ae_ckpt: null           # the autoencoder (null: the one the GAN names), for baseline (a)
 n_pool: null            # shapes drawn for each set (null: n_generated x repeats)
+truncation: null        # of the GAN's noise (ckpt=): null: N(0, 1), the paper's; TAU (> 0):
+                        # the normal truncated to [-TAU, TAU] (each coordinate drawn again
+                        # while |n| > TAU), not the paper's protocol; a list, e.g.
+                        # [null,1.0,0.5]: one row each, "<method> (truncation TAU)", beside
+                        # the same baselines
 protocol: release       # release: generated shapes built by the release's rules (sketch rows
                         # after the last extrusion dropped), strict valid % beside it;
                         # strict: the decoded rows as they are

@@ -22,6 +22,8 @@ test: true
 n_reconstruct: 16      # test models written as STEP and shown beside their ground truth
 gan: true              # the latent GAN stage
 n_generate: 16
+truncation: null       # of the generated models' GAN noise: null: N(0, 1), the paper's; TAU
+                       # (> 0): truncated to [-TAU, TAU], named in the report (task=generate's)
 workers: null          # solid-building processes; null: all cores
 cache_dir: ${paths.cache_dir}/clouds
 progress: true

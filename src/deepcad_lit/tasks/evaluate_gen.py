@@ -21,6 +21,14 @@ the last extrusion dropped; :func:`deepcad_lit.cad.sequence.generated_rows`); th
 (the decoded rows as they are) is given beside it, labelled, in ``metrics.json``
 (``generated_invalid_strict``, ``valid_share_strict``) and in the table's last column.
 
+The GAN's noise (with ``ckpt=``): N(0, 1), the paper's, by default (``truncation=null``);
+``truncation=TAU`` draws it truncated to [-TAU, TAU] (``task=generate``'s option), and a list
+(``truncation=[null,1.0,0.5]``) scores each from the one checkpoint in one run, beside the same
+baselines: one row each, named ``<method> (truncation TAU)`` (the untruncated row keeps
+``method``), each drawn with the same seed (the coordinates inside a bound keep their values),
+``truncation`` and ``noise`` in its metrics, the table's note saying a truncated row is not the
+paper's protocol. The first entry is the top-level row of ``metrics.json``.
+
 Inputs: ``generated``, a folder of h5 files with dataset ``out_vec`` or ``vec``; the reference
 set: the ``reference_split`` ids of the data root ``reference`` (default the data config's
 root and JSON source), their clouds from the unquantised JSON (``reference_points=json``,
@@ -42,6 +50,7 @@ from omegaconf import DictConfig
 
 from deepcad_lit.cad import CADFormatError
 from deepcad_lit.cad.atomic import write_text
+from deepcad_lit.cad.errors import UsageError
 from deepcad_lit.cad.sequence import generated_rows, strict_reason
 from deepcad_lit.cad.workers import CloudResult, sample_clouds, summarize, warm_up
 
@@ -340,16 +349,51 @@ def decode_uniform(ae, n: int, seed: int, batch: int = 256) -> dict[str, np.ndar
     return out
 
 
-def decode_gan(gan, ae, n: int, seed: int, batch: int = 256) -> dict[str, np.ndarray]:
-    """``n`` vectors from the GAN: the same draws ``task=generate`` makes with this seed."""
+def decode_gan(gan, ae, n: int, seed: int, batch: int = 256,
+               truncation: float | None = None) -> dict[str, np.ndarray]:
+    """``n`` vectors from the GAN: the same draws ``task=generate`` makes with this seed (and
+    this ``truncation`` of the noise; None: N(0, 1))."""
     from .generate import decode_batch, model_id
     out = {}
     for b in range((n + batch - 1) // batch):
-        for k, vec in enumerate(decode_batch(gan, ae, b, batch, seed)):
+        for k, vec in enumerate(decode_batch(gan, ae, b, batch, seed, truncation)):
             i = b * batch + k
             if i < n:
                 out[model_id(i)] = vec
     return out
+
+
+def truncations(value: Any) -> list[float | None]:
+    """The truncations of the GAN's noise to score: ``[None]`` for null (the paper's N(0, 1)),
+    ``[tau]`` for a number, a list's values in order (each checked, a repeat once)."""
+    from omegaconf import ListConfig
+
+    from .generate import check_truncation
+    values = list(value) if isinstance(value, (list, tuple, ListConfig)) else [value]
+    if not values:
+        raise UsageError("truncation=[] names no noise to draw from",
+                         "truncation=null (the paper's N(0, 1)), a bound such as "
+                         "truncation=1.0, or a list such as truncation=[null,1.0,0.5]")
+    return list(dict.fromkeys(check_truncation(v) for v in values))
+
+
+def gan_method(method: str, truncation: float | None) -> str:
+    """The table's name of the GAN's row drawn with ``truncation``."""
+    return method if truncation is None else f"{method} (truncation {truncation:g})"
+
+
+def noise_note(taus: Sequence[float | None], method: str) -> str:
+    """The table note's sentence on the GAN rows' noise."""
+    parts = []
+    if None in taus:
+        parts.append(f"{method}: the GAN's noise N(0, 1), the paper's.")
+    truncated = [t for t in taus if t is not None]
+    if truncated:
+        parts.append(f"Rows named '(truncation TAU)': the GAN's noise N(0, 1) truncated to "
+                     "[-TAU, TAU] (each coordinate drawn again while its magnitude is over "
+                     "TAU; the same seed, so coordinates inside keep their values), NOT the "
+                     "paper's protocol.")
+    return " ".join(parts)
 
 
 def run(cfg: DictConfig) -> dict[str, Any]:
@@ -360,26 +404,37 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         warm_up()                  # the workers' kernel imports while torch imports here
     out_dir = Path(cfg.paths.output_dir)
     seed = int(cfg.seed)
-    from .generate import check_protocol
+    from .generate import check_protocol, noise_label
     protocol = check_protocol(str(cfg.get("protocol") or "release"))
+    taus = truncations(cfg.get("truncation"))
+    if not cfg.get("ckpt") and taus != [None]:
+        raise UsageError(f"truncation={cfg.truncation} draws the GAN's noise, but "
+                         f"generated={cfg.generated} holds shapes drawn already",
+                         "ckpt=LGAN.ckpt to draw them truncated here, or truncation=null "
+                         "with generated=DIR")
     n_pool = int(cfg.get("n_pool") or int(cfg.n_generated) * int(cfg.repeats))
     sets: dict[str, dict[str, Any]] = {}
+    noise: dict[str, float | None] = {}            # the GAN rows' truncation, by method
     ae = None
     unreadable: list[tuple[str, str]] = []
     if cfg.get("ckpt"):
         from .generate import load_generator, write_generated
         gan, ae = load_generator(cfg.ckpt, cfg.get("ae_ckpt"), cfg.get("device", "cpu"),
                                  task="evaluate_gen")
-        generated = decode_gan(gan, ae, n_pool, seed)
-        folder = out_dir / "generated"
-        for mid, vec in generated.items():
-            write_generated(folder / f"{mid}.h5", mid, vec)
-        log.info("%d vectors drawn from %s -> %s", len(generated), cfg.ckpt, folder)
+        for tau in taus:
+            generated = decode_gan(gan, ae, n_pool, seed, truncation=tau)
+            folder = out_dir / ("generated" if tau is None else f"generated_truncation_{tau:g}")
+            for mid, vec in generated.items():
+                write_generated(folder / f"{mid}.h5", mid, vec)
+            log.info("%d vectors drawn from %s (%s) -> %s", len(generated), cfg.ckpt,
+                     noise_label(tau), folder)
+            sets[gan_method(cfg.method, tau)] = generated
+            noise[gan_method(cfg.method, tau)] = tau
     else:
         generated, unreadable = load_generated(cfg.generated)
         for path, reason in unreadable:
             log.warning("%s: %s (left out)", path, reason)
-    sets[cfg.method] = generated
+        sets[cfg.method] = generated
 
     data = cfg.get("data") or {}
     ref_root = cfg.get("reference") or data.get("root")
@@ -433,6 +488,8 @@ def run(cfg: DictConfig) -> dict[str, Any]:
                             if s["generated_invalid_ratio"] is not None else None)
         s.update({"method": method, "generated_unreadable": len(unreadable),
                   "reference_from_json": n_json, "per_repeat": report["repeats"]})
+        if method in noise:                         # a GAN row: the noise it was drawn from
+            s.update({"truncation": noise[method], "noise": noise_label(noise[method])})
         rows[method] = s
         log.info("%s: generated invalid %d of %d built (%s) %s", method,
                  s["generated_invalid"], s["generated_sampled"], protocol,
@@ -449,10 +506,13 @@ def run(cfg: DictConfig) -> dict[str, Any]:
             f"of {n_pool}, {cfg.repeats} repeats, {cfg.n_points} points, the release's "
             "protocol (format.md section 5). Novelty against the train split, uniqueness "
             f"within the pool, {VALID_NOTES[protocol]} The paper's "
-            "rows: 1000 reference / 3000 generated on the full DeepCAD test set.\n")
+            "rows: 1000 reference / 3000 generated on the full DeepCAD test set."
+            + (" " + noise_note(taus, cfg.method) if noise else "") + "\n")
     table = "\n".join(lines) + "\n" + note
-    main = rows[cfg.method]
+    main = rows[next(iter(sets))]                   # the GAN's first row, or the folder's
     result = {**main, "methods": rows}
+    if noise:
+        result["truncations"] = taus
     write_text(out_dir / "metrics.json", json.dumps(result, indent=2, default=str))
     write_text(out_dir / "table.md", table)
     print(table)

@@ -1,6 +1,7 @@
 """``task=generate``: random CAD models from the latent GAN, as vectors, solids and pictures.
 
     python -m deepcad_lit task=generate ckpt=LGAN.ckpt n=1000 out=DIR [seed=0] [valid_only=true]
+        [truncation=TAU]
 
 noise -> generator -> z -> the autoencoder's decoder (argmax) -> vectors -> solids, built in
 the fault-isolated workers. Writes into ``out`` (default ``<run dir>/generated``):
@@ -18,7 +19,16 @@ drawn from a generator seeded ``[seed, i // batch]``, so a rerun makes the same 
 skips those already built (``status.json``); every file is written atomically.
 ``valid_only=true`` keeps drawing until ``n`` models are valid (at most ``max_draws`` = ``n`` x
 ``max_draw_factor`` draws; the report says if the cap was reached); the invalid draws' vectors
-move to ``rejected/``, so ``models/`` holds exactly the valid ones.
+move to ``rejected/``, so ``models/`` holds exactly the valid ones. That is resampling, and the
+report says so (``sampling``).
+
+The noise (``truncation``): N(0, 1) of the generator's ``d_noise`` (64), the paper's and the
+release's, by default (``truncation=null``); ``truncation=TAU`` (a number > 0) draws it from
+the normal truncated to [-TAU, TAU] instead, each coordinate drawn again while |n| > TAU
+(:func:`deepcad_lit.models.latent_gan.truncated_normal`; on the same seeded stream, so the
+coordinates already inside keep their values). Not the paper's protocol: the report
+(``truncation``, ``noise``, ``sampling``) and the gallery's title say which noise was drawn, and
+a folder goes on only with the truncation it was drawn with.
 
 Protocol (``protocol``): ``release`` (the default) builds a decoded vector by the release's
 rules, as ``task=evaluate_ae`` does: its rows before the first EOS, sketch rows after the last
@@ -64,6 +74,34 @@ PROTOCOL_LABELS = {
     "strict": "strict (the decoded rows as they are: a sketch after the last extrusion is "
               "invalid)",
 }
+
+
+def check_truncation(value: Any, key: str = "truncation") -> float | None:
+    """The bound of the GAN's noise (None: no truncation, the paper's N(0, 1)), or a
+    UsageError naming ``key`` unless ``value`` is null or a number > 0."""
+    from deepcad_lit.models.latent_gan import check_tau
+    try:
+        return check_tau(value)
+    except ValueError:
+        raise UsageError(f"{key}={value!r} is not a truncation of the GAN's noise: it must be "
+                         f"a number > 0 (each noise coordinate drawn again while |n| > {key})",
+                         f"{key}=null (the paper's N(0, 1) noise, the default) or a bound "
+                         f"such as {key}=1.0") from None
+
+
+def noise_label(truncation: float | None) -> str:
+    """How reports name the noise a GAN sample was drawn from."""
+    if truncation is None:
+        return "N(0, 1) noise (the paper's)"
+    return (f"N(0, 1) noise truncated to |n| <= {truncation:g} (each coordinate drawn again "
+            f"while |n| > {truncation:g}; not the paper's protocol)")
+
+
+def sampling_label(truncation: float | None, valid_only: bool) -> str:
+    """The noise and whether invalid draws were resampled (``valid_only``)."""
+    return noise_label(truncation) + ("; valid_only: invalid draws set aside and drawn "
+                                      "again (resampling: the models kept are all valid by "
+                                      "construction)" if valid_only else "; every draw kept")
 
 
 def model_id(i: int) -> str:
@@ -114,12 +152,14 @@ def load_generator(ckpt: str | os.PathLike, ae_ckpt: str | os.PathLike | None = 
     return gan, ae
 
 
-def decode_batch(gan, ae, batch_index: int, batch: int, seed: int) -> np.ndarray:
-    """The vectors (batch, 60, 17) of noise batch ``batch_index`` (seeded ``[seed, b]``)."""
+def decode_batch(gan, ae, batch_index: int, batch: int, seed: int,
+                 truncation: float | None = None) -> np.ndarray:
+    """The vectors (batch, 60, 17) of noise batch ``batch_index`` (seeded ``[seed, b]``;
+    ``truncation``: its bound, None for the plain N(0, 1))."""
     import torch
     g = torch.Generator().manual_seed(int(np.random.SeedSequence([seed, batch_index])
                                           .generate_state(1)[0]))
-    z = gan.sample(batch, generator=g)
+    z = gan.sample(batch, generator=g, truncation=truncation)
     return ae.decode_vectors(z).cpu().numpy()
 
 
@@ -139,19 +179,27 @@ def check_protocol(protocol: str) -> str:
     return protocol
 
 
-def _check_resume(out: Path, status: dict[str, str], protocol: str) -> None:
+def _check_resume(out: Path, status: dict[str, str], protocol: str,
+                  truncation: float | None = None) -> None:
     """A folder's models were built by one protocol (an earlier report says which; one
-    written before there was a choice: strict); a rerun must use it."""
+    written before there was a choice: strict) from one noise (its ``truncation``; one written
+    before there was a choice: none); a rerun must use them."""
     if not status or not (out / REPORT_NAME).is_file():
         return
     try:
-        before = json.loads((out / REPORT_NAME).read_text()).get("protocol", "strict")
+        report = json.loads((out / REPORT_NAME).read_text())
+        before, tau = report.get("protocol", "strict"), report.get("truncation")
     except (OSError, ValueError, AttributeError):
         return
     if before != protocol:
         raise UsageError(f"{out} holds {len(status)} models built by the {before} protocol, "
                          f"this run asks for {protocol}",
                          f"protocol={before} to go on with them, or a new out=DIR")
+    if tau != truncation:
+        raise UsageError(f"{out} holds {len(status)} models drawn from {noise_label(tau)}, "
+                         f"this run asks for {noise_label(truncation)}",
+                         f"truncation={'null' if tau is None else f'{tau:g}'} to go on with "
+                         "them, or a new out=DIR")
 
 
 def _model_file(out: Path, mid: str) -> Path:
@@ -182,15 +230,16 @@ def generate(gan, ae, out: str | os.PathLike, n: int, seed: int = 0, batch: int 
              valid_only: bool = False, max_draw_factor: float = 4.0, workers: int | None = None,
              timeout: float | None = 30.0, step: bool = True, stl: bool = True,
              png: bool = True, size: int = 256, n_points: int = 2000, gallery_n: int = 64,
-             chunk: int = 64, progress: bool = True, protocol: str = "release"
-             ) -> dict[str, Any]:
-    """Draw, decode, build (by ``protocol``) and write; returns the report (also
-    ``out/report.json``)."""
+             chunk: int = 64, progress: bool = True, protocol: str = "release",
+             truncation: float | None = None) -> dict[str, Any]:
+    """Draw (the noise truncated to [-``truncation``, ``truncation``] where given), decode,
+    build (by ``protocol``) and write; returns the report (also ``out/report.json``)."""
     out = Path(out)
+    truncation = check_truncation(truncation)
     models, rejected = out / "models", out / "rejected"
     models.mkdir(parents=True, exist_ok=True)
     status = _read_status(out)
-    _check_resume(out, status, check_protocol(protocol))
+    _check_resume(out, status, check_protocol(protocol), truncation)
     job = functools.partial(export_model, step=step, stl=stl, png=png, size=size,
                             protocol=protocol)
     max_draws = int(np.ceil(n * max_draw_factor)) if valid_only else n
@@ -203,7 +252,7 @@ def generate(gan, ae, out: str | os.PathLike, n: int, seed: int = 0, batch: int 
         b = i // batch
         if b not in cache:
             cache.clear()
-            cache[b] = decode_batch(gan, ae, b, batch, seed)
+            cache[b] = decode_batch(gan, ae, b, batch, seed, truncation)
         return cache[b][i % batch]
 
     with progress_bar("generate", n, enabled=progress, counters={"valid": 0}) as update:
@@ -243,10 +292,11 @@ def generate(gan, ae, out: str | os.PathLike, n: int, seed: int = 0, batch: int 
             n_valid = sum(v == VALID for v in status.values())
             update(completed=n_valid if valid_only else len(status), valid=n_valid)
     report = _report(out, status, n, seed, valid_only, max_draws, time.perf_counter() - t0,
-                     decode_s, build_s, protocol)
+                     decode_s, build_s, protocol, truncation)
     if gallery_n and png:
         shown = [mid for mid in sorted(status) if not valid_only or status[mid] == VALID]
-        report["gallery"] = str(write_gallery(out, shown[:gallery_n], status))
+        report["gallery"] = str(write_gallery(out, shown[:gallery_n], status,
+                                              truncation=truncation, valid_only=valid_only))
     write_text(out / REPORT_NAME, json.dumps(report, indent=2))
     return report
 
@@ -264,11 +314,13 @@ def _counts(status: dict[str, str]) -> dict[str, Any]:
 
 def _report(out: Path, status: dict[str, str], n: int, seed: int, valid_only: bool,
             max_draws: int, seconds: float, decode_s: float, build_s: float,
-            protocol: str = "release") -> dict[str, Any]:
+            protocol: str = "release", truncation: float | None = None) -> dict[str, Any]:
     counts = _counts(status)
     report = {
         "out": str(out), "asked": n, "drawn": len(status), "protocol": protocol,
-        "protocol_label": PROTOCOL_LABELS[protocol], **counts,
+        "protocol_label": PROTOCOL_LABELS[protocol],
+        "truncation": truncation, "noise": noise_label(truncation),
+        "sampling": sampling_label(truncation, valid_only), **counts,
         "valid_only": valid_only, "max_draws": max_draws if valid_only else None,
         "cap_reached": bool(valid_only and counts["valid"] < n),
         "seed": seed, "seconds": seconds,
@@ -281,8 +333,10 @@ def _report(out: Path, status: dict[str, str], n: int, seed: int, valid_only: bo
     return report
 
 
-def write_gallery(out: Path, ids: list[str], status: dict[str, str], cols: int = 8) -> Path:
-    """``out/gallery.png``: each model's picture (or its failure reason) with its id."""
+def write_gallery(out: Path, ids: list[str], status: dict[str, str], cols: int = 8,
+                  truncation: float | None = None, valid_only: bool = False) -> Path:
+    """``out/gallery.png``: each model's picture (or its failure reason) with its id; the
+    title names a truncated noise and valid_only's resampling."""
     from deepcad_lit.cad.artifacts import picture
     from deepcad_lit.cad.render import gallery, save_png
 
@@ -293,7 +347,9 @@ def write_gallery(out: Path, ids: list[str], status: dict[str, str], cols: int =
         tiles.append(picture(folder / f"{mid}.h5", None if valid else status.get(mid)))
         captions.append(f"{mid} {'valid' if valid else 'invalid'}")
     title = (f"{len(ids)} generated models ({sum(status.get(i) == VALID for i in ids)} valid), "
-             "each drawn to fit its tile")
+             "each drawn to fit its tile"
+             + (f"; noise truncated to |n| <= {truncation:g}" if truncation is not None else "")
+             + ("; valid_only: invalid draws resampled" if valid_only else ""))
     return save_png(gallery(tiles, captions, cols=min(cols, max(len(tiles), 1)), title=title),
                     out / GALLERY_NAME)
 
@@ -307,8 +363,10 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     out = Path(cfg.get("out") or Path(cfg.paths.output_dir) / "generated")
     device = cfg.get("device") or "cpu"
     protocol = check_protocol(str(cfg.get("protocol") or "release"))
+    truncation = check_truncation(cfg.get("truncation"))
     gan, ae = load_generator(cfg.ckpt, cfg.get("ae_ckpt") or cfg.get("ae"), device)
     report = generate(gan, ae, out, int(cfg.n), seed=int(cfg.seed or 0), protocol=protocol,
+                      truncation=truncation,
                       batch=int(cfg.get("batch", 256)), valid_only=bool(cfg.valid_only),
                       max_draw_factor=float(cfg.get("max_draw_factor", 4.0)),
                       workers=cfg.get("workers"), timeout=cfg.get("timeout"),
@@ -320,6 +378,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     print(f"generated {report['drawn']} models into {out / 'models'}: {report['valid']} valid "
           f"({100 * share:.1f}%, {protocol} protocol)" if share is not None
           else "generated nothing")
+    print(f"sampling: {report['sampling']}")
     if share is not None and report.get("strict"):
         t = report["strict"]
         print(f"strict (the decoded rows as they are): {t['valid']} valid "

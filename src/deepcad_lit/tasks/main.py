@@ -17,7 +17,9 @@ Stages, each in the run folder:
    invalid ratio); ``n_reconstruct`` test models written as STEP with a gallery of each ground
    truth beside its reconstruction;
 3. the latent GAN (``gan=true``): ``task=train_lgan`` within ``budget x shares.gan``, then
-   ``n_generate`` generated models (STEP, STL, PNG) and their gallery;
+   ``n_generate`` generated models (STEP, STL, PNG) and their gallery, from N(0, 1) noise
+   (the paper's) or, with ``truncation=TAU``, noise truncated to [-TAU, TAU] (named in the
+   report and the gallery);
 4. training curves (PNG), ``metrics.json`` and ``report.md`` (figures, configuration, machine,
    time, pictures inline), and a summary on the console saying where everything is.
 
@@ -179,7 +181,7 @@ def gan_stage_cfg(cfg: DictConfig, ae_ckpt: str) -> DictConfig:
 
 def train_and_generate(cfg: DictConfig, run_dir: Path, ae_ckpt: str) -> dict[str, Any]:
     from . import train_lgan
-    from .generate import generate, load_generator
+    from .generate import check_truncation, generate, load_generator
 
     minutes = _minutes(cfg, "gan")
     log.info("stage 3: the latent GAN%s", f" ({minutes:.1f} min)" if minutes else "")
@@ -188,6 +190,7 @@ def train_and_generate(cfg: DictConfig, run_dir: Path, ae_ckpt: str) -> dict[str
     gan, ae = load_generator(trained["checkpoint"])
     report = generate(gan, ae, run_dir / "generated", int(cfg.n_generate),
                       seed=int(cfg.seed or 0), workers=cfg.get("workers"), stl=True,
+                      truncation=check_truncation(cfg.get("truncation")),
                       gallery_n=int(cfg.n_generate), progress=bool(cfg.get("progress", True)))
     return {"train": trained, "generate": report}
 
@@ -258,7 +261,9 @@ def write_markdown(run_dir: Path, cfg: DictConfig, result: dict[str, Any]) -> Pa
                   f"{gen['train']['iterations']} generator iterations; {g['drawn']} models "
                   f"drawn, {g['valid']} valid ({percent(g['valid_share'])} %, "
                   f"{g.get('protocol', 'strict')} protocol){beside}; failures: "
-                  f"{g['failures_by_class'] or 'none'}.", "",
+                  f"{g['failures_by_class'] or 'none'}.",
+                  *([f"Sampling: {g['sampling']}."] if g.get("sampling") else []),
+                  "",
                   f"![generated]({_rel(g['gallery'], run_dir)})" if g.get("gallery") else "",
                   ""]
     for name, png in result.get("curves", {}).items():
@@ -302,7 +307,9 @@ def summary_lines(run_dir: Path, result: dict[str, Any]) -> list[str]:
         beside = f"; strict: {strict['valid']}" if strict else ""
         lines.append(f"  latent GAN: {gen['train']['iterations']} iterations; {g['valid']} of "
                      f"{g['drawn']} generated models valid ({g.get('protocol', 'strict')} "
-                     f"protocol{beside})")
+                     f"protocol{beside})"
+                     + (f"; noise truncated to |n| <= {g['truncation']:g}"
+                        if g.get("truncation") is not None else ""))
     files = [("report", run_dir / "report.md"), ("metrics", run_dir / "metrics.json"),
              ("checkpoint", ae.get("best_checkpoint"))]
     if rec:
@@ -336,7 +343,11 @@ def refuse_distributed(cfg: DictConfig) -> None:
 def run(cfg: DictConfig) -> dict[str, Any]:
     from deepcad_lit.cad.workers import warm_up
 
+    from .generate import check_truncation
+
     refuse_distributed(cfg)
+    if cfg.get("gan", True):                     # a bad truncation refused before training
+        check_truncation(cfg.get("truncation"))
     t0 = time.perf_counter()
     run_dir = Path(cfg.paths.output_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
