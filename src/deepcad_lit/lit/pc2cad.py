@@ -153,14 +153,23 @@ class PointCloudEncoderModule(L.LightningModule):
     @torch.no_grad()
     def target(self, batch: Mapping) -> torch.Tensor:
         """The autoencoder's z of the batch's vectors (B, d_z), memoised by id (the
-        autoencoder is frozen and in eval mode: an id's z never changes)."""
+        autoencoder is frozen and in eval mode: an id's z never changes). Only the ids not
+        seen yet are encoded: a batch that mixes known real models with new procedural ones
+        (``points.mix``) encodes the new ones alone, each once a run."""
         ids = list(batch.get("id", []))
-        if ids and all(i in self._z_cache for i in ids):
+        new = [k for k, i in enumerate(ids) if i not in self._z_cache]
+        if ids and not new:
             return torch.stack([self._z_cache[i] for i in ids]).to(self.device)
-        z = self.ae.encode(batch["command"], batch["args"])
-        for i, zi in zip(ids, z):
-            self._z_cache[i] = zi.detach().cpu()
-        return z
+        command, args = batch["command"], batch["args"]
+        if not ids or len(new) == len(ids):          # all new: the batch's own z
+            z = self.ae.encode(command, args)
+            for i, zi in zip(ids, z):
+                self._z_cache[i] = zi.detach().cpu()
+            return z
+        rows = torch.as_tensor(new, device=command.device)
+        for k, zi in zip(new, self.ae.encode(command[rows], args[rows])):
+            self._z_cache[ids[k]] = zi.detach().cpu()
+        return torch.stack([self._z_cache[i] for i in ids]).to(self.device)
 
     def decoder_cross_entropy(self, z_hat: torch.Tensor, batch: Mapping) -> torch.Tensor:
         """The autoencoder's loss (eq. 3) of decoding ``z_hat`` against the batch's ground
