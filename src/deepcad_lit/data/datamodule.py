@@ -37,7 +37,8 @@ Data made on first use (:meth:`CADDataModule.prepare_data`, rank 0 only):
   pool, a share S of each epoch (:mod:`deepcad_lit.data.mix`: why, what an epoch is, the
   options). The pool is made on first use where absent; validation and test stay the real
   splits, whose vectors the pool leaves out; ``dataloader("train")`` stays the real split.
-  With point clouds the mix is off, said in the log.
+  With point clouds the mix is off, said in the log: the point-cloud encoder's mix is
+  ``points.mix`` (below).
 
 Point-cloud options (``points``, a mapping; every key optional):
 
@@ -64,6 +65,11 @@ Point-cloud options (``points``, a mapping; every key optional):
 - ``subsample`` (null): draw this many of each cached cloud's ``n`` points (train: a new
   draw each epoch; the other splits: one fixed draw per model), e.g. ``n=8192
   subsample=2048``: a dense pool per model, so no two epochs see the same points;
+- ``mix`` (null, or ``share`` null: off): procedural models mixed into the training clouds,
+  a share of each epoch, their clouds sampled from their solids into a cache of their own
+  made once in :meth:`~CADDataModule.prepare_data`, their targets the frozen autoencoder's z
+  of their vectors (:mod:`deepcad_lit.data.mix`, "Point clouds": why, the keys, the costs);
+  validation and test stay the real splits;
 - ``cache``: the cache file (default ``root/points_<source>_<n>.h5``);
 - ``json_root``: the JSON tree (default ``convert_from``, else ``root/cad_json``);
 - ``workers`` (all cores), ``timeout`` (60 s a model), ``progress`` (true): the sampling.
@@ -89,7 +95,8 @@ from .augment import Augmenter
 from .convert import REPORT_NAME, convert_tree, pack_tree
 from .corrupt import ScanCorruption
 from .dataset import CADVectorDataset, CollateVectors, SeededSampler, seed_worker
-from .mix import MixDataset, MixSampler, mix_options, procedural_per_epoch
+from .mix import (CLOUD_MIX_DEFAULTS, MixDataset, MixSampler, ensure_cloud_pool,
+                  mix_options, mix_pool_path, procedural_per_epoch)
 from .options import with_defaults
 from .store import PACKED_NAME, PackedStore, VectorStore, open_store
 from .stream import (StreamSampler, default_pool, ensure_pool, excluded_ids, pool_folder,
@@ -175,7 +182,7 @@ def _plain(value):
 POINT_DEFAULTS = {"source": "json", "n": 2048, "seed": 0, "noise": 0.0, "rotate": 0.0,
                   "scale": 0.0, "jitter": 0.0, "anisotropic": 0.0, "noise_up_to": 0.0,
                   "subsample": None, "frame": BBOX, "cache": None, "json_root": None,
-                  "workers": None, "timeout": 60.0, "progress": True}
+                  "workers": None, "timeout": 60.0, "progress": True, "mix": None}
 POINT_DEFAULTS.update(ScanCorruption.defaults())     # the scan-like corruptions, off
 
 
@@ -188,6 +195,8 @@ def point_options(points: Mapping | None) -> dict | None:
         raise ValueError(f"points.source={opts['source']!r}: expected json or vec")
     opts["frame"] = check_frame(opts["frame"] or BBOX, "points.frame")
     ScanCorruption.from_options(opts)           # a probability or magnitude out of range
+    # procedural clouds mixed into the training split (None: off)
+    opts["mix"] = mix_options(opts["mix"], CLOUD_MIX_DEFAULTS, "points.mix")
     return opts
 
 
@@ -214,6 +223,7 @@ class CADDataModule(L.LightningDataModule):
         points: point clouds in the batches (module doc); None: none.
         stream: train on a pool of procedural models (module doc); None: the fixed split.
         mix: mix procedural models into the real training split (module doc); None: none.
+            (``points.mix`` is the point clouds' own: module doc.)
     """
 
     def __init__(self, root: str, store: str | None = None, split_file: str | None = None,
@@ -257,6 +267,12 @@ class CADDataModule(L.LightningDataModule):
                              " data=deepcad)")
         self.mix_dataset: MixDataset | None = None
         self.mix_excluded = 0
+        if self.points_mix is not None and generate:
+            raise ValueError("points.mix adds procedural clouds to a real training split; the "
+                             f"training split of {root} is procedural already (data.generate)")
+        self.points_mix_dataset: MixDataset | None = None
+        self.points_mix_excluded = 0          # pool models whose vector is held out
+        self.points_mix_no_cloud = 0          # pool models without a cloud (solid failed)
         self.stream_excluded = 0
         self.point_store = None
         self.dropped_points: dict[str, int] = {}
@@ -307,6 +323,8 @@ class CADDataModule(L.LightningDataModule):
                 pack_tree(self.root)
         if self.points is not None:
             self.prepare_points()
+        if self.points_mix is not None:
+            self.prepare_points_mix()
         if self.stream is not None:
             self.prepare_stream()
         if self.mix is not None:
@@ -344,9 +362,12 @@ class CADDataModule(L.LightningDataModule):
                      self.stream_epoch_size)
         return self.stream_dataset
 
-    def _pool_dataset(self, path: Path) -> tuple[CADVectorDataset, int]:
+    def _pool_dataset(self, path: Path, clouds=None) -> tuple[CADVectorDataset, int]:
         """The dataset of a pool of procedural models (the stream's, the mix's) less those
-        whose vector is a vector of the split's validation or test ids, with their count."""
+        whose vector is a vector of the split's validation or test ids, with their count.
+        ``clouds`` (``points.mix``: a PointCloudStore of the pool's clouds): also less those
+        without a cloud (:attr:`points_mix_no_cloud` counts them), each cloud perturbed as
+        the training split's are."""
         if self.store is None:
             self.setup("fit")
         pool = PackedStore(path)
@@ -355,11 +376,17 @@ class CADDataModule(L.LightningDataModule):
                     for i in splits[name] if i in self.store]
         excluded = set(excluded_ids(pool, held_out))
         ids = [i for i in pool.ids if i not in excluded]
+        if clouds is not None:
+            self.points_mix_no_cloud = sum(i not in clouds for i in pool.ids)
+            ids = [i for i in ids if i in clouds]
         if not ids:
             raise ValueError(f"{pool.path}: no model left after leaving out the "
-                             "validation and test vectors")
+                             "validation and test vectors" + (
+                                 " and those without a cloud" if clouds is not None else ""))
         augmenter = Augmenter(p=self.augment_p) if self.augment else None
-        dataset = CADVectorDataset(pool, ids, self._representation, augmenter, seed=self.seed)
+        dataset = CADVectorDataset(
+            pool, ids, self._representation, augmenter, seed=self.seed, points=clouds,
+            perturbation=self.perturbation("train") if clouds is not None else None)
         return dataset, len(excluded)
 
     @property
@@ -425,12 +452,65 @@ class CADDataModule(L.LightningDataModule):
     def mix_dataloader(self) -> DataLoader:
         """The training DataLoader of the mix: :class:`MixSampler`'s order, the batches of
         :meth:`dataloader` (collate, workers, seeds)."""
-        dataset = self.setup_mix()
+        return self._mix_loader(self.setup_mix(), self.mix["share"])
+
+    def _mix_loader(self, dataset: MixDataset, share: float) -> DataLoader:
+        """A mix's training DataLoader (``data.mix``'s, ``points.mix``'s): :class:`MixSampler`'s
+        order, item seeds where items draw (augmentation, perturbed clouds)."""
         n_real = dataset.n_real
-        sampler = MixSampler(n_real, len(dataset.procedural),
-                             procedural_per_epoch(n_real, self.mix["share"]), seed=self.seed,
-                             item_seeds=dataset.augmenter is not None)
+        sampler = MixSampler(n_real, len(dataset.procedural), procedural_per_epoch(n_real, share),
+                             seed=self.seed, item_seeds=dataset.augmenter is not None or
+                             dataset.random_points)
         return self._loader(dataset, sampler, drop_last=self.drop_last)
+
+    # --- procedural clouds (points.mix, deepcad_lit.data.mix) -----------------------------
+    @property
+    def points_mix(self) -> dict | None:
+        """``points.mix``'s options (None: off)."""
+        return (self.points or {}).get("mix")
+
+    def points_mix_paths(self) -> tuple[Path, Path]:
+        """(the pool's vectors, its clouds) of ``points.mix``."""
+        from .mix import cloud_pool_cache
+        opts = self.points_mix
+        return mix_pool_path(opts), cloud_pool_cache(opts, int(self.points["n"]))
+
+    def prepare_points_mix(self) -> tuple[Path, Path]:
+        """Make what ``points.mix``'s pool lacks (its vectors, their clouds; resumable);
+        a complete pool is only read. Returns its paths."""
+        opts = self.points
+        return ensure_cloud_pool(self.points_mix, int(opts["n"]), seed=int(opts["seed"]),
+                                 workers=opts["workers"], timeout=opts["timeout"],
+                                 progress=bool(opts["progress"]))
+
+    def setup_points_mix(self) -> MixDataset:
+        """``points.mix``'s dataset (made once): the real training clouds, then the pool's
+        models with a cloud, less those whose vector is a validation or test vector."""
+        if self.points_mix_dataset is None:
+            from .pointclouds import PointCloudStore
+            self.setup("fit")
+            real = self.datasets["train"]
+            if not len(real):
+                raise ValueError(f"points.mix: {self.store} has no real training cloud to mix "
+                                 "procedural ones into")
+            vectors, cache = self.points_mix_paths()
+            if not vectors.is_file() or not cache.is_file():
+                self.prepare_points_mix()
+            clouds = PointCloudStore(cache)
+            procedural, self.points_mix_excluded = self._pool_dataset(vectors, clouds)
+            self.points_mix_dataset = MixDataset(real, procedural)
+            share = self.points_mix["share"]
+            log.info("points.mix: %d real + %d procedural clouds an epoch (share %.2f), drawn "
+                     "in order from %d models of the pool %s (clouds %s; %d without a cloud: "
+                     "their solid failed or timed out; %d left out: the vector of a "
+                     "validation or test model)", len(real),
+                     procedural_per_epoch(len(real), share), share, len(procedural), vectors,
+                     cache, self.points_mix_no_cloud, self.points_mix_excluded)
+        return self.points_mix_dataset
+
+    def points_mix_dataloader(self) -> DataLoader:
+        """The training DataLoader of ``points.mix``."""
+        return self._mix_loader(self.setup_points_mix(), self.points_mix["share"])
 
     def _loader(self, dataset, sampler, drop_last: bool) -> DataLoader:
         """The DataLoader of every split, the stream and the mix: the batches' collate,
@@ -598,6 +678,8 @@ class CADDataModule(L.LightningDataModule):
             return self.stream_dataloader()
         if self.mix is not None:
             return self.mix_dataloader()
+        if self.points_mix is not None:
+            return self.points_mix_dataloader()
         return self.dataloader("train")
 
     def val_dataloader(self) -> DataLoader:

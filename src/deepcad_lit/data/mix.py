@@ -55,18 +55,66 @@ The options (``data.mix``, ``conf/data/deepcad.yaml``): ``share`` (null: off), `
 ``checked`` (false: vectors only), ``root`` (the procedural data's root, whose ``stream/``
 holds the pool), ``folder`` (null: ``root/stream/seed<seed>-<checked|vectors>``), ``workers``
 (null: all cores, when the pool is made).
+
+Point clouds: ``points.mix``
+----------------------------
+
+``data.mix`` is off with point clouds (its pool has no solids). The point-cloud encoder has
+its own mix, ``points.mix`` (``task=train_pc2cad``'s ``points``): the same epoch (every real
+training cloud once, plus :func:`procedural_per_epoch` pool models, shuffled together by
+:class:`MixSampler`), the same exclusion of validation and test vectors, a pool of its own
+(:func:`ensure_cloud_pool`). Why a group of its own rather than ``data.mix``: a model of this
+pool costs a solid and a sampling (up to ~0.1 s with the workers' overhead, an estimate not
+measured here, against a vector's 4 ms), so it wants a smaller default pool (8,192 models:
+at most ~7 minutes on 2 cores, ~1.6 GB of clouds at 8,192 points; ``data.mix``'s 65,536
+vectors take 2 minutes), checked models, and a cloud cache; and ``data.mix`` is an
+autoencoder lever that a point-cloud row should not turn on by the same key. Its keys
+(:data:`CLOUD_MIX_DEFAULTS`):
+
+- ``share`` (null: off), ``pool``, ``seed``, ``root``, ``folder``: as ``data.mix``'s;
+- ``checked`` (true): each model drawn as the fixed procedural data's are (its solid built
+  and checked, its vector normalised by the solid's box, as a real model's is by Onshape's:
+  an unchecked model's analytic box is larger than its solid in 2.3% of draws, which shrinks
+  the vector that z encodes but not the framed cloud); 11 ms a model against 4 ms, small
+  beside the cloud's solid and sampling;
+- ``cache`` (null: ``<pool folder>/points_vec_<n>.h5``): the pool's clouds.
+
+The clouds (:func:`ensure_cloud_pool`): each pool vector's solid (``points.source=vec``'s
+build: the vector the target z encodes is the shape the cloud samples) sampled with normals
+into a point cache of :mod:`deepcad_lit.data.pointclouds` -- ``points.n`` points, sampling
+seed ``points.seed``, ``points.workers`` processes, ``points.timeout`` seconds a model --
+made once before training (``prepare_data``, outside any time budget), written atomically,
+resumable, and only read by later runs. One cache per pool folder and ``n`` serves every
+pool size (a larger pool samples only the models it lacks). A model whose solid cannot be
+built or sampled is recorded as failed (a timeout is retried by the next run) and left out
+of the mix, counted in the log; it never stops the run. The training clouds of both halves
+go through the same :class:`~deepcad_lit.data.pointclouds.CloudPerturbation` (subset, noise,
+scan-like corruptions, the frame ``points.frame``).
+
+The targets: the pc2cad module's target is the frozen autoencoder's z of the batch's vectors,
+computed in the training step and memoised by id (``PointCloudEncoderModule.target``,
+:mod:`deepcad_lit.lit.pc2cad`): a pool model is encoded the first time it is drawn, by the
+very autoencoder and code that encode the real models, and never again in that run. Not a
+cache on disk: an encoder pass is small beside a PointNet++ step (the recipe's autoencoder,
+128 wide with 2 encoder blocks, against a step of ~1.9 s at batch 32), paid once a model a
+run, and a file would need the autoencoder's hash in its key and a second path for targets.
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterator, Mapping
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 from torch.utils.data import Dataset, Sampler
 
+from deepcad_lit.progress import progress_bar
+
 from .options import with_defaults
-from .stream import StreamSampler
+from .pointclouds import build_point_cache, cache_path
+from .store import PackedStore
+from .stream import StreamSampler, ensure_pool, pool_folder, pool_path
 
 #: the third word of the mix's shuffle seed, so it is not the real split's own order
 MIX_SPACE = 0x4D495831
@@ -76,27 +124,76 @@ MIX_POOL = 65536
 MIX_DEFAULTS: dict[str, Any] = {"share": None, "pool": MIX_POOL, "seed": 0, "checked": False,
                                 "root": None, "folder": None, "workers": None}
 
+#: the pool of ``points.mix``: 8,192 models, ~7 minutes of solids and clouds on 2 cores
+CLOUD_MIX_POOL = 8192
+#: ``points.mix``'s keys (module doc); the sampling's workers and timeout are ``points``'
+CLOUD_MIX_DEFAULTS: dict[str, Any] = {"share": None, "pool": CLOUD_MIX_POOL, "seed": 0,
+                                      "checked": True, "root": None, "folder": None,
+                                      "cache": None}
 
-def mix_options(mix: Mapping | None) -> dict | None:
-    """The mix options with their defaults filled in; None when the mix is off (None, or
-    ``share`` null or 0). Raises ValueError on an unknown key, a share outside (0, 1), or no
-    place for the pool (neither ``root`` nor ``folder``)."""
+
+def mix_options(mix: Mapping | None, defaults: Mapping[str, Any] = MIX_DEFAULTS,
+                option: str = "data.mix") -> dict | None:
+    """The mix options (``option``: ``data.mix``, or ``points.mix`` with
+    :data:`CLOUD_MIX_DEFAULTS`) with their defaults filled in; None when the mix is off
+    (None, or ``share`` null or 0). Raises ValueError on an unknown key, a share outside
+    (0, 1), or no place for the pool (neither ``root`` nor ``folder``)."""
     if mix is None or mix is False:
         return None
-    opts = with_defaults(MIX_DEFAULTS, mix, "data.mix options")
+    opts = with_defaults(defaults, mix, f"{option} options")
     if not opts["share"]:
         return None
     share = float(opts["share"])
     if not 0.0 < share < 1.0:
-        raise ValueError(f"data.mix.share={opts['share']}: expected the procedural share of an "
+        raise ValueError(f"{option}.share={opts['share']}: expected the procedural share of an "
                          "epoch, 0 < share < 1 (null: no mix)")
     opts["share"] = share
     if int(opts["pool"]) < 1:
-        raise ValueError(f"data.mix.pool={opts['pool']}: expected at least 1 model")
+        raise ValueError(f"{option}.pool={opts['pool']}: expected at least 1 model")
     if not opts["root"] and not opts["folder"]:
-        raise ValueError("data.mix needs root (the procedural data's root, whose stream/ holds "
+        raise ValueError(f"{option} needs root (the procedural data's root, whose stream/ holds "
                          "the pool) or folder (the pool's own folder)")
     return opts
+
+
+def mix_pool_path(opts: Mapping[str, Any]) -> Path:
+    """The packed pool of mix options ``opts`` (``data.mix``'s or ``points.mix``'s):
+    ``folder``, else the stream's folder of its seed and kind under ``root``."""
+    folder = opts.get("folder") or pool_folder(opts["root"], int(opts.get("seed", 0)),
+                                               bool(opts.get("checked", False)))
+    return pool_path(folder, int(opts.get("pool") or 0))
+
+
+def cloud_pool_cache(opts: Mapping[str, Any], n_points: int) -> Path:
+    """The clouds of ``points.mix``'s pool: ``cache``, else ``points_vec_<n>.h5`` beside the
+    pool's vectors (one file for every pool size of that folder)."""
+    if opts.get("cache"):
+        return Path(opts["cache"])
+    return cache_path(mix_pool_path(opts).parent, "vec", n_points)
+
+
+def ensure_cloud_pool(opts: Mapping[str, Any], n_points: int, seed: int = 0,
+                      workers: int | None = None, timeout: float | None = 60.0,
+                      progress: bool = False) -> tuple[Path, Path]:
+    """``points.mix``'s pool made where absent (module doc): its vectors
+    (:func:`~deepcad_lit.data.stream.ensure_pool`, resumable) and their clouds
+    (:func:`~deepcad_lit.data.pointclouds.build_point_cache`, resumable, atomic; only what
+    the cache lacks is sampled, a model that fails is recorded and left out). ``n_points``,
+    ``seed``, ``workers``, ``timeout``: the sampling's (``points``' keys). Returns the paths
+    of the vectors and of the clouds."""
+    vectors = mix_pool_path(opts)
+    if not vectors.is_file():
+        with progress_bar("points.mix pool models", None, enabled=progress) as update:
+            def advance(done: int, total: int) -> None:
+                update(completed=done, total=total)
+            ensure_pool(vectors.parent, int(opts["pool"]), int(opts["seed"]),
+                        bool(opts["checked"]), workers, progress=advance)
+    store = PackedStore(vectors)
+    clouds = cloud_pool_cache(opts, n_points)
+    build_point_cache(clouds, {mid: store.get(mid) for mid in store.ids}, n_points=n_points,
+                      source="vec", seed=seed, workers=workers, timeout=timeout,
+                      progress=progress)
+    return vectors, clouds
 
 
 def procedural_per_epoch(n_real: int, share: float) -> int:
@@ -125,6 +222,12 @@ class MixDataset(Dataset):
     def augmenter(self):
         """The real half's augmenter (both halves have one, or neither)."""
         return getattr(self.real, "augmenter", None)
+
+    @property
+    def random_points(self) -> bool:
+        """Whether the real half's clouds are drawn anew each epoch (``points.mix``: both
+        halves go through the same perturbation)."""
+        return bool(getattr(self.real, "random_points", False))
 
     def __getitem__(self, key: int | tuple[int, int]) -> dict | None:
         index, item_seed = key if isinstance(key, tuple) else (key, None)
@@ -181,5 +284,6 @@ class MixSampler(Sampler):
         return iter(zip(order, rng.integers(0, 2**63 - 1, len(order)).tolist()))
 
 
-__all__ = ["MIX_DEFAULTS", "MIX_POOL", "mix_options", "procedural_per_epoch", "MixDataset",
-           "MixSampler"]
+__all__ = ["MIX_DEFAULTS", "MIX_POOL", "CLOUD_MIX_DEFAULTS", "CLOUD_MIX_POOL", "mix_options",
+           "mix_pool_path", "cloud_pool_cache", "ensure_cloud_pool", "procedural_per_epoch",
+           "MixDataset", "MixSampler"]
