@@ -55,3 +55,18 @@ points:             # the data's point clouds (deepcad_lit.data.datamodule, poin
   workers: null     # sampling processes; null: all cores
   timeout: 60
   progress: true
+  # procedural models mixed into the training clouds (deepcad_lit.data.mix, "Point clouds"):
+  # each epoch every real training cloud once plus share / (1 - share) as many pool models,
+  # shuffled together; their clouds sampled from their solids (points.n points, through
+  # every training-split option above) and their target the frozen autoencoder's z of their
+  # vector. The pool is made on first use, before the budget's clock (a solid and a sampling
+  # a model: 8,192 take up to ~7 minutes on 2 cores) and only read after; a model whose solid
+  # fails is left out and counted. Validation and test stay the real splits.
+  mix:
+    share: null     # 0 < share < 1: the procedural share of an epoch's clouds; null: off
+    pool: 8192      # models in the pool (their clouds: 8,192 x points.n x 24 bytes on disk)
+    seed: 0         # the pool's own seed, not the training seed
+    checked: true   # drawn as data=procedural's models (solid checked, its box normalises)
+    root: ${paths.data_dir}/procedural   # the pool lives in root/stream/seed<seed>-checked/
+    folder: null    # null: under root, as above; else the pool's own folder
+    cache: null     # the pool's clouds; null: <pool folder>/points_vec_<points.n>.h5

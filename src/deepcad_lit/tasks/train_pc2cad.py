@@ -5,8 +5,9 @@
 
 The structure of ``task=train``: seeds everything, builds the datamodule with point clouds
 (``points``: sampled on first use into a cache beside the vectors, each cloud read in
-``points.frame``, :mod:`deepcad_lit.cad.frame`), the module
-(``encoder``: conf/model/pc2cad.yaml, its network sized to the autoencoder's d_z, the
+``points.frame``, :mod:`deepcad_lit.cad.frame`; ``points.mix``: procedural clouds mixed
+into the training split, their pool made on first use, :mod:`deepcad_lit.data.mix`), the
+module (``encoder``: conf/model/pc2cad.yaml, its network sized to the autoencoder's d_z, the
 autoencoder frozen, the clouds' frame recorded in its hyperparameters), the
 callbacks, loggers and trainer from their groups; fits (resuming from ``ckpt_path`` or the
 run folder's ``checkpoints/last.ckpt``), then tests the best checkpoint (by ``monitor``,
@@ -126,6 +127,12 @@ def run(cfg: DictConfig) -> dict:
         "dropped_points": dict(datamodule.dropped_points),
         "seed": cfg.get("seed"),
     }
+    if datamodule.points_mix_dataset is not None:       # points.mix: what the pool gave
+        vectors, clouds = datamodule.points_mix_paths()
+        head["points_mix"] = {"pool": str(vectors), "clouds": str(clouds),
+                              "models": len(datamodule.points_mix_dataset.procedural),
+                              "without_cloud": datamodule.points_mix_no_cloud,
+                              "held_out": datamodule.points_mix_excluded}
     final_checkpoint = str(final) if final is not None and final.is_file() else None
     return write_metrics(trainer, model, output_dir, head, best, metrics,
                          final_checkpoint=final_checkpoint)
