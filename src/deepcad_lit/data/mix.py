@@ -86,8 +86,9 @@ seed ``points.seed``, ``points.workers`` processes, ``points.timeout`` seconds a
 made once before training (``prepare_data``, outside any time budget), written atomically,
 resumable, and only read by later runs. One cache per pool folder and ``n`` serves every
 pool size (a larger pool samples only the models it lacks). A model whose solid cannot be
-built or sampled is recorded as failed (a timeout is retried by the next run) and left out
-of the mix, counted in the log; it never stops the run. The training clouds of both halves
+built or sampled in ``points.timeout`` seconds is recorded as failed (a timeout or a worker
+crash too, unlike a real model's: a rerun samples nothing, so two runs side by side only
+read the cache) and left out of the mix, counted in the log; it never stops the run. The training clouds of both halves
 go through the same :class:`~deepcad_lit.data.pointclouds.CloudPerturbation` (subset, noise,
 scan-like corruptions, the frame ``points.frame``).
 
@@ -178,7 +179,7 @@ def ensure_cloud_pool(opts: Mapping[str, Any], n_points: int, seed: int = 0,
     """``points.mix``'s pool made where absent (module doc): its vectors
     (:func:`~deepcad_lit.data.stream.ensure_pool`, resumable) and their clouds
     (:func:`~deepcad_lit.data.pointclouds.build_point_cache`, resumable, atomic; only what
-    the cache lacks is sampled, a model that fails is recorded and left out). ``n_points``,
+    the cache lacks is sampled, a model that fails or times out is recorded and left out). ``n_points``,
     ``seed``, ``workers``, ``timeout``: the sampling's (``points``' keys). Returns the paths
     of the vectors and of the clouds."""
     vectors = mix_pool_path(opts)
@@ -192,7 +193,7 @@ def ensure_cloud_pool(opts: Mapping[str, Any], n_points: int, seed: int = 0,
     clouds = cloud_pool_cache(opts, n_points)
     build_point_cache(clouds, {mid: store.get(mid) for mid in store.ids}, n_points=n_points,
                       source="vec", seed=seed, workers=workers, timeout=timeout,
-                      progress=progress)
+                      progress=progress, retry_unfinished=False)
     return vectors, clouds
 
 

@@ -9,7 +9,7 @@ One h5 file beside the vectors, ``<root>/points_<source>_<n>.h5`` (:func:`cache_
   DeepCAD normalised frame (no centring: the frame of the vectors the autoencoder encodes);
 - ``failed_ids`` / ``failed_reasons`` (F,) str: models whose solid could not be built or
   sampled (the kernel's verdict; timeouts and worker crashes are not recorded, so a rerun
-  tries them again);
+  tries them again, unless the caller says otherwise: a procedural pool records them too);
 - attributes ``n_points``, ``source``, ``seed``, ``format``, ``code_version`` (informative:
   a cache is not resampled when the code changes; delete the file to do so).
 
@@ -235,10 +235,15 @@ def build_point_cache(path: str | os.PathLike, items: Mapping[str, object],
                       n_points: int = N_POINTS, source: str = "json", seed: int = 0,
                       workers: int | None = None, timeout: float | None = 60.0,
                       chunk: int = 64, progress: bool = False,
-                      job: Callable | None = None) -> CacheReport:
+                      job: Callable | None = None, retry_unfinished: bool = True
+                      ) -> CacheReport:
     """Make sure the cache ``path`` holds a cloud (or a recorded failure) for every id of
     ``items`` ({id: a JSON path or an (N, 17) vector}, what the workers build); sample only
-    what is missing (module doc). ``chunk``: models per append. Returns counts and time."""
+    what is missing (module doc). ``chunk``: models per append. ``retry_unfinished``: leave
+    a timeout or a worker crash unrecorded, so that the next call tries the model again
+    (the default: every model of a data set counts); False records it as a failure (a pool
+    of procedural models, where one model is one of thousands and a rerun should sample
+    nothing). Returns counts and time."""
     from deepcad_lit.cad.points import build_and_sample_normals, split_points_normals
     from deepcad_lit.cad.workers import _cacheable, sample_clouds
 
@@ -287,7 +292,7 @@ def build_point_cache(path: str | os.PathLike, items: Mapping[str, object],
             for mid, r in results.items():
                 if r.valid:
                     clouds.append((mid, split_points_normals(r.points)))
-                elif _cacheable(r):
+                elif _cacheable(r) or not retry_unfinished:
                     failures.append((mid, r.reason or "unknown"))
                 else:
                     later += 1
