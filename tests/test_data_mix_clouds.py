@@ -2,8 +2,9 @@
 :mod:`deepcad_lit.data.mix`): an epoch's share, the real clouds once each, the procedural
 clouds sampled from their solids and in the encoder's frame, their targets the frozen
 autoencoder's z of their vectors, the pool made once and reused (and grown by what it lacks),
-a model whose solid fails left out and counted, validation and test the real splits, bad
-options refused, the mix off as today's loader, the configs, and a short training.
+a model whose solid fails (or times out) left out, counted and not tried again, validation and
+test the real splits, bad options refused, the mix off as today's loader, the configs, and a
+short training.
 
 The "real" data is 12 models of the project's generator in a fixed split (the mix only needs a
 split with clouds); the pool is 10 checked models of the stream's seed space, their clouds of
@@ -204,33 +205,52 @@ def test_the_pool_is_reused_by_a_second_run_and_grown_by_what_it_lacks(real, pro
     assert len(bigger.setup_points_mix().procedural) == N_POOL + 2
 
 
-def test_a_model_whose_solid_fails_is_left_out_and_counted(real, procedural, tmp_path, caplog):
+def test_a_model_whose_solid_fails_is_left_out_and_counted(real, procedural, tmp_path, caplog,
+                                                          monkeypatch):
     """A pool of its own (``points.mix.folder``): the 10 models, one whose vector has lost its
-    extrusions (no solid) and one whose vector is a validation model's."""
+    extrusions (no solid), one whose sampling times out (as the workers report it) and one
+    whose vector is a validation model's. None stops the run; a rerun samples nothing."""
+    import deepcad_lit.cad.workers as W
+
     base = _dm(real, _points(procedural))
     vectors, cache = base.points_mix_paths()
     pool = PackedStore(vectors)
     good = pool.get(pool.ids[0])
     broken = good[good[:, 0] != M.EXT_IDX]               # sketches, nothing extruded
     held = base.split_ids["validation"][0]
-    ids = [*pool.ids, "stream0/broken", "stream0/twin"]
+    ids = [*pool.ids, "stream0/broken", "stream0/slow", "stream0/twin"]
     folder = tmp_path / "pool"
     folder.mkdir()
     pack_vectors(folder / f"pool_{len(ids)}.h5", ids,
-                 [pool.get(i) for i in pool.ids] + [broken, base.store.get(held)])
+                 [pool.get(i) for i in pool.ids] + [broken, good, base.store.get(held)])
     shutil.copy(cache, folder / cache.name)              # the 10 are sampled already
+    real_sample = W.sample_clouds
+
+    def slow(items, *a, **k):
+        out = real_sample({m: v for m, v in items.items() if m != "stream0/slow"}, *a, **k)
+        if "stream0/slow" in items:
+            out["stream0/slow"] = W.CloudResult(None, "timeout after 60.0 s", 60.0)
+        return out
+    monkeypatch.setattr(W, "sample_clouds", slow)
     caplog.set_level(logging.INFO, logger="deepcad_lit.data.datamodule")
-    dm = _dm(real, _points(None, mix={"share": 0.5, "pool": len(ids), "folder": str(folder)}))
+    options = _points(None, mix={"share": 0.5, "pool": len(ids), "folder": str(folder)})
+    dm = _dm(real, options)
     dataset = dm.setup_points_mix()
     clouds = PointCloudStore(folder / cache.name)
-    assert "stream0/broken" in clouds.failed and "stream0/broken" not in clouds
-    assert dm.points_mix_no_cloud == 1 and dm.points_mix_excluded == 1
+    assert {"stream0/broken", "stream0/slow"} <= set(clouds.failed)
+    assert "stream0/broken" not in clouds and "stream0/twin" in clouds
+    assert dm.points_mix_no_cloud == 2 and dm.points_mix_excluded == 1
     assert sorted(dataset.procedural.ids) == sorted(pool.ids)
     seen = {i for e in _epochs(dm, range(3)) for b in e for i in b["id"]}
-    assert not seen & {"stream0/broken", "stream0/twin"}
+    assert not seen & {"stream0/broken", "stream0/slow", "stream0/twin"}
     (line,) = [r.getMessage() for r in caplog.records
                if r.getMessage().startswith("points.mix: ")]
-    assert "1 without a cloud" in line and "1 left out" in line
+    assert "2 without a cloud" in line and "1 left out" in line
+
+    def no_sampling(*a, **k):
+        raise AssertionError("a failed model was tried again")
+    monkeypatch.setattr(W, "sample_clouds", no_sampling)
+    assert len(_dm(real, options).setup_points_mix().procedural) == len(pool.ids)
 
 
 # --- the options, and the mix off --------------------------------------------------------------
