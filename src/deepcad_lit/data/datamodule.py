@@ -95,8 +95,8 @@ from .augment import Augmenter
 from .convert import REPORT_NAME, convert_tree, pack_tree
 from .corrupt import ScanCorruption
 from .dataset import CADVectorDataset, CollateVectors, SeededSampler, seed_worker
-from .mix import (CLOUD_MIX_DEFAULTS, MixDataset, MixSampler, ensure_cloud_pool,
-                  mix_options, mix_pool_path, procedural_per_epoch)
+from .mix import (CLOUD_MIX_DEFAULTS, MixDataset, MixSampler, cloud_pool_cache,
+                  ensure_cloud_pool, mix_options, mix_pool_path, procedural_per_epoch)
 from .options import with_defaults
 from .store import PACKED_NAME, PackedStore, VectorStore, open_store
 from .stream import (StreamSampler, default_pool, ensure_pool, excluded_ids, pool_folder,
@@ -471,7 +471,6 @@ class CADDataModule(L.LightningDataModule):
 
     def points_mix_paths(self) -> tuple[Path, Path]:
         """(the pool's vectors, its clouds) of ``points.mix``."""
-        from .mix import cloud_pool_cache
         opts = self.points_mix
         return mix_pool_path(opts), cloud_pool_cache(opts, int(self.points["n"]))
 
