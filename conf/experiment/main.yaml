@@ -12,8 +12,11 @@
 # The network is the release's architecture (conf/model/autoencoder_release.yaml: pre-norm
 # blocks) sized to the budget: 128 wide, 2 + 2 blocks, feed-forward 256 (1.3M parameters
 # where the release's 256/4/512 has 5.9M), no dropout, ordinal targets and an ordinal start
-# for the level embedding; Adam 2e-3. Measured at the main job's budget (issue 23's lever
-# table in the README, Intel Xeon, one seed a screening row): the release's own size made 278
+# for the level embedding; Adam 2e-3. The size, over 3 seeds at the main job's budget (the
+# README's lever table, AMD EPYC, benchmarks/results/s8_main_*.json; ACC_param min / median):
+# 128/2/256 2,472-2,702 steps, 79.10 / 80.63 %; 256/2/512 1,137-1,251 steps, 72.79 / 72.84;
+# 256/4/512 523-557 steps, 65.13 / 65.15. The screening path (the README, Intel Xeon, one seed
+# a row): the release's own size made 278
 # steps, ACC_cmd / ACC_param 88.65 / 63.28 %, median CD 217.8e-3; 2 + 2 blocks 716 steps
 # (90.65 / 64.82); 128/2/256 2,210 steps (92.06 / 68.56, its training models 80.85: it
 # memorises the fixed split); with the stream (data/procedural.yaml) 2,571 steps (94.55 /
