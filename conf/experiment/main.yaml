@@ -25,9 +25,10 @@
 # 20e-3; with Adam 2e-3 in place of 1e-3, 3,685 steps, 97.14 / 83.09, 3.6e-3, 68%, 6%
 # invalid. Dropout costs a CPU step time (its masks) and, with a stream that is never
 # memorised, buys nothing. On small real data (cad_json/0001, 1,266 training models) the
-# recipe alone memorises them within a minute (6 minutes, one seed: 90.99 / 81.00 %, 20%
-# invalid); add data.augment=true data.mix.share=0.5 (the paper's augmentation and procedural
-# models mixed in, the README's real-data rows: 97.06 / 87.46 % at 6 minutes, and at 30
+# recipe alone memorises them within a minute (4 minutes, 3 seeds, AMD EPYC: ACC_cmd / ACC_param
+# 91.17 / 80.16 % medians, 18.8% invalid); add data.augment=true data.mix.share=0.5 (the
+# paper's augmentation and procedural models mixed in, the README's real-data lever table:
+# 96.16 / 85.02 %, 7.2% invalid; the mix alone 96.29 / 85.30 %, 5.8%), and at 30
 # minutes over 3 seeds the figures of benchmarks/results/s7_real30_augmix.json). The paper's
 # post-norm network under a 5% warm-up can sit on a plateau (issue 17's lever table), the
 # pre-norm one does not.
