@@ -4,6 +4,7 @@ reader falls back to where the file says nothing."""
 
 from __future__ import annotations
 
+import logging
 import os
 import platform
 
@@ -201,6 +202,25 @@ def test_an_explicit_setting_wins_over_the_sample(monkeypatch, caplog):
     for bad in ("two", 0, -1, 1.5, True):
         with pytest.raises(ValueError, match="threads="):
             machine.choose_threads(bad, read=_no_sampling)
+
+
+def test_torch_is_not_told_a_thread_count_it_already_has(monkeypatch, caplog):
+    """threads=N where N is torch's own count calls nothing (torch.set_num_threads slows a
+    step at an unchanged count: machine.set_threads); another N is set."""
+    import torch
+    calls = []
+    monkeypatch.setattr(torch, "set_num_threads", calls.append)
+    monkeypatch.setattr(machine, "_thread_choice", None)
+    own = torch.get_num_threads()
+    with caplog.at_level(logging.INFO, logger="deepcad_lit.machine"):
+        choice = machine.choose_threads(own, read=_no_sampling)
+    assert choice.threads == own and calls == []
+    assert "torch's own count, so torch is not told it again" in caplog.text
+    monkeypatch.setattr(machine, "_thread_choice", None)
+    machine.choose_threads(own + 1, read=_no_sampling)
+    assert calls == [own + 1]
+    assert machine.set_threads(own) is False and machine.set_threads(own + 2) is True
+    assert calls == [own + 1, own + 2]
 
 
 def test_a_core_busy_for_a_moment_is_not_taken(monkeypatch):

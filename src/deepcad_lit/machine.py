@@ -265,10 +265,11 @@ def choose_threads(threads: Any = None, *, seconds: float = SAMPLE_SECONDS,
         return _thread_choice
     _thread_setting = setting
     if isinstance(setting, int):
-        torch.set_num_threads(setting)
+        kept = not set_threads(setting)
         choice = ThreadChoice(setting, None, {}, f"threads={setting}: training on {setting} "
                               f"thread{'s' if setting != 1 else ''}, as the command says "
-                              "(the cores not sampled)")
+                              "(the cores not sampled" + ("; torch's own count, so torch is "
+                              "not told it again" if kept else "") + ")")
         _thread_choice = choice
     elif setting == "torch" or os.environ.get("OMP_NUM_THREADS", "").strip():
         why = ("threads=torch" if setting == "torch"
@@ -296,12 +297,30 @@ def choose_threads(threads: Any = None, *, seconds: float = SAMPLE_SECONDS,
         else:
             choice = decide_threads(allowed, busy, n)
             if choice.threads is not None:
-                torch.set_num_threads(choice.threads)
+                set_threads(choice.threads)
             if choice.cpus is not None:
                 _pin(choice.cpus, allowed)
         _thread_choice = choice
     log.info("threads: %s", choice.line)
     return choice
+
+
+def set_threads(n: int) -> bool:
+    """Torch's intra-op threads to ``n``; True if it had to be told, False where ``n`` was
+    already its count (then nothing is called).
+
+    ``torch.set_num_threads`` is not free where it changes nothing: after it, a training step of
+    the main job's recipe took 24% longer at the same 2 threads (AMD EPYC, 2 cores, torch
+    2.13 with MKL and GNU OpenMP: 134 / 118 against 107 / 95 ms in two rounds of fresh
+    processes; ``benchmarks/thread_setting.py``), and turning MKL's dynamic threading back on
+    after it recovered only ~4%. So an explicit ``threads=N`` that is torch's own count, as
+    ``threads=2`` is on a 2-core machine, leaves torch as it is.
+    """
+    import torch
+    if n == torch.get_num_threads():
+        return False
+    torch.set_num_threads(n)
+    return True
 
 
 def _pin(cpus: Iterable[int], allowed: Iterable[int]) -> None:
