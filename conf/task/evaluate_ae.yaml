@@ -3,6 +3,7 @@
 # invalid ratio; per_model.csv, metrics.json and table.md in the run dir.
 #   python -m deepcad_lit task=evaluate_ae predictions=DIR [gt_json=DIR] [method=Ours]
 #   python -m deepcad_lit task=evaluate_ae ckpt=PATH [data=...]   (reconstructs first)
+#   python -m deepcad_lit task=evaluate_ae ckpt=PATH split=validation  (the validation split)
 #   python -m deepcad_lit task=evaluate_ae ckpt=PATH data=fusion360  (Table 4: the cross-dataset
 #     test, the paper's line printed beside ours)
 #   python -m deepcad_lit task=evaluate_ae ckpt=PATH decode.mode=valid  (the validity-aware
@@ -12,6 +13,8 @@ entry: deepcad_lit.tasks.evaluate_ae.run
 predictions: null   # folder of result files (out_vec, gt_vec); null: reconstruct with ckpt
 ckpt: null          # an autoencoder checkpoint (used when predictions is null)
 out: null           # where reconstruct writes (null: <run dir>/predictions)
+split: test         # the split reconstructed (with ckpt): test (the tables') | validation
+                    # (what select=cd of task=train scores its checkpoints on)
 device: cpu         # of the reconstruction
 overwrite: false
 method: Ours        # the table line's name

@@ -8,6 +8,7 @@ task_name: reconstruct
 entry: deepcad_lit.tasks.reconstruct.run
 ckpt: ???
 out: null           # null: <run dir>/predictions
+split: test         # test (the tables') | validation (what select=cd of task=train scores)
 device: cpu
 overwrite: false    # false: models whose file exists (same decode) are skipped (resume)
 progress: true

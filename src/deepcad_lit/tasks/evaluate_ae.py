@@ -2,6 +2,7 @@
 
     python -m deepcad_lit task=evaluate_ae predictions=DIR [gt_json=DIR] [method=Ours]
     python -m deepcad_lit task=evaluate_ae ckpt=PATH [data=...]   # reconstructs first
+    python -m deepcad_lit task=evaluate_ae ckpt=PATH split=validation   # the validation split
 
 Scored as format.md section 5 says, by the release's protocol (``protocol=release``, the
 default and the tables'; :mod:`deepcad_lit.data.results`): the prediction's rows cut at the
@@ -34,7 +35,9 @@ line beside ours (:data:`PAPER_ROWS`). Outputs in the run dir: ``per_model.csv``
 headline protocol's), ``per_model_strict.csv``, ``metrics.json`` (every protocol's summary
 under ``protocols``), ``table.md`` (the paper's layout), and the table on stdout.
 ``decode.mode=valid`` (with ``ckpt``): the validity-aware decode of ``task=reconstruct``,
-labelled ``valid decode`` in the table. A result file
+labelled ``valid decode`` in the table. ``split=validation`` (with ``ckpt``): the validation
+split reconstructed and scored in place of the test split (``split`` in ``metrics.json``;
+what ``select=cd`` of ``task=train`` ranks its checkpoints by). A result file
 that cannot be read is named in the log and counted invalid; the run goes on.
 """
 
@@ -444,6 +447,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         warm_up()                  # the workers' kernel imports while torch imports here
     out_dir = Path(cfg.paths.output_dir)
     predictions = cfg.get("predictions")
+    split = None                   # result files given: whatever split they are of
     if not predictions:
         if not cfg.get("ckpt"):
             raise UsageError("task=evaluate_ae needs something to score",
@@ -451,7 +455,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
                              "ckpt=PATH (an autoencoder checkpoint: reconstructs first)")
         from .reconstruct import run as reconstruct_run
         predictions = cfg.get("out") or str(out_dir / "predictions")
-        reconstruct_run(cfg, out=predictions)
+        split = reconstruct_run(cfg, out=predictions)["split"]
     preds, unreadable = load_predictions(predictions)
     if not preds and not unreadable:
         raise UsageError(f"no result files (*.h5) in {predictions}",
@@ -472,6 +476,9 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         timeout=cfg.get("timeout"), cache_dir=cfg.get("cache_dir"),
         progress=bool(cfg.get("progress", True)), eta=int(cfg.get("eta", 3)),
         trim=float(cfg.get("trim", 0.1)), unreadable=unreadable, protocols=protocols)
+    if split is not None:
+        for scored in report["protocols"].values():
+            scored["summary"]["split"] = split
     s = report["summary"]
     paper = paper_row(cfg)
     paths = write_report(out_dir, cfg.method, report, paper)

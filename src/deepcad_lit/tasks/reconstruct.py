@@ -2,6 +2,10 @@
 
     python -m deepcad_lit task=reconstruct ckpt=PATH [data=...] [out=DIR]
     python -m deepcad_lit task=reconstruct ckpt=PATH decode.mode=valid [decode.candidates=8]
+    python -m deepcad_lit task=reconstruct ckpt=PATH split=validation
+
+``split`` (:data:`SCORED_SPLITS`): the test split (the default, the tables'), or the
+validation split (what ``select=cd`` of ``task=train`` scores its checkpoints on).
 
 Writes one h5 file per model in the release's result layout, flat: ``out/XXXX_ID.h5`` for the
 id ``XXXX/ID`` ("/" replaced by "_"), each with (:mod:`deepcad_lit.data.results`)
@@ -52,6 +56,17 @@ log = logging.getLogger(__name__)
 
 
 DECODE_MODES = ("argmax", "valid")
+#: the splits a reconstruction reads (``split=``): the test split (the tables'), or the
+#: validation split (checkpoint selection, :mod:`deepcad_lit.tasks.selection`)
+SCORED_SPLITS = ("test", "validation")
+
+
+def check_split(split: str) -> str:
+    """``split`` if it is one of :data:`SCORED_SPLITS`, else a UsageError naming the key."""
+    if split not in SCORED_SPLITS:
+        raise UsageError(f"split={split!r} is not a split a reconstruction reads",
+                         "split=test (the tables') or split=validation")
+    return split
 
 
 @dataclass
@@ -137,19 +152,20 @@ def first_valid(candidates: np.ndarray, counts: np.ndarray, gt_lens: list[int],
 
 def reconstruct(model, datamodule, out: str | os.PathLike, device: str = "cpu",
                 overwrite: bool = False, progress: bool = True,
-                decode: Decode | None = None) -> dict:
-    """Encode and decode every model of the test split; write their result files.
+                decode: Decode | None = None, split: str = "test") -> dict:
+    """Encode and decode every model of ``split`` (:data:`SCORED_SPLITS`, default the test
+    split); write their result files.
 
     ``model``: a CADAutoencoder (``reconstruct(command, args)`` -> release vectors
     (B, 60, 17), argmax decoding mapped back from its representation); ``datamodule``: a
-    CADDataModule of the same representation (its test loader and its ``store``, whose
+    CADDataModule of the same representation (the split's loader and its ``store``, whose
     vectors are written as ``gt_vec``); ``decode``: :class:`Decode` (default: the argmax).
     Returns counts and timing (for ``decode.mode=valid`` also how many models kept the
     argmax, another candidate, or none that builds).
     """
     decode = decode or Decode()
     out = Path(out)
-    datamodule.setup("test")
+    datamodule.setup("test" if check_split(split) == "test" else "validate")
     if datamodule.representation.name != model.representation.name:
         raise UsageError(f"the checkpoint's representation {model.representation.name!r} is "
                          f"not the data's {datamodule.representation.name!r}",
@@ -177,10 +193,10 @@ def reconstruct(model, datamodule, out: str | os.PathLike, device: str = "cpu",
 
     t0 = time.perf_counter()
     written, skipped = write_predictions(datamodule, out, decode_batch, "reconstruct",
-                                         progress=progress, done=done)
+                                         progress=progress, done=done, split=split)
     seconds = time.perf_counter() - t0
     report = {"written": written, "skipped": skipped, "seconds": seconds, "out": str(out),
-              "decode": decode.mode}
+              "decode": decode.mode, "split": split}
     if decode.mode == "valid":
         report.update(kept_argmax=kept["argmax"], kept_other=kept["other"],
                       kept_none=kept["none"], candidates=int(decode.candidates),
@@ -189,11 +205,12 @@ def reconstruct(model, datamodule, out: str | os.PathLike, device: str = "cpu",
 
 
 def write_predictions(datamodule, out: Path, decode_batch: Callable, description: str,
-                      progress: bool = True, done: Collection[str] = frozenset()
-                      ) -> tuple[int, int]:
-    """One result file per model of the test split (:func:`write_prediction`).
+                      progress: bool = True, done: Collection[str] = frozenset(),
+                      split: str = "test") -> tuple[int, int]:
+    """One result file per model of ``split`` (:func:`write_prediction`).
 
-    For each batch of ``datamodule.test_dataloader()`` (set up): the rows ``keep`` of the
+    For each batch of ``datamodule.test_dataloader()`` (``split=test``) or
+    ``datamodule.val_dataloader()`` (``split=validation``), set up: the rows ``keep`` of the
     models whose file name is not in ``done`` (a resume skips them), their ground truths as
     the store holds them, and ``decode_batch(batch, keep, gts)`` -> (the predicted vectors
     (len(keep), L, 17), the attributes of each file or None), without gradients; a progress
@@ -202,7 +219,8 @@ def write_predictions(datamodule, out: Path, decode_batch: Callable, description
     import torch
 
     written = skipped = 0
-    loader = datamodule.test_dataloader()
+    loader = (datamodule.test_dataloader() if check_split(split) == "test"
+              else datamodule.val_dataloader())
     with progress_bar(description, len(loader), enabled=progress) as update, torch.no_grad():
         for batch in loader:
             keep = [k for k, mid in enumerate(batch["id"])
@@ -279,6 +297,7 @@ def run(cfg: DictConfig, out: str | os.PathLike | None = None) -> dict:
                          "ckpt=PATH (a trained autoencoder: <run dir>/checkpoints/*.ckpt)")
     out = out or cfg.get("out") or os.path.join(cfg.paths.output_dir, "predictions")
     device = cfg.get("device") or "cpu"
+    split = check_split(str(cfg.get("split") or "test"))
     decode = decode_options(cfg)
     if decode.mode == "valid" and cfg.get("workers") != 0:
         from deepcad_lit.cad.workers import warm_up
@@ -289,9 +308,10 @@ def run(cfg: DictConfig, out: str | os.PathLike | None = None) -> dict:
     datamodule.prepare_data()
     report = reconstruct(model, datamodule, out, device=device,
                          overwrite=bool(cfg.get("overwrite", False)),
-                         progress=bool(cfg.get("progress", True)), decode=decode)
-    log.info("reconstructed %d test models into %s (%d already there) in %.1fs, %s decode",
-             report["written"], out, report["skipped"], report["seconds"], decode.mode)
+                         progress=bool(cfg.get("progress", True)), decode=decode,
+                         split=split)
+    log.info("reconstructed %d %s models into %s (%d already there) in %.1fs, %s decode",
+             report["written"], split, out, report["skipped"], report["seconds"], decode.mode)
     if decode.mode == "valid":
         log.info("valid decode (%d candidates, %s protocol): %d kept the argmax, %d another "
                  "candidate, %d none that builds (the argmax kept)", decode.candidates,
