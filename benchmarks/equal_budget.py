@@ -8,7 +8,8 @@
 
 Runs ``python -m deepcad_lit task=equal_budget budget=MINUTES data=DATA OVERRIDES`` (a Hydra
 multirun, ``-m``, when an override lists values with commas), which trains within the budget,
-keeps the best checkpoint by the checkpoint callback's monitor (validation ACC_param), tests it,
+keeps the best checkpoint by the checkpoint callback's monitor (validation ACC_param; with
+``select=cd``, the lowest validation CD of its ``select_top_k`` best), tests it,
 and scores the test ids through ``task=evaluate_ae``'s code: ACC_cmd, ACC_param, median / mean
 CD and the invalid ratio by the release's protocol (format.md section 5), the strict protocol
 beside it, and the ACC on training models (the train-test gap). Prints one row per run with the
@@ -402,7 +403,8 @@ def _flat(r: dict) -> dict:
             "cd_median_all_x1e3", "close_share", "minutes_to_val_acc_cmd_95",
             "minutes_to_val_acc_param_80", "steps",
             "minutes", "budget", "method", "overrides", "run", "train_test_gap_acc_cmd",
-            "train_test_gap_acc_param", "seed", "precision", "plateau_end_step", "busy_core")
+            "train_test_gap_acc_param", "seed", "precision", "plateau_end_step", "busy_core",
+            "selected_by")
     out = {k: r.get(k) for k in keys}
     out["strict"] = r.get("strict")
     out["train"] = r.get("train")

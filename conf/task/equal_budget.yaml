@@ -24,3 +24,9 @@ plateau:                # where val/loss left its early plateau (equal_budget.js
   drop: 0.1             # the plateau ends at the first one this share below it
 ckpt_path: null
 test: true
+# the checkpoint trained, tested and scored: acc_param (the checkpoint callback's monitor) |
+# cd (its select_top_k best scored on select_n validation models after the fit, the lowest
+# median CD over all kept); conf/task/train.yaml says how and what it costs
+select: acc_param
+select_top_k: 5
+select_n: 100

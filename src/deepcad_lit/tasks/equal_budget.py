@@ -9,8 +9,9 @@ way the tables do -- one row that compares configurations at equal cost.
 
 1. ``task=train`` within ``budget`` minutes (:class:`~deepcad_lit.lit.callbacks.TimeBudget`;
    the model's own learning-rate schedule, or, with ``model.scheduler=null``, a warm-up and
-   cosine decay sized to the budget), its best checkpoint (the checkpoint callback's monitor)
-   tested by Lightning on the test split;
+   cosine decay sized to the budget), its best checkpoint (the checkpoint callback's monitor;
+   ``select=cd``: the lowest validation CD of its ``select_top_k`` best, scored after the
+   training, conf/task/train.yaml) tested by Lightning on the test split;
 2. ``task=evaluate_ae``'s code on that checkpoint (``evaluate_ae/``): ACC_cmd, ACC_param,
    median / mean CD, invalid ratio by the release's protocol, the strict one beside it;
 3. the same ACC on ``n_train_scored`` training models (no augmentation): the gap between the
@@ -28,7 +29,9 @@ name says, null when half or more are invalid, and ``close_share``, the share wi
 20 x 10^-3), the strict row, the steps, the minutes, the precision trained in, the machine,
 the overrides of the run, where the validation loss left its early plateau
 (:func:`plateau_end`, from the run's CSV log: ``plateau_end_step``, None if it never did, and
-``plateau``, the points it used), and the time to quality (:func:`time_to_quality` of the
+``plateau``, the points it used), the checkpoint scored (``best_checkpoint``) and how it was
+chosen (``selected_by``; ``selection``: every candidate's validation figures, with
+``select=cd``), and the time to quality (:func:`time_to_quality` of the
 same log): ``minutes_to_val_acc_cmd_95`` and ``minutes_to_val_acc_param_80``, the wall-clock
 minutes of training (the time budget's clock, logged as ``time/minutes`` at each
 validation) at the first validation with ACC_cmd >= 95% / ACC_param >= 80%, null where none
@@ -292,7 +295,8 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         "method": trained.get("method"), "experiment": trained.get("experiment"),
         "seed": trained.get("seed"),
         "precision": str(stage.trainer.precision),     # as train.run resolved it (auto)
-        "best_checkpoint": best, "machine": machine(),
+        "best_checkpoint": best, "selected_by": trained.get("selected_by"),
+        "selection": trained.get("selection"), "machine": machine(),
         "overrides": _overrides(),
     }
     opts = cfg.get("plateau") or {}

@@ -9,6 +9,22 @@ that checkpoint without training). The final metrics go to ``<run dir>/metrics.j
 ``task=collect`` reads), written atomically: the method, representation, steps, the best
 checkpoint and every logged value (nan as null).
 
+Which checkpoint is tested (``select``, :mod:`deepcad_lit.tasks.selection`): ``acc_param``
+(the default), the checkpoint callback's best by its monitor (``val/acc_param``); ``cd``, the
+callback keeps its ``select_top_k`` (5) best by that monitor (``save_top_k``; ``last.ckpt``
+and resuming are unchanged), and after the fit, outside the time budget, each is scored on
+at most ``select_n`` (100) validation models by ``task=evaluate_ae``'s code
+(``split=validation``: decode, build, Chamfer distance by the release's protocol, into
+``<run dir>/select/<checkpoint>/``); the one with the lowest median CD over all of them, an
+invalid model as infinite (``cd_median_all_x1e3``), ties broken by the release's median CD,
+is tested and written as ``best_checkpoint``, with ``selected_by`` and ``selection`` (each
+candidate's path, epoch, step, monitored value, CD figures, invalid ratio, ``failed``: why a
+candidate that could not be scored ranks last). ``task=equal_budget`` trains through here, so
+``select=cd`` there scores the selected checkpoint. Its cost is an estimate, not measured at
+these sizes: K reconstructions and kernel builds of N models, roughly K x N / 20 seconds on
+2 cores for procedural models (the main job scored 100 test models, both protocols, in 4.8
+s; selection scores one protocol), a few times that for real models. One process only.
+
 Resuming (:func:`resume_checkpoint`): ``ckpt_path=PATH``; ``ckpt_path=last``, the run
 folder's own ``checkpoints/last.ckpt``, else the newest ``last.ckpt`` of the task's earlier
 runs (``paths.log_dir/<task_name>/runs/*/checkpoints/``); or no ``ckpt_path`` in a run folder
@@ -42,6 +58,8 @@ from deepcad_lit.cad.atomic import write_text
 from deepcad_lit.cad.errors import UsageError
 from deepcad_lit.lit import precision
 from deepcad_lit.machine import choose_threads
+
+from .selection import keep_top_k, monitored_checkpoint, select_checkpoint, select_options
 
 log = logging.getLogger(__name__)
 
@@ -319,6 +337,14 @@ def run(cfg: DictConfig) -> dict:
         L.seed_everything(cfg.seed, workers=True)
     output_dir = Path(cfg.paths.output_dir)
     check_data(cfg.data)
+    selection = select_options(cfg)
+    if selection.by == "cd" and cfg.get("train", True):
+        found = distributed_request(cfg.get("trainer") or {})
+        if found is not None:
+            raise UsageError(f"select=cd scores the kept checkpoints after the fit on one "
+                             f"process; this run asks for {found}",
+                             "select=acc_param here, then score the kept checkpoints with "
+                             f"{command('task=evaluate_ae', 'ckpt=PATH', 'split=validation')}")
 
     log.info("data <%s>", cfg.data._target_)
     datamodule: L.LightningDataModule = hydra.utils.instantiate(cfg.data)
@@ -328,6 +354,17 @@ def run(cfg: DictConfig) -> dict:
     loggers = instantiate_list(cfg.get("logger"))
     if not loggers:                  # logger=none: a learning-rate monitor has nowhere to write
         callbacks = [c for c in callbacks if not isinstance(c, LearningRateMonitor)]
+    record: dict[str, Any] = {"selected_by": selection.by if cfg.get("train", True)
+                              else "ckpt_path"}
+    choose = None
+    if selection.by == "cd" and cfg.get("train", True):
+        keep_top_k(callbacks, selection.top_k)
+
+        def choose(trainer: L.Trainer, best: str) -> str:
+            chosen, found = select_checkpoint(cfg, monitored_checkpoint(trainer.callbacks),
+                                              best, selection, output_dir)
+            record.update(found)
+            return chosen
     ckpt = resume_checkpoint(cfg)
     if ckpt is not None and start_from_release(model, ckpt):
         ckpt = None                         # new training from the release's weights
@@ -347,7 +384,7 @@ def run(cfg: DictConfig) -> dict:
     for logger in loggers:
         logger.log_hyperparams(OmegaConf.to_container(cfg, resolve=True))
 
-    metrics, best = fit_and_test(cfg, trainer, model, datamodule, ckpt)
+    metrics, best = fit_and_test(cfg, trainer, model, datamodule, ckpt, choose=choose)
 
     head = {
         "method": cfg.get("method"),
@@ -356,16 +393,20 @@ def run(cfg: DictConfig) -> dict:
         "augment": bool(cfg.data.get("augment", False)),
         "seed": cfg.get("seed"),
     }
-    return write_metrics(trainer, model, output_dir, head, best, metrics)
+    return write_metrics(trainer, model, output_dir, head, best, metrics, **record)
 
 
 def fit_and_test(cfg: DictConfig, trainer: L.Trainer, model: L.LightningModule,
                  datamodule: L.LightningDataModule, ckpt: str | None,
-                 after_fit: Callable[[], None] | None = None) -> tuple[dict[str, Any], str]:
+                 after_fit: Callable[[], None] | None = None,
+                 choose: Callable[[L.Trainer, str], str] | None = None
+                 ) -> tuple[dict[str, Any], str]:
     """Fit (``cfg.train``, default true; resuming ``ckpt``), then ``after_fit()``; test the
-    best checkpoint by the ModelCheckpoint's monitor (``cfg.test``; with ``train=false``,
-    ``ckpt``). Returns (every value logged by the fit, the test's ``test/`` values, the best
-    checkpoint's path or "")."""
+    best checkpoint by the ModelCheckpoint's monitor, or the one ``choose(trainer, that
+    best)`` returns (``select=cd``: :func:`~deepcad_lit.tasks.selection.select_checkpoint`,
+    after the fit, so outside its time budget) (``cfg.test``; with ``train=false``,
+    ``ckpt``). Returns (every value logged by the fit, the test's ``test/`` values, the
+    tested checkpoint's path or "")."""
     metrics: dict[str, Any] = {}
     if cfg.get("train", True):
         trainer.fit(model=model, datamodule=datamodule, ckpt_path=ckpt)
@@ -373,6 +414,8 @@ def fit_and_test(cfg: DictConfig, trainer: L.Trainer, model: L.LightningModule,
         best = trainer.checkpoint_callback.best_model_path if trainer.checkpoint_callback else ""
         if after_fit is not None:
             after_fit()
+        if choose is not None and trainer.is_global_zero:
+            best = choose(trainer, best)
     else:                                              # train=false: test ckpt_path
         best = ckpt or ""
     if cfg.get("test"):
