@@ -24,6 +24,17 @@ def convert_vectors(paths) -> dict:
     return out
 
 
+def load_benchmark(name: str):
+    """``benchmarks/<name>.py`` as a module (the scripts are not a package), for tests of
+    their functions; each call executes the file afresh."""
+    import importlib.util
+    spec = importlib.util.spec_from_file_location(f"{name}_benchmark",
+                                                  ROOT / "benchmarks" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
 # --- small solids (the tests of cad.mesh and cad.points) ----------------------------------
 
 def solid_of(loop, height: float):

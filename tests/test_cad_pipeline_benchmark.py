@@ -3,7 +3,6 @@ line is the JSON of the figures."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import subprocess
 import sys
@@ -14,16 +13,14 @@ import pytest
 
 from deepcad_lit.cad import load_json
 from deepcad_lit.cad.solid import build_solid
+from conftest import load_benchmark
 
 SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "cad_pipeline.py"
 
 
 @pytest.fixture(scope="module")
 def bench():
-    spec = importlib.util.spec_from_file_location("cad_pipeline_benchmark", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_benchmark("cad_pipeline")
 
 
 def test_plain_baselines_build_and_sample_the_same_models(bench, deepcad_json_dir):

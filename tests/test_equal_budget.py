@@ -11,18 +11,14 @@ import pytest
 
 from deepcad_lit.tasks.equal_budget import (QUALITY_TARGETS, plateau_end, time_to_quality,
                                             val_curve, val_losses)
+from conftest import load_benchmark
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def benchmark_module():
     """benchmarks/equal_budget.py as a module (its summary functions)."""
-    import importlib.util
-    spec = importlib.util.spec_from_file_location("equal_budget_benchmark",
-                                                  ROOT / "benchmarks" / "equal_budget.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_benchmark("equal_budget")
 
 
 def _check_over_all(row: dict, run: Path) -> None:

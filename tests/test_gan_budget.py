@@ -5,7 +5,6 @@ slow: each of its five processes starts torch and Lightning)."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import os
 import subprocess
@@ -13,16 +12,13 @@ import sys
 from pathlib import Path
 
 import pytest
+from conftest import load_benchmark
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def benchmark_module():
-    spec = importlib.util.spec_from_file_location("gan_budget_benchmark",
-                                                  ROOT / "benchmarks" / "gan_budget.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_benchmark("gan_budget")
 
 
 def test_rows_are_a_name_and_overrides():

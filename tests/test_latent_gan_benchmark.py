@@ -4,7 +4,6 @@ line is the JSON of both rates per GAN."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import subprocess
 import sys
@@ -12,16 +11,14 @@ from pathlib import Path
 
 import pytest
 import torch
+from conftest import load_benchmark
 
 ROOT = Path(__file__).resolve().parents[1]
 BENCH = ROOT / "benchmarks" / "latent_gan.py"
 
 
 def bench():
-    spec = importlib.util.spec_from_file_location("latent_gan_bench", BENCH)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_benchmark("latent_gan")
 
 
 def test_rate_counts_from_the_warm_up_to_the_end():

@@ -26,6 +26,7 @@ from deepcad_lit.data.pointclouds import PointCloudInputError
 from deepcad_lit.lit.frozen import file_sha256
 
 from test_train_cli import compose_run
+from conftest import load_benchmark
 
 ROOT = Path(__file__).resolve().parents[1]
 N_MODELS = 16
@@ -343,14 +344,9 @@ def test_the_solid_is_built_by_the_release_rules_as_generate_does(deepcad_json_d
 def test_the_scans_benchmark_scores_the_fit_and_the_dataset_frame_reference(trained, proc):
     """benchmarks/pc2cad_scans.py's figures: a model's prediction from its dataset-frame cloud
     (in the checkpoint's frame), a placed box against the scan's, the per-kind summary."""
-    import importlib.util
-
     from deepcad_lit.data.results import find_gt_json
 
-    spec = importlib.util.spec_from_file_location("pc2cad_scans_benchmark",
-                                                  ROOT / "benchmarks" / "pc2cad_scans.py")
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
+    bench = load_benchmark("pc2cad_scans")
     one = trained["one"]
     ref = bench.dataset_frame_reference(str(trained["pc"]),
                                         [(one, find_gt_json(proc / "cad_json", one))], 1)

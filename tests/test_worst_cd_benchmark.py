@@ -4,19 +4,12 @@ are the largest CDs of the models that build."""
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import numpy as np
-
-ROOT = Path(__file__).resolve().parents[1]
+from conftest import load_benchmark
 
 
 def bench():
-    spec = importlib.util.spec_from_file_location("worst_cd_bench", ROOT / "benchmarks" / "worst_cd.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_benchmark("worst_cd")
 
 
 def row(cmd: int, **args) -> np.ndarray:
