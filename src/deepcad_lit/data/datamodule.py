@@ -39,6 +39,9 @@ Data made on first use (:meth:`CADDataModule.prepare_data`, rank 0 only):
   splits, whose vectors the pool leaves out; ``dataloader("train")`` stays the real split.
   With point clouds the mix is off, said in the log: the point-cloud encoder's mix is
   ``points.mix`` (below).
+- The pool either reads, less its validation and test vectors:
+  :meth:`CADDataModule.training_pool` (the latent GAN's pool latents,
+  ``task=train_lgan latents=pool``).
 
 Point-cloud options (``points``, a mapping; every key optional):
 
@@ -462,6 +465,43 @@ class CADDataModule(L.LightningDataModule):
                              seed=self.seed, item_seeds=dataset.augmenter is not None or
                              dataset.random_points)
         return self._loader(dataset, sampler, drop_last=self.drop_last)
+
+    # --- the training pool (the stream's or the mix's; the latent GAN's pool latents) -------
+    @property
+    def training_pool_path(self) -> Path | None:
+        """The packed pool of procedural models the training loop reads: the stream's
+        (``data.stream``, instead of the training split), else the mix's (``data.mix``, beside
+        it); None when it reads the training split alone (both off, or point clouds)."""
+        if self.stream is not None:
+            return self.stream_path
+        if self.mix is not None:
+            return self.mix_path
+        return None
+
+    def training_pool(self, n: int | None = None) -> CADVectorDataset | None:
+        """The first ``n`` models (None: all) of :attr:`training_pool_path` that the training
+        loop may read -- the pool less those whose vector is a validation or test vector, as
+        :meth:`setup_stream` / :meth:`setup_mix` leave them out -- in the pool's order, each
+        as stored (no augmentation): what the latent GAN's pool latents encode
+        (``task=train_lgan latents=pool``). Fewer than ``n`` when the pool has fewer. The
+        pool is made if absent. None without a pool."""
+        if self.stream is not None:
+            pool = self.setup_stream()
+        elif self.mix is not None:
+            pool = self.setup_mix().procedural
+        else:
+            return None
+        ids = pool.ids if n is None else pool.ids[: int(n)]
+        return CADVectorDataset(pool.store, ids, self._representation, seed=self.seed)
+
+    def training_pool_dataloader(self, n: int | None = None) -> DataLoader:
+        """The batches of :meth:`training_pool` ``(n)``, in its order (the collate, workers
+        and seeds of every split's loader)."""
+        dataset = self.training_pool(n)
+        if dataset is None:
+            raise ValueError(f"{self.root}: no training pool (data.stream and data.mix are off)")
+        return self._loader(dataset, SeededSampler(len(dataset), shuffle=False, seed=self.seed),
+                            drop_last=False)
 
     # --- procedural clouds (points.mix, deepcad_lit.data.mix) -----------------------------
     @property

@@ -221,6 +221,19 @@ def pool_path(folder: str | os.PathLike, n: int) -> Path:
     return Path(folder) / f"pool_{int(n)}.h5"
 
 
+def pool_identity(path: str | os.PathLike) -> str:
+    """What decides the models of the pool file ``path``: its folder's ``stream.json`` (the
+    generator's version, the pool's seed and kind, the shard size, the seed space, the reading
+    of extents), as canonical JSON; model ``i`` of two pools of one identity is the same
+    (a cache of something computed from the pool's models keys on it). A folder without
+    it (a pool not made by :func:`ensure_pool`): the file's resolved path."""
+    meta = Path(path).parent / META_NAME
+    try:
+        return json.dumps(json.loads(meta.read_text()), sort_keys=True)
+    except (OSError, ValueError):
+        return f"path:{Path(path).resolve()}"
+
+
 def ensure_pool(folder: str | os.PathLike, n: int, seed: int = 0, checked: bool = False,
                 workers: int | None = None,
                 progress: Callable[[int, int], None] | None = None,
@@ -369,4 +382,4 @@ class StreamSampler(Sampler):
 
 __all__ = ["STREAM_SPACE", "STREAM_DEFAULTS", "SHARD", "stream_options", "stream_rng",
            "stream_id", "make_vector", "make_shard", "ensure_pool", "pool_folder", "pool_path",
-           "excluded_ids", "vector_key", "StreamSampler"]
+           "pool_identity", "excluded_ids", "vector_key", "StreamSampler"]
