@@ -21,6 +21,9 @@ ckpt_path: null        # resume the autoencoder from this checkpoint (or `last`)
 test: true
 n_reconstruct: 16      # test models written as STEP and shown beside their ground truth
 gan: true              # the latent GAN stage
+gan_latents: null      # the latents it learns from: null: task=train_lgan's (train, the
+                       # split's); train+pool / pool: also / only the stream's pool's
+gan_latents_pool: null # with pool: how many pool models; null: task=train_lgan's (16,384)
 n_generate: 16
 truncation: null       # of the generated models' GAN noise: null: N(0, 1), the paper's; TAU
                        # (> 0): truncated to [-TAU, TAU], named in the report (task=generate's)

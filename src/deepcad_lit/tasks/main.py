@@ -16,10 +16,11 @@ Stages, each in the run folder:
 2. the test split reconstructed and scored by ``task=evaluate_ae``'s code (ACC, median CD,
    invalid ratio); ``n_reconstruct`` test models written as STEP with a gallery of each ground
    truth beside its reconstruction;
-3. the latent GAN (``gan=true``): ``task=train_lgan`` within ``budget x shares.gan``, then
-   ``n_generate`` generated models (STEP, STL, PNG) and their gallery, from N(0, 1) noise
-   (the paper's) or, with ``truncation=TAU``, noise truncated to [-TAU, TAU] (named in the
-   report and the gallery);
+3. the latent GAN (``gan=true``): ``task=train_lgan`` within ``budget x shares.gan`` on the
+   train split's latents (``gan_latents=train+pool``: those of the stream's pool too,
+   :mod:`~deepcad_lit.tasks.train_lgan`), then ``n_generate`` generated models (STEP, STL,
+   PNG) and their gallery, from N(0, 1) noise (the paper's) or, with ``truncation=TAU``,
+   noise truncated to [-TAU, TAU] (named in the report and the gallery);
 4. training curves (PNG), ``metrics.json`` and ``report.md`` (figures, configuration, machine,
    time, pictures inline), and a summary on the console saying where everything is.
 
@@ -166,17 +167,43 @@ def _pair_gallery(out: Path, chosen, paths, results) -> Path:
                                  right_frames=[f for _, f in right]), out)
 
 
+#: the main job's keys of task=train_lgan's: the task file's merge would overwrite a key of
+#: its own name, so the main job's are named apart (null: the task file's)
+GAN_KEYS = {"gan_latents": "latents", "gan_latents_pool": "latents_pool"}
+
+
 def gan_stage_cfg(cfg: DictConfig, ae_ckpt: str) -> DictConfig:
     """``cfg`` as ``task=train_lgan`` composes it: the latent GAN's model config and the
-    task's own settings (``conf/task/train_lgan.yaml``: trainer, callbacks, split, batch),
-    read from their one definition, with ``ae_ckpt`` set."""
+    task's own settings (``conf/task/train_lgan.yaml``: trainer, callbacks, split, batch,
+    latents), read from their one definition, with ``ae_ckpt`` set and the main job's
+    :data:`GAN_KEYS` (``gan_latents=train+pool``) over the task's where not null."""
     task = OmegaConf.load(CONF_DIR / "task" / "train_lgan.yaml")
     for key in ("defaults", "task_name", "entry"):
         task.pop(key, None)
     gan_cfg = copy.deepcopy(cfg)
     OmegaConf.set_struct(gan_cfg, False)
     gan_cfg.model = OmegaConf.load(CONF_DIR / "model" / "latent_gan.yaml")
-    return OmegaConf.merge(gan_cfg, task, {"ae_ckpt": ae_ckpt})
+    ours = {task_key: cfg.get(key) for key, task_key in GAN_KEYS.items()
+            if cfg.get(key) is not None}
+    return OmegaConf.merge(gan_cfg, task, {"ae_ckpt": ae_ckpt, **ours})
+
+
+def check_gan_latents(cfg: DictConfig) -> None:
+    """The GAN stage's latents (``gan_latents``, ``gan_latents_pool``) refused before the
+    autoencoder trains where they are no source or the data has no pool: a UsageError naming
+    the main job's key."""
+    from hydra.utils import instantiate
+
+    from .train_lgan import latent_sources
+
+    task = OmegaConf.load(CONF_DIR / "task" / "train_lgan.yaml")
+    latents = cfg.get("gan_latents") or task.latents
+    if "pool" not in str(latents):
+        latent_sources(latents, None, key="gan_latents", n_key="gan_latents_pool")
+        return
+    pool_n = cfg.get("gan_latents_pool")
+    latent_sources(latents, task.latents_pool if pool_n is None else pool_n,
+                   instantiate(cfg.data), key="gan_latents", n_key="gan_latents_pool")
 
 
 def train_and_generate(cfg: DictConfig, run_dir: Path, ae_ckpt: str) -> dict[str, Any]:
@@ -257,8 +284,11 @@ def write_markdown(run_dir: Path, cfg: DictConfig, result: dict[str, Any]) -> Pa
         strict = g.get("strict")              # the strict count beside the release protocol's
         beside = (f"; strict (the decoded rows as they are): {strict['valid']} valid "
                   f"({percent(strict['valid_share'])} %)" if strict else "")
+        sources = gen["train"].get("latents_from") or {}
+        on = (" on " + " + ".join(f"{n:,} {name}" for name, n in sources.items()) + " latents"
+              if sources else "")
         lines += ["## Random generation (latent GAN)", "",
-                  f"{gen['train']['iterations']} generator iterations; {g['drawn']} models "
+                  f"{gen['train']['iterations']} generator iterations{on}; {g['drawn']} models "
                   f"drawn, {g['valid']} valid ({percent(g['valid_share'])} %, "
                   f"{g.get('protocol', 'strict')} protocol){beside}; failures: "
                   f"{g['failures_by_class'] or 'none'}.",
@@ -346,8 +376,9 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     from .generate import check_truncation
 
     refuse_distributed(cfg)
-    if cfg.get("gan", True):                     # a bad truncation refused before training
+    if cfg.get("gan", True):           # a bad truncation or latents refused before training
         check_truncation(cfg.get("truncation"))
+        check_gan_latents(cfg)
     t0 = time.perf_counter()
     run_dir = Path(cfg.paths.output_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
