@@ -10,7 +10,10 @@ of ``task=train_lgan`` the text after it split on whitespace (``'paper:'``: none
 own ``model=latent_gan``, the paper's reading, which the main job's GAN stage trains). No
 ``--row``: one row, ``paper:``. The issue-26 levers: ``model=latent_gan_release`` (the release's
 network), ``lgan_batch_size=N``, ``model.n_critic=N``, ``model.lr=X``, the width
-``model.generator.d_hidden=N model.critic.d_hidden=N``. A row may not set what the benchmark
+``model.generator.d_hidden=N model.critic.d_hidden=N``, the latents it learns from
+``latents=train+pool latents_pool=16384`` (the stream pool's too; their cache is made by the
+row's first training, before its fit: in that seed's ``train_wall_s``, not in its budget's
+minutes; ``--data`` needs a pool: ``procedural``). A row may not set what the benchmark
 sets (``seed``, ``budget``, ``ae_ckpt``, ``data``, ``task``, ``hydra.*``).
 
 For each row, for seed ``0`` .. ``K-1``, one after another (each with torch's own threads, as
