@@ -35,6 +35,24 @@ def load_benchmark(name: str):
     return module
 
 
+def tiny_autoencoder_ckpt(path: Path) -> Path:
+    """A checkpoint of an untrained tiny autoencoder (representation ``ours``, d_z 16) at
+    ``path``, as a trainer writes it: for tests of the plumbing, whose numbers mean nothing."""
+    import lightning as L
+    import torch
+
+    from deepcad_lit.lit.autoencoder import CADAutoencoder
+    from deepcad_lit.models.autoencoder import CADTransformer
+
+    torch.manual_seed(0)
+    model = CADAutoencoder(CADTransformer(d_model=32, n_heads=2, n_layers_enc=1,
+                                          n_layers_dec=1, dim_ff=32, d_z=16, arg_embed_dim=8))
+    trainer = L.Trainer(logger=False, enable_checkpointing=False, enable_progress_bar=False)
+    trainer.strategy.connect(model)
+    trainer.save_checkpoint(path)
+    return path
+
+
 # --- small solids (the tests of cad.mesh and cad.points) ----------------------------------
 
 def solid_of(loop, height: float):

@@ -14,6 +14,7 @@ from pathlib import Path
 import pytest
 
 from test_train_cli import procedural_root, run_cli, tiny_run  # noqa: F401 (fixture)
+from conftest import tiny_autoencoder_ckpt
 
 
 def user_error(args: list[str], cwd: Path | None = None) -> tuple[str, str]:
@@ -35,20 +36,7 @@ def user_error(args: list[str], cwd: Path | None = None) -> tuple[str, str]:
 def tiny_ckpt(tmp_path_factory) -> Path:
     """A checkpoint of an untrained tiny network (representation ``ours``), as a trainer
     writes it."""
-    import lightning as L
-    import torch
-
-    from deepcad_lit.lit.autoencoder import CADAutoencoder
-    from deepcad_lit.models.autoencoder import CADTransformer
-
-    torch.manual_seed(0)
-    model = CADAutoencoder(CADTransformer(d_model=32, n_heads=2, n_layers_enc=1,
-                                          n_layers_dec=1, dim_ff=32, d_z=16, arg_embed_dim=8))
-    trainer = L.Trainer(logger=False, enable_checkpointing=False, enable_progress_bar=False)
-    trainer.strategy.connect(model)
-    path = tmp_path_factory.mktemp("ckpt") / "tiny.ckpt"
-    trainer.save_checkpoint(path)
-    return path
+    return tiny_autoencoder_ckpt(tmp_path_factory.mktemp("ckpt") / "tiny.ckpt")
 
 
 def test_no_data_at_data_root(tmp_path):

@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 from deepcad_lit.cad import macro as M, read_vec, write_vec
+from conftest import tiny_autoencoder_ckpt
 
 ROOT = Path(__file__).resolve().parents[1]
 N_MODELS = 6          # real models per run: enough for a median, few enough for ~1 min in all
@@ -240,19 +241,7 @@ def test_evaluate_generation_half_the_reference(models, cache_dir):
 def test_evaluate_ae_from_a_checkpoint(data_root, reference_dir, cache_dir, tmp_path):
     """ckpt=...: reconstruct the test split into the run dir, then score it (an untrained
     network: the numbers mean nothing, the plumbing is what is checked)."""
-    import lightning as L
-    import torch
-
-    from deepcad_lit.lit.autoencoder import CADAutoencoder
-    from deepcad_lit.models.autoencoder import CADTransformer
-
-    torch.manual_seed(0)
-    model = CADAutoencoder(CADTransformer(d_model=32, n_heads=2, n_layers_enc=1,
-                                          n_layers_dec=1, dim_ff=32, d_z=16, arg_embed_dim=8))
-    trainer = L.Trainer(logger=False, enable_checkpointing=False, enable_progress_bar=False)
-    trainer.strategy.connect(model)
-    ckpt = tmp_path / "tiny.ckpt"
-    trainer.save_checkpoint(ckpt)
+    ckpt = tiny_autoencoder_ckpt(tmp_path / "tiny.ckpt")
     run_dir = tmp_path / "run"
     _cli("task=evaluate_ae", f"ckpt={ckpt}", "data=deepcad", f"data.root={data_root}",
          "data.num_workers=0", f"gt_json={reference_dir / 'cad_json'}",

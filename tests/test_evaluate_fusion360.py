@@ -16,6 +16,7 @@ from deepcad_lit.cad import CADFormatError
 from deepcad_lit.cad.fusion360 import is_fusion360_file, load_cad_json, load_fusion360_json
 
 from test_train_cli import compose_run, run_cli
+from conftest import tiny_autoencoder_ckpt
 
 PAPER = "| DeepCAD (paper, Table 4) | 97.90 | 96.45 | 0.796 | 1.62 | - | - |"  # no figures over all
 
@@ -101,20 +102,8 @@ def test_ground_truth_as_prediction_scores_at_the_floor(fusion_data, tmp_path):
 def test_evaluate_ae_from_a_checkpoint(fusion_data, tmp_path):
     """task=evaluate_ae data=fusion360 ckpt=...: reconstructs every test model, scores them,
     prints both lines (an untrained tiny network: the plumbing is what is checked)."""
-    import lightning as L
-    import torch
-
-    from deepcad_lit.lit.autoencoder import CADAutoencoder
-    from deepcad_lit.models.autoencoder import CADTransformer
-
     overrides, test_ids = fusion_data
-    torch.manual_seed(0)
-    model = CADAutoencoder(CADTransformer(d_model=32, n_heads=2, n_layers_enc=1,
-                                          n_layers_dec=1, dim_ff=32, d_z=16, arg_embed_dim=8))
-    trainer = L.Trainer(logger=False, enable_checkpointing=False, enable_progress_bar=False)
-    trainer.strategy.connect(model)
-    ckpt = tmp_path / "tiny.ckpt"
-    trainer.save_checkpoint(ckpt)
+    ckpt = tiny_autoencoder_ckpt(tmp_path / "tiny.ckpt")
     run_dir = tmp_path / "run"
     proc = run_cli(["task=evaluate_ae", *overrides, f"ckpt={ckpt}", "workers=2",
                     "progress=false", "cache_dir=null", f"hydra.run.dir={run_dir}"],

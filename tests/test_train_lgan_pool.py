@@ -26,6 +26,7 @@ from deepcad_lit.tasks import main, train_lgan
 
 from test_gan_budget import benchmark_module
 from test_train_cli import compose_run, make_procedural
+from conftest import tiny_autoencoder_ckpt
 
 N_FIXED, N_POOL, K = 24, 40, 8
 TWIN = "9999/twin0003"          # a validation model whose vector is pool model 3's
@@ -52,20 +53,7 @@ def data(tmp_path_factory) -> dict:
 @pytest.fixture(scope="module")
 def ae_ckpt(tmp_path_factory) -> Path:
     """An untrained tiny autoencoder (d_z 16), as a trainer writes it."""
-    import lightning as L
-    import torch
-
-    from deepcad_lit.lit.autoencoder import CADAutoencoder
-    from deepcad_lit.models.autoencoder import CADTransformer
-
-    torch.manual_seed(0)
-    model = CADAutoencoder(CADTransformer(d_model=32, n_heads=2, n_layers_enc=1,
-                                          n_layers_dec=1, dim_ff=32, d_z=16, arg_embed_dim=8))
-    trainer = L.Trainer(logger=False, enable_checkpointing=False, enable_progress_bar=False)
-    trainer.strategy.connect(model)
-    path = tmp_path_factory.mktemp("ae") / "tiny.ckpt"
-    trainer.save_checkpoint(path)
-    return path
+    return tiny_autoencoder_ckpt(tmp_path_factory.mktemp("ae") / "tiny.ckpt")
 
 
 def _data(data: dict) -> list[str]:
