@@ -67,7 +67,14 @@ FIGURES = (("acc_cmd", "acc_cmd", None), ("acc_param", "acc_param", None),
            ("strict_acc_cmd", "strict", "acc_cmd"), ("strict_acc_param", "strict", "acc_param"),
            ("strict_invalid_ratio", "strict", "invalid_ratio"),
            ("train_acc_cmd", "train", "acc_cmd"), ("train_acc_param", "train", "acc_param"),
-           ("steps", "steps", None), ("minutes", "minutes", None))
+           ("steps", "steps", None), ("minutes", "minutes", None),
+           # select=cd: the checkpoint the monitor would have kept, scored on the same run
+           ("monitor_acc_cmd", "monitor_best", "acc_cmd"),
+           ("monitor_acc_param", "monitor_best", "acc_param"),
+           ("monitor_median_cd", "monitor_best", "median_cd"),
+           ("monitor_cd_median_all_x1e3", "monitor_best", "cd_median_all_x1e3"),
+           ("monitor_close_share", "monitor_best", "close_share"),
+           ("monitor_invalid_ratio", "monitor_best", "invalid_ratio"))
 
 
 def main() -> None:
@@ -241,6 +248,8 @@ def _value(row: dict, key: str, inner: str | None):
 #: null counts as +infinite. The value: which rows measured the figure at all.
 NEVER_FIGURES = {
     "cd_median_all_x1e3": lambda r: "cd_median_all_x1e3" in r,
+    "monitor_cd_median_all_x1e3": lambda r: "cd_median_all_x1e3" in (r.get("monitor_best")
+                                                                     or {}),
     "minutes_to_val_acc_cmd_95": lambda r: bool((r.get("time_to_quality") or {}).get(
         "timed_validations")),
     "minutes_to_val_acc_param_80": lambda r: bool((r.get("time_to_quality") or {}).get(

@@ -189,3 +189,49 @@ def test_reconstruct_reads_the_split_asked_for(procedural20, tmp_path):
     with pytest.raises(UsageError, match="split='train'"):
         reconstruct(model, CADDataModule(root=str(procedural20), batch_size=4),
                     tmp_path / "train", progress=False, split="train")
+
+
+def test_equal_budget_scores_the_monitors_best_beside_the_selected(tmp_path, monkeypatch):
+    """With select=cd, task=equal_budget also tests the checkpoint the monitor would have kept
+    (the candidate first by its monitored value) into evaluate_ae_monitor/, so the selection's
+    gain is paired on one training; where the selection kept that one, it is not scored
+    twice; the benchmark summarises both over seeds."""
+    from omegaconf import OmegaConf
+
+    from deepcad_lit.tasks import equal_budget, evaluate_ae
+    from conftest import load_benchmark
+
+    scored = []
+
+    def fake_run(cfg):
+        scored.append((cfg.ckpt, Path(cfg.paths.output_dir).name))
+        return {"acc_cmd": 0.9, "acc_param": 0.7, "cd_median_x1e3": 5.0, "cd_mean_x1e3": 9.0,
+                "invalid_ratio": 0.1, "cd_median_all_x1e3": 6.0, "close_share": 0.5,
+                "protocol": "release"}
+
+    monkeypatch.setattr(evaluate_ae, "run", fake_run)
+    cfg = OmegaConf.create({"paths": {"output_dir": str(tmp_path)}, "method": None})
+    monkeypatch.setattr(equal_budget, "evaluate_cfg", lambda c, out, ckpt: OmegaConf.create(
+        {"ckpt": ckpt, "paths": {"output_dir": str(out)}}))
+    selection_record = {"candidates": [{"path": "b.ckpt", "rank_in": 1, "rank": 0},
+                                       {"path": "a.ckpt", "rank_in": 0, "rank": 1}]}
+    selected = {"acc_cmd": 0.95, "acc_param": 0.8, "median_cd": 0.004, "invalid_ratio": 0.05,
+                "cd_median_all_x1e3": 4.5, "close_share": 0.6}
+    row = equal_budget.monitor_best_row(cfg, tmp_path, selection_record, "b.ckpt", selected)
+    assert scored == [("a.ckpt", "evaluate_ae_monitor")]
+    assert row["checkpoint"] == "a.ckpt" and row["same_as_selected"] is False
+    assert row["acc_param"] == 0.7 and row["median_cd"] == 0.005
+    assert row["cd_median_all_x1e3"] == 6.0
+
+    scored.clear()               # the selection kept the monitor's best: its row, not rescored
+    same = equal_budget.monitor_best_row(cfg, tmp_path, selection_record, "a.ckpt", selected)
+    assert scored == [] and same["same_as_selected"] is True and same["acc_param"] == 0.8
+    assert equal_budget.monitor_best_row(cfg, tmp_path, None, "a.ckpt", selected) is None
+
+    bench = load_benchmark("equal_budget")
+    rows = [{"acc_cmd": 0.95, "acc_param": 0.8, "cd_median_all_x1e3": 4.5,
+             "monitor_best": row}, {"acc_cmd": 0.9, "acc_param": 0.75,
+                                    "cd_median_all_x1e3": 5.0, "monitor_best": same}]
+    stats = bench.summarize(rows)["stats"]
+    assert stats["monitor_acc_param"]["min"] == 0.7 and stats["monitor_acc_param"]["n"] == 2
+    assert stats["monitor_cd_median_all_x1e3"]["median"] is not None

@@ -31,7 +31,8 @@ the overrides of the run, where the validation loss left its early plateau
 (:func:`plateau_end`, from the run's CSV log: ``plateau_end_step``, None if it never did, and
 ``plateau``, the points it used), the checkpoint scored (``best_checkpoint``) and how it was
 chosen (``selected_by``; ``selection``: every candidate's validation figures, with
-``select=cd``), and the time to quality (:func:`time_to_quality` of the
+``select=cd``; there also ``monitor_best``, the test row of the checkpoint the monitor
+would have kept, scored beside it: :func:`monitor_best_row`), and the time to quality (:func:`time_to_quality` of the
 same log): ``minutes_to_val_acc_cmd_95`` and ``minutes_to_val_acc_param_80``, the wall-clock
 minutes of training (the time budget's clock, logged as ``time/minutes`` at each
 validation) at the first validation with ACC_cmd >= 95% / ACC_param >= 80%, null where none
@@ -299,6 +300,9 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         "selection": trained.get("selection"), "machine": machine(),
         "overrides": _overrides(),
     }
+    if trained.get("selected_by") == "cd":
+        result["monitor_best"] = monitor_best_row(cfg, run_dir, trained.get("selection"),
+                                                  best, result)
     opts = cfg.get("plateau") or {}
     plateau = run_plateau(run_dir, int(opts.get("reference_step", 50)),
                           float(opts.get("drop", 0.1)))
@@ -319,6 +323,31 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         "invalid_ratio", "steps", "minutes", "plateau_end_step",
         *(key for key, _, _ in QUALITY_TARGETS))})
     return result
+
+
+def monitor_best_row(cfg: DictConfig, run_dir: Path, selection: dict[str, Any] | None,
+                     selected: str, selected_row: dict[str, Any]) -> dict[str, Any] | None:
+    """With ``select=cd``: the test row of the checkpoint the monitor would have kept (the
+    candidate first by its monitored value, ``rank_in`` 0), scored like the selected one
+    into ``evaluate_ae_monitor/`` -- the same training scored both ways, so the selection's
+    gain is a paired figure that the machine's load does not touch. ``checkpoint``, and
+    ``same_as_selected`` (then the selected row's figures, not scored twice); None where the
+    selection names no candidate."""
+    from . import evaluate_ae
+
+    first = [c for c in (selection or {}).get("candidates") or [] if c.get("rank_in") == 0]
+    if not first:
+        return None
+    path = str(first[0]["path"])
+    keys = ("acc_cmd", "acc_param", "median_cd", "mean_cd", "invalid_ratio",
+            "cd_median_all_x1e3", "close_share", "protocol")
+    if path == str(selected):
+        return {**{k: selected_row.get(k) for k in keys}, "checkpoint": path,
+                "same_as_selected": True}
+    log.info("select=cd chose %s; scoring the monitor's best %s on the test split beside it",
+             selected, path)
+    report = evaluate_ae.run(evaluate_cfg(cfg, run_dir / "evaluate_ae_monitor", path))
+    return {**_row(report), "checkpoint": path, "same_as_selected": False}
 
 
 def _overrides() -> list[str]:
