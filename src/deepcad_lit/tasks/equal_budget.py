@@ -32,12 +32,12 @@ the overrides of the run, where the validation loss left its early plateau
 ``plateau``, the points it used), the checkpoint scored (``best_checkpoint``) and how it was
 chosen (``selected_by``; ``selection``: every candidate's validation figures, with
 ``select=cd``; there also ``monitor_best``, the test row of the checkpoint the monitor
-would have kept, scored beside it: :func:`monitor_best_row`), and the time to quality (:func:`time_to_quality` of the
-same log): ``minutes_to_val_acc_cmd_95`` and ``minutes_to_val_acc_param_80``, the wall-clock
-minutes of training (the time budget's clock, logged as ``time/minutes`` at each
-validation) at the first validation with ACC_cmd >= 95% / ACC_param >= 80%, null where none
-reached it; ``time_to_quality`` has their steps and the validations it read (null without a
-CSV log: not measured).
+would have kept, scored beside it: :func:`monitor_best_row`), and the time to quality
+(:func:`time_to_quality` of the same log): ``minutes_to_val_acc_cmd_95`` and
+``minutes_to_val_acc_param_80``, the wall-clock minutes of training (the time budget's
+clock, logged as ``time/minutes`` at each validation) at the first validation with ACC_cmd
+>= 95% / ACC_param >= 80%, null where none reached it; ``time_to_quality`` has their steps
+and the validations it read (null without a CSV log: not measured).
 """
 
 from __future__ import annotations

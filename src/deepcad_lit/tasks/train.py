@@ -20,10 +20,10 @@ invalid model as infinite (``cd_median_all_x1e3``), ties broken by the release's
 is tested and written as ``best_checkpoint``, with ``selected_by`` and ``selection`` (each
 candidate's path, epoch, step, monitored value, CD figures, invalid ratio, ``failed``: why a
 candidate that could not be scored ranks last). ``task=equal_budget`` trains through here, so
-``select=cd`` there scores the selected checkpoint. Its cost is an estimate, not measured at
-these sizes: K reconstructions and kernel builds of N models, roughly K x N / 20 seconds on
-2 cores for procedural models (the main job scored 100 test models, both protocols, in 4.8
-s; selection scores one protocol), a few times that for real models. One process only.
+``select=cd`` there scores the selected checkpoint (and, beside it, the monitor's best:
+``monitor_best``). Its cost, measured: 10-16 s after the fit for 5 candidates on the 62
+validation models of ``cad_json/0001`` (2 cores); keeping 5 checkpoints costs no steps (one of
+the main job's network is 16 MB and saves in ~25 ms). One process only.
 
 Resuming (:func:`resume_checkpoint`): ``ckpt_path=PATH``; ``ckpt_path=last``, the run
 folder's own ``checkpoints/last.ckpt``, else the newest ``last.ckpt`` of the task's earlier
