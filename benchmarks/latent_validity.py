@@ -39,7 +39,7 @@ import torch
 def nearest(a: torch.Tensor, b: torch.Tensor, skip_self: bool = False) -> torch.Tensor:
     """For each row of ``a``, its distance to the nearest row of ``b`` (itself left out where
     ``skip_self``: ``a`` is ``b``)."""
-    d = torch.cdist(a, b)
+    d = torch.cdist(a, b, compute_mode="donot_use_mm_for_euclid_dist")   # exact, not via a @ b
     if skip_self:
         d.fill_diagonal_(float("inf"))
     return d.min(dim=1).values
