@@ -212,6 +212,11 @@ def test_the_main_job_passes_gan_latents_to_its_gan_stage(data, tmp_path):
     and a main job whose data has no pool is refused before the autoencoder trains."""
     default = main.gan_stage_cfg(compose_run([], tmp_path / "a"), "ae.ckpt")
     assert (default.latents, default.latents_pool) == ("train", 16384)
+    assert default.lgan_batch_size == 64           # the main job's, measured at its budget
+    assert main.gan_stage_cfg(compose_run(["gan_batch_size=null"], tmp_path / "n"),
+                              "ae.ckpt").lgan_batch_size == 256      # the task's, the paper's
+    assert main.gan_stage_cfg(compose_run(["budget=null"], tmp_path / "p"),
+                              "ae.ckpt").lgan_batch_size == 256      # the paper's schedule
     cfg = compose_run(["gan_latents=train+pool", "gan_latents_pool=8"], tmp_path / "b")
     stage = main.gan_stage_cfg(cfg, "ae.ckpt")
     assert (stage.latents, stage.latents_pool, stage.ae_ckpt) == ("train+pool", 8, "ae.ckpt")

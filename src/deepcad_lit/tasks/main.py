@@ -169,14 +169,17 @@ def _pair_gallery(out: Path, chosen, paths, results) -> Path:
 
 #: the main job's keys of task=train_lgan's: the task file's merge would overwrite a key of
 #: its own name, so the main job's are named apart (null: the task file's)
-GAN_KEYS = {"gan_latents": "latents", "gan_latents_pool": "latents_pool"}
+GAN_KEYS = {"gan_latents": "latents", "gan_latents_pool": "latents_pool",
+            "gan_batch_size": "lgan_batch_size"}
 
 
 def gan_stage_cfg(cfg: DictConfig, ae_ckpt: str) -> DictConfig:
     """``cfg`` as ``task=train_lgan`` composes it: the latent GAN's model config and the
     task's own settings (``conf/task/train_lgan.yaml``: trainer, callbacks, split, batch,
     latents), read from their one definition, with ``ae_ckpt`` set and the main job's
-    :data:`GAN_KEYS` (``gan_latents=train+pool``) over the task's where not null."""
+    :data:`GAN_KEYS` (``gan_latents=train+pool``, ``gan_batch_size=64``) over the task's where
+    not null; ``gan_batch_size`` only within a budget (it was measured at the stage's 1.35
+    minutes; ``budget=null``, the paper's 200,000 iterations, keeps the paper's batch)."""
     task = OmegaConf.load(CONF_DIR / "task" / "train_lgan.yaml")
     for key in ("defaults", "task_name", "entry"):
         task.pop(key, None)
@@ -184,7 +187,8 @@ def gan_stage_cfg(cfg: DictConfig, ae_ckpt: str) -> DictConfig:
     OmegaConf.set_struct(gan_cfg, False)
     gan_cfg.model = OmegaConf.load(CONF_DIR / "model" / "latent_gan.yaml")
     ours = {task_key: cfg.get(key) for key, task_key in GAN_KEYS.items()
-            if cfg.get(key) is not None}
+            if cfg.get(key) is not None
+            and not (key == "gan_batch_size" and cfg.get("budget") is None)}
     return OmegaConf.merge(gan_cfg, task, {"ae_ckpt": ae_ckpt, **ours})
 
 
