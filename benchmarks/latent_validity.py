@@ -4,14 +4,14 @@ latents, between them, and of GANs' samples, each decoded and built by the relea
     .venv/bin/python benchmarks/latent_validity.py --ae AE.ckpt [--gan LGAN.ckpt ...] \\
         [--n 200] [--noise 0.05 0.1 0.2 0.5] [--seed 0] [--workers N]
 
-Why (issue 26): the training latents decode to models that build ~100% of the time, uniform
-z to ~18%, the GANs' samples to 42-66% after any training the main job affords. Whether a
+Why (issue 26): uniform z decodes to models that build ~18% of the time, the GANs' samples
+to 42-66% after any training the main job affords, the training models themselves 100%. Whether a
 GAN's samples fail because they land *between* the training latents (where the decoder was
 never trained) or *near* them (where it is not robust) decides the remedy: a better GAN, or a
 decoder trained to be robust around its latents. So, for ``--n`` latents a set:
 
-- ``train``: training latents (``task=encode``'s cache beside the checkpoint, computed first
-  if missing), decoded;
+- ``train``: training latents (``task=encode``'s cache beside the checkpoint; where it is
+  missing the script says how to make it), decoded;
 - ``train + noise S``: each plus Gaussian noise of S times the latents' own per-dimension
   standard deviation, clipped to [-1, 1] (the bottleneck's tanh range);
 - ``midpoints``: the mean of two random training latents;
@@ -86,17 +86,14 @@ def main() -> None:
     z_train = torch.from_numpy(read_latents(path).z)
     ae = load_frozen_autoencoder(ns.ae, task="latent_validity")
     sets = latent_sets(z_train, ns.n, ns.noise, ns.seed)
-    decoded: dict[str, dict[str, np.ndarray]] = {}
-    for name, z in sets.items():
-        vecs = ae.decode_vectors(z).numpy()
-        decoded[name] = {f"{k:06d}": v for k, v in enumerate(vecs)}
     for ckpt in ns.gan:
         gan, _ = load_generator(ckpt, ns.ae)
         parts = Path(ckpt).resolve().parts     # <row>/seed_<S>/train/checkpoints/lgan.ckpt
         name = "GAN " + ("/".join(parts[-5:-3]) if len(parts) > 5 else str(ckpt))
-        with torch.no_grad():
-            sets[name] = gan.sample(ns.n, generator=torch.Generator().manual_seed(ns.seed))
-        decoded[name] = {f"{k:06d}": v for k, v in enumerate(ae.decode_vectors(sets[name]).numpy())}
+        sets[name] = gan.sample(ns.n, generator=torch.Generator().manual_seed(ns.seed))
+    decoded: dict[str, dict[str, np.ndarray]] = {
+        name: {f"{k:06d}": v for k, v in enumerate(ae.decode_vectors(z).numpy())}
+        for name, z in sets.items()}
 
     spacing = float(nearest(z_train, z_train, skip_self=True).median())
     out: dict[str, dict] = {}
@@ -106,7 +103,7 @@ def main() -> None:
                                   seed=ns.seed, workers=ns.workers)
         s = summarize(clouds)
         ratio = (float(nearest(sets[name], z_train).median()) / spacing
-                 if name in sets and name != "train" else 0.0)
+                 if name != "train" else 0.0)
         out[name] = {"valid_share": s["valid"] / s["models"], "valid": s["valid"],
                      "n": s["models"], "nn_ratio": round(ratio, 3), "failures": s["failures"]}
         print(f"{name:<34} {100 * out[name]['valid_share']:6.1f}% {ratio:9.2f}  "

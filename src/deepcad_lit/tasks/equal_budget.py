@@ -339,10 +339,8 @@ def monitor_best_row(cfg: DictConfig, run_dir: Path, selection: dict[str, Any] |
     if not first:
         return None
     path = str(first[0]["path"])
-    keys = ("acc_cmd", "acc_param", "median_cd", "mean_cd", "invalid_ratio",
-            "cd_median_all_x1e3", "close_share", "protocol")
-    if path == str(selected):
-        return {**{k: selected_row.get(k) for k in keys}, "checkpoint": path,
+    if path == str(selected):                         # the row's keys, as _row makes them
+        return {**{k: selected_row.get(k) for k in _row({})}, "checkpoint": path,
                 "same_as_selected": True}
     log.info("select=cd chose %s; scoring the monitor's best %s on the test split beside it",
              selected, path)

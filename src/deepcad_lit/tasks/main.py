@@ -187,8 +187,9 @@ def gan_stage_cfg(cfg: DictConfig, ae_ckpt: str) -> DictConfig:
     OmegaConf.set_struct(gan_cfg, False)
     gan_cfg.model = OmegaConf.load(CONF_DIR / "model" / "latent_gan.yaml")
     ours = {task_key: cfg.get(key) for key, task_key in GAN_KEYS.items()
-            if cfg.get(key) is not None
-            and not (key == "gan_batch_size" and cfg.get("budget") is None)}
+            if cfg.get(key) is not None}
+    if cfg.get("budget") is None:                 # the paper's schedule: the paper's batch
+        ours.pop(GAN_KEYS["gan_batch_size"], None)
     return OmegaConf.merge(gan_cfg, task, {"ae_ckpt": ae_ckpt, **ours})
 
 
