@@ -263,3 +263,61 @@ def test_a_bad_truncation_is_refused_naming_the_key(tau):
     with pytest.raises(UsageError, match="^gan_truncation="):
         check_truncation(tau, key="gan_truncation")
     assert check_truncation(None) is None and check_truncation(1) == 1.0
+
+
+def _decoded_valid(model: LatentGANModule, net, n: int = 256) -> float:
+    """The mean P(valid) (models/validity.py) of n samples' decoding by ``net``."""
+    from deepcad_lit.models.validity import syntax_nll
+    with torch.no_grad():
+        z = model.sample(n, torch.Generator().manual_seed(7))
+        return float(torch.exp(-syntax_nll(net.command_logits(net.decode_hidden(z)))).mean())
+
+
+def _fit_on_latents(model: LatentGANModule, latents: torch.Tensor) -> None:
+    trainer = L.Trainer(max_epochs=1000, logger=False, enable_checkpointing=False,
+                        enable_progress_bar=False, enable_model_summary=False)
+    trainer.fit(model, DataLoader(TensorDataset(latents), batch_size=64, shuffle=True,
+                                  drop_last=True))
+
+
+def test_the_validity_term_raises_the_decoded_validity_and_stays_out_of_the_checkpoint(
+        tmp_path):
+    """validity_weight > 0: the generator's samples decode (by a frozen autoencoder) into
+    sequences that pass the command rules more often than the same GAN's without it, from
+    the same seed; the decoder is not saved in the GAN's checkpoint, which loads without it;
+    the fit without an attached autoencoder is refused."""
+    from conftest import tiny_autoencoder_ckpt
+    from deepcad_lit.lit.frozen import load_frozen_autoencoder
+
+    ae = load_frozen_autoencoder(tiny_autoencoder_ckpt(tmp_path / "ae.ckpt"))
+    net = ae.net
+    latents = torch.randn(512, 16) * 0.3
+    results = {}
+    for weight in (0.0, 20.0):
+        torch.manual_seed(0)
+        model = small_gan(d_z=16, lr=2e-3, iterations=100, n_critic=1,
+                          validity_weight=weight)
+        if weight:
+            model.attach_autoencoder(ae)
+        before = _decoded_valid(model, net)
+        _fit_on_latents(model, latents)
+        results[weight] = (before, _decoded_valid(model, net))
+    # an untrained decoder: few samples pass at first (~1.5%); 0.061 against 0.013 measured
+    assert results[0.0][0] == pytest.approx(results[20.0][0])        # the same start
+    assert results[20.0][1] > 2 * results[20.0][0]
+    assert results[20.0][1] > 2 * results[0.0][1]
+    assert not any(p.requires_grad for p in net.parameters())          # still frozen
+
+    trainer = L.Trainer(logger=False, enable_checkpointing=False, enable_progress_bar=False)
+    trainer.strategy.connect(model)
+    trainer.save_checkpoint(tmp_path / "lgan.ckpt")
+    state = torch.load(tmp_path / "lgan.ckpt", weights_only=True)
+    assert {k.split(".")[0] for k in state["state_dict"]} == {
+        "generator", "critic", "iterations_done", "critic_steps"}
+    back = LatentGANModule.load_from_checkpoint(str(tmp_path / "lgan.ckpt"))
+    assert back.hparams.validity_weight == 20.0 and back.sample(3).shape == (3, 16)
+
+    with pytest.raises(RuntimeError, match="attach_autoencoder"):
+        _fit_on_latents(small_gan(d_z=16, iterations=2, validity_weight=1.0), latents)
+    with pytest.raises(ValueError, match="validity_weight"):
+        small_gan(validity_weight=-1.0)

@@ -27,6 +27,8 @@ gan_latents_pool: null # with pool: how many pool models; null: task=train_lgan'
 gan_batch_size: 64     # the GAN stage's batch within a budget; null, or budget=null: task=
                        # train_lgan's (256, the paper's). At the stage's 1.35 minutes batch 64
                        # builds 53.5-54.5% against 45-46% (3 seeds a row, twice: README)
+gan_validity_weight: null  # the generator's decoded-validity term (model=latent_gan's
+                       # validity_weight); null: the model's (0, the paper's GAN)
 n_generate: 16
 truncation: null       # of the generated models' GAN noise: null: N(0, 1), the paper's; TAU
                        # (> 0): truncated to [-TAU, TAU], named in the report (task=generate's)

@@ -19,6 +19,17 @@ every step: Lightning writes only those, and each ``self.log`` costs a fixed ~0.
 every step made the module 0.86-0.89x the speed of a plain torch loop of the same step at
 batch 256 on 2 cores (``benchmarks/latent_gan.py``).
 
+Decoded validity (``validity_weight`` w > 0; 0, the paper's, by default): the generator's loss
+gains ``w * E[-log P(valid)]`` of its samples, P(valid) the probability that the frozen
+autoencoder's decoding of a sample passes the release's command rules
+(:func:`~deepcad_lit.models.validity.syntax_nll`: a segment starts with SOL, a circle is alone
+in its loop, a profile has a curve, there is an extrusion), the gradient flowing through the
+frozen decoder into the generator. The critic is the paper's; this term is a second,
+fixed critic of what the samples decode to (issue 26 item 3). It needs the autoencoder's
+network at training time (:meth:`LatentGANModule.attach_autoencoder`, which
+``task=train_lgan`` calls); sampling does not. Logged: ``train/syntax_valid``, the mean
+P(valid) of the latest generator step's samples.
+
 The checkpoint records the autoencoder it was trained against (``ae_ckpt`` path and
 ``ae_sha256``), so sampling later needs only this checkpoint (see ``lit/frozen.py``).
 """
@@ -32,6 +43,7 @@ import lightning as L
 import torch
 
 from ..models.latent_gan import LatentCritic, LatentGenerator, gradient_penalty
+from ..models.validity import syntax_nll
 
 
 class LatentGANModule(L.LightningModule):
@@ -45,12 +57,14 @@ class LatentGANModule(L.LightningModule):
         n_critic: critic steps per generator step.
         gp_weight: lambda of the gradient penalty.
         iterations: generator steps of the full schedule (training stops there).
+        validity_weight: w of the decoded-validity term (module doc); 0: none, the paper's.
     """
 
     def __init__(self, generator: LatentGenerator | None = None,
                  critic: LatentCritic | None = None, ae_ckpt: str = "", ae_sha256: str = "",
                  lr: float = 2e-4, beta1: float = 0.5, beta2: float = 0.9, n_critic: int = 5,
                  gp_weight: float = 10.0, iterations: int = 200_000,
+                 validity_weight: float = 0.0,
                  generator_config: Mapping | None = None, critic_config: Mapping | None = None):
         super().__init__()
         self.automatic_optimization = False
@@ -73,6 +87,27 @@ class LatentGANModule(L.LightningModule):
         self.register_buffer("critic_steps", torch.zeros((), dtype=torch.long))
         self._figures: dict[str, torch.Tensor] = {}     # the latest step's, until logged
         self._batch_size = 0
+        if validity_weight < 0:
+            raise ValueError(f"validity_weight={validity_weight}: expected >= 0 (0: off)")
+        # the frozen autoencoder's network for the validity term: kept out of the module's
+        # children, so it is neither saved in this checkpoint nor switched to train mode
+        self.__dict__["_decoder_net"] = None
+
+    def attach_autoencoder(self, autoencoder) -> None:
+        """The frozen autoencoder (a CADAutoencoder, :func:`~.frozen.load_frozen_autoencoder`)
+        whose decoder the validity term reads; needed to train with ``validity_weight`` > 0."""
+        net = autoencoder.net
+        net.eval()
+        net.requires_grad_(False)
+        self.__dict__["_decoder_net"] = net
+
+    def on_fit_start(self) -> None:
+        if self.hparams.validity_weight > 0:
+            if self._decoder_net is None:
+                raise RuntimeError("validity_weight > 0 needs the autoencoder's decoder: "
+                                   "call attach_autoencoder(ae) before the fit "
+                                   "(task=train_lgan does)")
+            self._decoder_net.to(self.device)
 
     @classmethod
     def from_release(cls, path) -> "LatentGANModule":
@@ -127,8 +162,14 @@ class LatentGANModule(L.LightningModule):
             self.critic.requires_grad_(False)        # the generator step needs no critic grads
             fake = self.generator(self.generator.sample_noise(n, device=real.device))
             loss_generator = -self.critic(fake).mean()
+            loss = loss_generator
+            if hp.validity_weight > 0:
+                net = self._decoder_net
+                nll = syntax_nll(net.command_logits(net.decode_hidden(fake)))
+                loss = loss + hp.validity_weight * nll.mean()
+                self._figures["train/syntax_valid"] = torch.exp(-nll.detach()).mean()
             opt_g.zero_grad(set_to_none=True)
-            self.manual_backward(loss_generator)
+            self.manual_backward(loss)
             opt_g.step()
             self.critic.requires_grad_(True)
             self.iterations_done += 1

@@ -171,15 +171,18 @@ def _pair_gallery(out: Path, chosen, paths, results) -> Path:
 #: its own name, so the main job's are named apart (null: the task file's)
 GAN_KEYS = {"gan_latents": "latents", "gan_latents_pool": "latents_pool",
             "gan_batch_size": "lgan_batch_size"}
+#: the main job's keys of the GAN's model (``model=latent_gan``'s), where not null
+GAN_MODEL_KEYS = {"gan_validity_weight": "validity_weight"}
 
 
 def gan_stage_cfg(cfg: DictConfig, ae_ckpt: str) -> DictConfig:
     """``cfg`` as ``task=train_lgan`` composes it: the latent GAN's model config and the
     task's own settings (``conf/task/train_lgan.yaml``: trainer, callbacks, split, batch,
     latents), read from their one definition, with ``ae_ckpt`` set and the main job's
-    :data:`GAN_KEYS` (``gan_latents=train+pool``, ``gan_batch_size=64``) over the task's where
-    not null; ``gan_batch_size`` only within a budget (it was measured at the stage's 1.35
-    minutes; ``budget=null``, the paper's 200,000 iterations, keeps the paper's batch)."""
+    :data:`GAN_KEYS` (``gan_latents=train+pool``, ``gan_batch_size=64``) over the task's and
+    :data:`GAN_MODEL_KEYS` (``gan_validity_weight=W``) over the model's, where not null;
+    ``gan_batch_size`` only within a budget (it was measured at the stage's 1.35 minutes;
+    ``budget=null``, the paper's 200,000 iterations, keeps the paper's batch)."""
     task = OmegaConf.load(CONF_DIR / "task" / "train_lgan.yaml")
     for key in ("defaults", "task_name", "entry"):
         task.pop(key, None)
@@ -190,7 +193,9 @@ def gan_stage_cfg(cfg: DictConfig, ae_ckpt: str) -> DictConfig:
             if cfg.get(key) is not None}
     if cfg.get("budget") is None:                 # the paper's schedule: the paper's batch
         ours.pop(GAN_KEYS["gan_batch_size"], None)
-    return OmegaConf.merge(gan_cfg, task, {"ae_ckpt": ae_ckpt, **ours})
+    model = {model_key: cfg.get(key) for key, model_key in GAN_MODEL_KEYS.items()
+             if cfg.get(key) is not None}
+    return OmegaConf.merge(gan_cfg, task, {"ae_ckpt": ae_ckpt, **ours, "model": model})
 
 
 def check_gan_latents(cfg: DictConfig) -> None:

@@ -57,6 +57,10 @@ Which latents (``latents``, issue 26 item 2's last lever; off by default):
   upper bound of the paper's novelty (the share of generated vectors equal to a pool model
   is not measured).
 
+Decoded validity (``model.validity_weight=W``, issue 26 item 3; 0, the paper's, by default): the
+generator also minimises W times ``-log P(valid)`` of its samples' decoding by the frozen
+autoencoder (:mod:`deepcad_lit.models.validity`), which is loaded here for it.
+
 The main job's GAN stage takes these as ``gan_latents`` / ``gan_latents_pool``
 (``conf/task/main.yaml``; null: this task's own, ``train``).
 """
@@ -154,6 +158,10 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     if model.d_z != latents.d_z:
         raise ValueError(f"the GAN makes {model.d_z}-d latents; the autoencoder's are "
                          f"{latents.d_z}-d (model.generator.d_z)")
+    if model.hparams.validity_weight > 0:     # the decoded-validity term reads its decoder
+        from deepcad_lit.lit.frozen import load_frozen_autoencoder
+        model.attach_autoencoder(load_frozen_autoencoder(ref.path, ref.sha256, device,
+                                                         task="train_lgan"))
     callbacks = instantiate_list(cfg.get("callbacks"))
     loggers = instantiate_list(cfg.get("logger"))
     precision.apply(cfg.trainer, allow_bf16=False)
