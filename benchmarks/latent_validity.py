@@ -17,12 +17,17 @@ decoder trained to be robust around its latents. So, for ``--n`` latents a set:
 - ``midpoints``: the mean of two random training latents;
 - each ``--gan``: ``--n`` of its samples (N(0, 1) noise, the paper's, drawn with ``--seed``).
 
-Beside each set's valid share: the median distance from each latent to its nearest training
-latent, over the median nearest-neighbour distance among the training latents themselves
-(``nn_ratio``: ~1 for a set that lies on the training latents' own spacing, >1 off them).
+Beside each set's valid share: ``rules_share``, the share whose decoded commands pass the
+release's command rules alone (no kernel; :mod:`deepcad_lit.models.validity`), and
+``p_rules``, the mean probability that a draw of the decoder's soft rows passes them (what a
+GAN's ``validity_weight`` term raises); and the median distance from each latent to its
+nearest training latent, over the median nearest-neighbour distance among the training
+latents themselves (``nn_ratio``: ~1 for a set that lies on the training latents' own
+spacing, >1 off them).
 
 Prints a table and the CPU; the last line is one JSON object: ``sets`` {name: {``valid_share``,
-``valid``, ``n``, ``nn_ratio``, ``failures``}}, ``ae``, ``gans``, ``n``, ``seed``, ``cpu``.
+``valid``, ``n``, ``nn_ratio``, ``failures``, ``rules_share``, ``p_rules``}}, ``ae``, ``gans``,
+``n``, ``seed``, ``cpu``.
 """
 
 from __future__ import annotations
@@ -62,6 +67,20 @@ def latent_sets(z_train: torch.Tensor, n: int, noise: list[float], seed: int
     return sets
 
 
+def rule_validity(net, z: torch.Tensor) -> tuple[float, float]:
+    """Of ``z``'s decoding by ``net`` (an autoencoder's network), by the release's command
+    rules alone (:mod:`deepcad_lit.models.validity`): the mean probability that a draw of
+    the soft rows passes them (what ``validity_weight`` trains on), and the share of argmax
+    decodings that pass them (the decoded vectors' commands)."""
+    from deepcad_lit.models.validity import syntax_valid_probability
+
+    with torch.no_grad():
+        logits = net.command_logits(net.decode_hidden(z))
+        soft = syntax_valid_probability(torch.softmax(logits, dim=-1))
+        hard = torch.nn.functional.one_hot(logits.argmax(-1), logits.shape[-1]).float()
+        return float(soft.mean()), float(syntax_valid_probability(hard).mean())
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--ae", required=True, help="the autoencoder checkpoint")
@@ -97,17 +116,19 @@ def main() -> None:
 
     spacing = float(nearest(z_train, z_train, skip_self=True).median())
     out: dict[str, dict] = {}
-    print(f"{'set':<34} {'valid':>7} {'nn_ratio':>9}  failures")
+    print(f"{'set':<34} {'valid':>7} {'nn_ratio':>9} {'rules':>7} {'P_rules':>7}  failures")
     for name, vectors in decoded.items():
         clouds = sample_generated(vectors, list(vectors), "release", n_points=200,
                                   seed=ns.seed, workers=ns.workers)
         s = summarize(clouds)
         ratio = (float(nearest(sets[name], z_train).median()) / spacing
                  if name != "train" else 0.0)
+        p_rules, rules_share = rule_validity(ae.net, sets[name])
         out[name] = {"valid_share": s["valid"] / s["models"], "valid": s["valid"],
-                     "n": s["models"], "nn_ratio": round(ratio, 3), "failures": s["failures"]}
-        print(f"{name:<34} {100 * out[name]['valid_share']:6.1f}% {ratio:9.2f}  "
-              f"{s['failures']}", flush=True)
+                     "n": s["models"], "nn_ratio": round(ratio, 3), "failures": s["failures"],
+                     "rules_share": rules_share, "p_rules": p_rules}
+        print(f"{name:<34} {100 * out[name]['valid_share']:6.1f}% {ratio:9.2f} "
+              f"{100 * rules_share:6.1f}% {100 * p_rules:6.1f}%  {s['failures']}", flush=True)
     print(f"CPU: {cpu_name()}; training latents {len(z_train)} of {path}; nearest-neighbour "
           f"spacing {spacing:.3f}")
     print(json.dumps({"sets": out, "ae": ns.ae, "gans": ns.gan, "n": ns.n, "seed": ns.seed,
