@@ -12,7 +12,8 @@ of its method; an evaluation with no such run is a row of its own. Writes ``tabl
 line: ACC in %, median CD x 10^3, invalid in %, then the median CD x 10^3 over all test models
 (an invalid one as infinite) and the close share in %, each labelled by the protocol of its
 evaluation, and the paper's Table 2 line of the method after ours. A value no run has is "-":
-nothing is invented.
+nothing is invented. Beside it ``table_seeds.md``: a row per method, each figure the median
+over its runs (seeds) with (min-max), its failed runs counted, the paper's line after it.
 
 A run that failed is a row too, marked ``failed`` with its reason, not left out: a Hydra job
 folder (``.hydra/config.yaml``) of a training or evaluation task that holds ``failed.json``
@@ -37,7 +38,7 @@ from omegaconf import DictConfig
 
 from deepcad_lit.run_status import failure_record, read_failure
 
-from .evaluate_ae import TABLE_HEADER, TABLE_RULE, table_line
+from .evaluate_ae import TABLE_HEADER, TABLE_RULE, cd_cell, percent, table_line
 from .train import METRICS_NAME
 
 log = logging.getLogger(__name__)
@@ -239,6 +240,62 @@ def to_csv(rows: list[dict[str, Any]]) -> str:
     return buf.getvalue()
 
 
+def by_method(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """One entry per method, in the rows' order: ``method``, ``runs`` (its runs that ended
+    with a result), ``failed`` (its failed runs), and for each of ``VALUES`` the (median,
+    min, max) over those runs that have it (None where none has; a failed run's partial
+    figures are not counted), and ``protocol`` (its runs' evaluation protocols)."""
+    import statistics
+
+    groups: dict[str, dict[str, Any]] = {}
+    for r in rows:
+        g = groups.setdefault(r["method"], {"method": r["method"], "ok": [], "failed": 0})
+        if r["status"] == "failed":
+            g["failed"] += 1
+        else:
+            g["ok"].append(r)
+    out = []
+    for g in groups.values():
+        entry = {"method": g["method"], "runs": len(g["ok"]), "failed": g["failed"],
+                 "protocol": sorted({str(r["protocol"]) for r in g["ok"] if r["protocol"]})}
+        for key in VALUES:
+            values = [r[key] for r in g["ok"] if r[key] is not None]
+            entry[key] = ((statistics.median(values), min(values), max(values))
+                          if values else None)
+        out.append(entry)
+    return out
+
+
+SEEDS_HEADER = ("| method | runs | ACC_cmd | ACC_param | median CD | invalid % | "
+                "median CD, all | close % |")
+
+
+def seeds_markdown(entries: list[dict[str, Any]]) -> str:
+    """The per-method table (:func:`by_method`): each cell the median over the method's runs
+    and, where they differ, (min-max); then the method's paper line."""
+    def cell(value, fmt) -> str:
+        if value is None:
+            return "-"
+        median, lo, hi = value
+        return fmt(median) if lo == hi else f"{fmt(median)} ({fmt(lo)}-{fmt(hi)})"
+
+    formats = {"acc_cmd": percent, "acc_param": percent, "cd_median_x1e3": cd_cell,
+               "invalid_ratio": percent, "cd_median_all_x1e3": cd_cell,
+               "close_share": percent}
+    lines = [SEEDS_HEADER, "|---|---|---|---|---|---|---|---|"]
+    for e in entries:
+        runs = f"{e['runs']}" + (f" ({e['failed']} failed)" if e["failed"] else "")
+        label = e["method"] + (f" ({', '.join(e['protocol'])} protocol)" if e["protocol"]
+                               else "")
+        lines.append(f"| {label} | {runs} | "
+                     + " | ".join(cell(e[k], formats[k]) for k in VALUES) + " |")
+        if e["method"] in PAPER_TABLE2:
+            acc_cmd, acc_param, cd, invalid = PAPER_TABLE2[e["method"]]
+            lines.append(f"| {e['method']} (paper) | | {percent(acc_cmd)} | "
+                         f"{percent(acc_param)} | {cd_cell(cd)} | {percent(invalid)} | - | - |")
+    return "\n".join(lines) + "\n"
+
+
 def _write_text(path: Path, text: str) -> None:
     tmp = path.with_name(f".tmp-{path.name}")
     tmp.write_text(text, encoding="utf-8")
@@ -251,14 +308,19 @@ def collect(runs: str | os.PathLike, out: str | os.PathLike | None = None) -> di
     out = Path(out) if out else Path(runs)
     out.mkdir(parents=True, exist_ok=True)
     markdown = to_markdown(rows)
+    methods = by_method(rows)
+    seeds = seeds_markdown(methods)
     _write_text(out / "table.md", markdown)
     _write_text(out / "table.csv", to_csv(rows))
+    _write_text(out / "table_seeds.md", seeds)
     failed = [r for r in rows if r["status"] == "failed"]
-    log.info("%d runs%s -> %s\n%s", len(rows), f", {len(failed)} failed" if failed else "",
-             out / "table.md", markdown)
+    log.info("%d runs%s -> %s\n%s\nper method, the median (min-max) over its runs -> %s\n%s",
+             len(rows), f", {len(failed)} failed" if failed else "", out / "table.md",
+             markdown, out / "table_seeds.md", seeds)
     for r in failed:
         log.warning("failed run %s (%s): %s", r["run"], r["method"], r["reason"])
-    return {"rows": rows, "markdown": markdown, "out": str(out)}
+    return {"rows": rows, "markdown": markdown, "methods": methods, "seeds_markdown": seeds,
+            "out": str(out)}
 
 
 def run(cfg: DictConfig) -> dict[str, Any]:
