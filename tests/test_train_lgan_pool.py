@@ -15,6 +15,7 @@ import json
 from pathlib import Path
 
 import pytest
+import torch
 
 from deepcad_lit.cad import UsageError
 from deepcad_lit.data import stream as S
@@ -131,6 +132,20 @@ def test_train_plus_pool_trains_on_train_and_k_pool_latents_encoded_once(
     assert pool_file.stat().st_mtime_ns == mtime
     assert again["latents_from"] == {"train": n_train, "pool": K}
     assert counted["modules"][1].latents.ids == dm.latents.ids
+
+
+def test_the_validity_term_trains_through_the_task_with_the_autoencoders_decoder(
+        data, ae_ckpt, tmp_path):
+    """model.validity_weight > 0: task=train_lgan loads the frozen autoencoder for the term,
+    the generator's steps report the decoded samples' P(valid), and the GAN's checkpoint
+    holds the GAN alone."""
+    result = _train(data, ae_ckpt, tmp_path / "v", "model.validity_weight=1.0")
+    assert result["iterations"] >= 2
+    assert 0.0 <= result["metrics"]["train/syntax_valid"] <= 1.0
+    state = torch.load(result["checkpoint"], map_location="cpu", weights_only=False)
+    assert state["hyper_parameters"]["validity_weight"] == 1.0
+    assert {k.split(".")[0] for k in state["state_dict"]} == {
+        "generator", "critic", "iterations_done", "critic_steps"}
 
 
 def test_the_pool_alone_and_a_stale_pool_cache(data, ae_ckpt, counted, tmp_path):
