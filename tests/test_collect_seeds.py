@@ -35,3 +35,33 @@ def test_by_method_gives_median_min_max_over_the_ok_runs():
     assert lines[4] == "| Alt-Rel (release protocol) | 1 (1 failed) | 85.00 | - | - | - | - | - |"
     assert lines[5].startswith("| Alt-Rel (paper) |")
     assert all(len(line.split("|")) == 10 for line in lines)
+
+
+def test_a_methods_several_runs_are_named_by_their_seed(tmp_path):
+    """Two runs of one method: each row of table.md names its seed (a failed one too, from
+    its job's config); a method with one run keeps its plain name."""
+    import json
+
+    import yaml
+
+    def job(name, method, seed, metrics=True):
+        folder = tmp_path / name
+        (folder / ".hydra").mkdir(parents=True)
+        (folder / ".hydra" / "config.yaml").write_text(yaml.safe_dump(
+            {"task_name": "equal_budget", "method": method, "seed": seed}))
+        if metrics:
+            (folder / "metrics.json").write_text(json.dumps(
+                {"method": method, "seed": seed, "metrics": {"test/acc_cmd": 0.9,
+                                                             "test/acc_param": 0.8}}))
+
+    job("0", "Ours", 0)
+    job("1", "Ours", 1, metrics=False)                      # killed
+    job("2", "Alt-Rel", 0)
+    result = collect.collect(tmp_path, tmp_path / "out")
+    names = [line.split("|")[1].strip() for line in result["markdown"].splitlines()[2:]]
+    assert names[0] == "Ours, seed 0"
+    assert names[1].startswith("Ours, seed 1 (failed: no metrics.json")
+    assert names[2:] == ["Ours (paper)", "Alt-Rel", "Alt-Rel (paper)"]
+    assert [r["seed"] for r in result["rows"]] == [0, 1, 0]
+    assert (tmp_path / "out" / "table_seeds.md").read_text().splitlines()[2].startswith(
+        "| Ours | 1 (1 failed) | 90.00 |")

@@ -11,7 +11,8 @@ of its method; an evaluation with no such run is a row of its own. Writes ``tabl
 ``table.csv`` into ``out`` (default: ``runs``), the rows as ``task=evaluate_ae`` prints its
 line: ACC in %, median CD x 10^3, invalid in %, then the median CD x 10^3 over all test models
 (an invalid one as infinite) and the close share in %, each labelled by the protocol of its
-evaluation, and the paper's Table 2 line of the method after ours. A value no run has is "-":
+evaluation (a method's rows named by their seed where it has several), and the paper's Table 2
+line of the method after ours. A value no run has is "-":
 nothing is invented. Beside it ``table_seeds.md``: a row per method, each figure the median
 over its runs (seeds) with (min-max), its failed runs counted, the paper's line after it.
 
@@ -80,7 +81,8 @@ def read_metrics(path: Path) -> dict[str, Any]:
         data = json.load(f)
     if not isinstance(data, dict):
         raise ValueError("not a JSON object")
-    record: dict[str, Any] = {"run": path.parent, "method": data.get("method")}
+    record: dict[str, Any] = {"run": path.parent, "method": data.get("method"),
+                              "seed": data.get("seed")}
     if isinstance(data.get("metrics"), dict):                 # task=train
         metrics = data["metrics"]
         record.update(kind="train",
@@ -145,15 +147,15 @@ def failed_runs(runs: Path, results: list[Path]) -> list[dict[str, Any]]:
             continue
         out.append({"kind": "failed", "run": folder, "reason": reason,
                     "method": str(data.get("method") or _job_method(folder, config)),
-                    **{k: None for k in VALUES}})
+                    "seed": config.get("seed"), **{k: None for k in VALUES}})
     return out
 
 
 # --- the table ---------------------------------------------------------------------------
 
 def collect_runs(runs: str | os.PathLike) -> list[dict[str, Any]]:
-    """The table's rows (``method``, ``VALUES``, ``protocol``, ``status`` ok | failed,
-    ``reason``, ``run``) for every run under ``runs``."""
+    """The table's rows (``method``, ``seed``, ``VALUES``, ``protocol``, ``status`` ok |
+    failed, ``reason``, ``run``) for every run under ``runs``."""
     runs = Path(runs)
     if not runs.is_dir():
         raise FileNotFoundError(f"runs folder {runs} does not exist")
@@ -191,20 +193,32 @@ def collect_runs(runs: str | os.PathLike) -> list[dict[str, Any]]:
             rows.append(failure | {"status": "failed"})
     rank = {m: i for i, m in enumerate(ROW_ORDER)}
     rows.sort(key=lambda r: (rank.get(r["method"], len(rank)), r["method"], str(r["run"])))
-    return [{"method": r["method"], **{k: r[k] for k in VALUES}, "protocol": r.get("protocol"),
-             "status": r.get("status", "ok"), "reason": r.get("reason"), "run": str(r["run"])}
+    return [{"method": r["method"], "seed": r.get("seed"), **{k: r[k] for k in VALUES},
+             "protocol": r.get("protocol"), "status": r.get("status", "ok"),
+             "reason": r.get("reason"), "run": str(r["run"])}
             for r in rows]
 
 
-def row_label(row: dict[str, Any]) -> str:
-    """The method cell of a row: the method, and for a failed run ``(failed: REASON)``, the
-    reason cut to :data:`REASON_CHARS` and kept out of the Markdown table's syntax."""
+def row_label(row: dict[str, Any], seed: bool = False) -> str:
+    """The method cell of a row: the method (with ``seed``, and the row's seed known:
+    ``METHOD, seed S``, which tells a method's runs apart), and for a failed run
+    ``(failed: REASON)``, the reason cut to :data:`REASON_CHARS` and kept out of the
+    Markdown table's syntax."""
+    name = row["method"]
+    if seed and row.get("seed") is not None:
+        name = f"{name}, seed {row['seed']}"
     if row.get("status") != "failed":
-        return row["method"]
+        return name
     reason = " ".join(str(row.get("reason") or "").split()).replace("|", "/")
     if len(reason) > REASON_CHARS:
         reason = reason[:REASON_CHARS - 3].rstrip() + "..."
-    return f"{row['method']} (failed: {reason})"
+    return f"{name} (failed: {reason})"
+
+
+def _several(rows: list[dict[str, Any]]) -> set[str]:
+    """The methods with more than one row (their rows are labelled by seed)."""
+    methods = [r["method"] for r in rows]
+    return {m for m in methods if methods.count(m) > 1}
 
 
 def paper_line(method: str) -> str | None:
@@ -219,8 +233,9 @@ def paper_line(method: str) -> str | None:
 def to_markdown(rows: list[dict[str, Any]]) -> str:
     """Our rows in the paper's order, each method's paper line after its last row."""
     lines = [TABLE_HEADER, TABLE_RULE]
+    several = _several(rows)
     for i, r in enumerate(rows):
-        lines.append(table_line(row_label(r), r))
+        lines.append(table_line(row_label(r, r["method"] in several), r))
         last = i + 1 == len(rows) or rows[i + 1]["method"] != r["method"]
         if last and paper_line(r["method"]):
             lines.append(paper_line(r["method"]))
@@ -234,8 +249,10 @@ def to_csv(rows: list[dict[str, Any]]) -> str:
     writer = csv.writer(buf, lineterminator="\n")
     header = [c.strip() for c in TABLE_HEADER.strip("|").split("|")]
     writer.writerow(header + ["status", "reason", "run"])
+    several = _several(rows)
     for r in rows:
-        cells = [c.strip() for c in table_line(row_label(r), r).strip().strip("|").split("|")]
+        cells = [c.strip() for c in table_line(row_label(r, r["method"] in several),
+                                               r).strip().strip("|").split("|")]
         writer.writerow(cells + [r.get("status", "ok"), r.get("reason") or "", r["run"]])
     return buf.getvalue()
 
