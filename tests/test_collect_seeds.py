@@ -54,8 +54,8 @@ def test_a_methods_several_runs_are_named_by_their_seed(tmp_path):
                 {"method": method, "seed": seed, "metrics": {"test/acc_cmd": 0.9,
                                                              "test/acc_param": 0.8}}))
 
-    job("0", "Ours", 0)
-    job("1", "Ours", 1, metrics=False)                      # killed
+    job("9", "Ours", 0)
+    job("10", "Ours", 1, metrics=False)     # killed; "10" sorts before "9" as text, not by seed
     job("2", "Alt-Rel", 0)
     result = collect.collect(tmp_path, tmp_path / "out")
     names = [line.split("|")[1].strip() for line in result["markdown"].splitlines()[2:]]

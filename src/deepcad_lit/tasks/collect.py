@@ -192,7 +192,8 @@ def collect_runs(runs: str | os.PathLike) -> list[dict[str, Any]]:
         if not mine:
             rows.append(failure | {"status": "failed"})
     rank = {m: i for i, m in enumerate(ROW_ORDER)}
-    rows.sort(key=lambda r: (rank.get(r["method"], len(rank)), r["method"], str(r["run"])))
+    rows.sort(key=lambda r: (rank.get(r["method"], len(rank)), r["method"],
+                             r.get("seed") is None, _seed_key(r.get("seed")), str(r["run"])))
     return [{"method": r["method"], "seed": r.get("seed"), **{k: r[k] for k in VALUES},
              "protocol": r.get("protocol"), "status": r.get("status", "ok"),
              "reason": r.get("reason"), "run": str(r["run"])}
@@ -213,6 +214,12 @@ def row_label(row: dict[str, Any], seed: bool = False) -> str:
     if len(reason) > REASON_CHARS:
         reason = reason[:REASON_CHARS - 3].rstrip() + "..."
     return f"{name} (failed: {reason})"
+
+
+def _seed_key(seed: Any) -> tuple[int, str]:
+    """Seeds in numeric order (a multirun's job folders 0, 1, ..., 10 sort as text)."""
+    return (int(seed), "") if isinstance(seed, int) and not isinstance(seed, bool) else (
+        0, str(seed))
 
 
 def _several(rows: list[dict[str, Any]]) -> set[str]:
