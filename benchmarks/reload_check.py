@@ -50,11 +50,13 @@ def compare(ours: Path, theirs: Path) -> dict[str, int]:
 def reload_command(row: dict, out: Path) -> list[str]:
     """The fresh process's command line for a run's row (``equal_budget.json``): the run's
     data and experiment overrides (what decides the data and the representation), not the
-    rest (budget, seed, launcher: nothing of a decoding)."""
+    rest (budget, seed, launcher: nothing of a decoding); ``overwrite=true``, so a second check
+    decodes afresh rather than resume from the first one's files."""
     kept = [o for o in row.get("overrides") or [] if o.split("=", 1)[0].lstrip("+~")
             .split(".")[0] in ("data", "experiment")]
     return [sys.executable, "-m", "deepcad_lit", "task=reconstruct",
-            f"ckpt={row['best_checkpoint']}", f"out={out}", "progress=false", "logger=none",
+            f"ckpt={row['best_checkpoint']}", f"out={out}", "overwrite=true",
+            "progress=false", "logger=none",
             f"hydra.run.dir={out.parent / 'hydra'}", *kept]
 
 

@@ -11,10 +11,10 @@ of its method; an evaluation with no such run is a row of its own. Writes ``tabl
 ``table.csv`` into ``out`` (default: ``runs``), the rows as ``task=evaluate_ae`` prints its
 line: ACC in %, median CD x 10^3, invalid in %, then the median CD x 10^3 over all test models
 (an invalid one as infinite) and the close share in %, each labelled by the protocol of its
-evaluation (a method's rows named by their seed where it has several), and the paper's Table 2
-line of the method after ours. A value no run has is "-":
-nothing is invented. Beside it ``table_seeds.md``: a row per method, each figure the median
-over its runs (seeds) with (min-max), its failed runs counted, the paper's line after it.
+evaluation (a method's rows named by their seed, in seed order, where it has several), and
+the paper's Table 2 line of the method after ours. A value no run has is "-": nothing is
+invented. Beside it ``table_seeds.md``: a row per method, each figure the median over its runs
+(seeds) with (min-max), its failed runs counted, the paper's line after it.
 
 A run that failed is a row too, marked ``failed`` with its reason, not left out: a Hydra job
 folder (``.hydra/config.yaml``) of a training or evaluation task that holds ``failed.json``
