@@ -3,7 +3,9 @@ against a plain torch loop of the same step, side by side in one run.
 
     .venv/bin/python benchmarks/latent_gan.py [--iterations 40] [--warmup 4] [--repeats 2]
         [--gans latent_gan latent_gan_release] [--latents 1800] [--threads auto|torch|N]
-        [--profile]
+        [--profile] [OVERRIDES...]
+    .venv/bin/python benchmarks/latent_gan.py --gans latent_gan lgan_batch_size=64 \\
+        model.validity_weight=1          # the main job's batch, the decoded-validity term on
 
 For each GAN (``model=latent_gan``: the paper's reading, 4 hidden layers, a linear output;
 ``model=latent_gan_release``: the release's, 3 hidden layers, LeakyReLU 0.01, a tanh output):
@@ -33,7 +35,8 @@ count sets how often an epoch ends). Torch's threads: ``--threads`` as the train
 Prints each GAN's figures and the CPU; the last line is one JSON object: ``gans`` {name:
 {``module_its``, ``plain_its``, ``ratio`` (module / plain), ``module_critic_steps_per_s``,
 ``plain_critic_steps_per_s``, ``module_rounds``, ``plain_rounds``}}, ``min_ratio``, ``cpu``,
-``threads``, ``thread_choice``, ``iterations``, ``warmup``, ``repeats``, ``latents``.
+``threads``, ``thread_choice``, ``iterations``, ``warmup``, ``repeats``, ``latents``,
+``overrides``.
 """
 
 from __future__ import annotations
@@ -46,6 +49,7 @@ import tempfile
 import time
 import warnings
 from pathlib import Path
+from types import SimpleNamespace
 
 import torch
 
@@ -55,12 +59,12 @@ from equal_budget import compose_config  # noqa: E402  (the CLI's config, compos
 D_Z = 256
 
 
-def gan_config(name: str, out: Path):
-    """``task=train_lgan model=NAME`` as the CLI composes it, writing into ``out``; the
-    generator's d_z set as the task sets it from the autoencoder's."""
+def gan_config(name: str, out: Path, overrides: tuple[str, ...] = ()):
+    """``task=train_lgan model=NAME OVERRIDES`` as the CLI composes it, writing into ``out``;
+    the generator's d_z set as the task sets it from the autoencoder's."""
     from omegaconf import open_dict
 
-    cfg = compose_config(["task=train_lgan", f"model={name}", "ae_ckpt=none"])
+    cfg = compose_config(["task=train_lgan", f"model={name}", "ae_ckpt=none", *overrides])
     with open_dict(cfg):
         cfg.paths.output_dir = str(out)
         cfg.model.generator.d_z = D_Z
@@ -84,11 +88,24 @@ def rate(marks: list[tuple[float, int]], warmup: int, iterations: int) -> tuple[
     return (marks[end][1] - marks[start][1]) / seconds, (end - start) / seconds
 
 
+def decoder_net():
+    """The frozen autoencoder network the validity term decodes through (module doc)."""
+    import hydra
+
+    cfg = compose_config(["task=train", "+experiment=main"])
+    net = hydra.utils.instantiate(cfg.model).net
+    net.eval()
+    net.requires_grad_(False)
+    return net
+
+
 def plain_loop(gen, critic, hp, z: torch.Tensor, batch: int, seed: int, warmup: int,
-               iterations: int) -> list[tuple[float, int]]:
+               iterations: int, net=None) -> list[tuple[float, int]]:
     """The module's training step written as a plain torch loop (module doc), training
-    ``gen`` and ``critic`` in place with the module's hyperparameters ``hp``; the marks."""
+    ``gen`` and ``critic`` in place with the module's hyperparameters ``hp`` (``net``: the
+    decoder of the validity term, where ``hp.validity_weight`` > 0); the marks."""
     from deepcad_lit.models.latent_gan import gradient_penalty
+    from deepcad_lit.models.validity import syntax_nll
 
     gen.train()
     critic.train()
@@ -112,7 +129,11 @@ def plain_loop(gen, critic, hp, z: torch.Tensor, batch: int, seed: int, warmup: 
             critic_steps += 1
             if critic_steps % hp.n_critic == 0:
                 critic.requires_grad_(False)
-                loss_g = -critic(gen(gen.sample_noise(n))).mean()
+                fake = gen(gen.sample_noise(n))
+                loss_g = -critic(fake).mean()
+                if hp.validity_weight > 0:
+                    nll = syntax_nll(net.command_logits(net.decode_hidden(fake)))
+                    loss_g = loss_g + hp.validity_weight * nll.mean()
                 opt_g.zero_grad(set_to_none=True)
                 loss_g.backward()
                 opt_g.step()
@@ -170,9 +191,10 @@ def fresh_module(cfg, initial: dict):
 def measure(name: str, ns: argparse.Namespace, z: torch.Tensor, work: Path) -> dict:
     import hydra
 
-    cfg = gan_config(name, work / name)
+    cfg = gan_config(name, work / name, ns.overrides)
     torch.manual_seed(ns.seed)
     initial = hydra.utils.instantiate(cfg.model, ae_ckpt="", ae_sha256="").state_dict()
+    net = decoder_net() if cfg.model.get("validity_weight", 0) > 0 else None
     batch = int(cfg.lgan_batch_size)
     rounds: dict[str, list[tuple[float, float]]] = {"module": [], "plain": []}
     for r in range(ns.repeats):
@@ -182,16 +204,21 @@ def measure(name: str, ns: argparse.Namespace, z: torch.Tensor, work: Path) -> d
             module = fresh_module(cfg, initial)
             if kind == "plain":
                 marks = plain_loop(module.generator, module.critic, module.hparams, z, batch,
-                                   ns.seed, ns.warmup, ns.iterations)
+                                   ns.seed, ns.warmup, ns.iterations, net)
             else:
-                run_cfg = gan_config(name, work / name / f"round_{r}")
+                if net is not None:
+                    module.attach_autoencoder(SimpleNamespace(net=net))
+                run_cfg = gan_config(name, work / name / f"round_{r}", ns.overrides)
                 marks = module_fit(run_cfg, module, z, ns.seed, ns.warmup, ns.iterations)
             rounds[kind].append(rate(marks, ns.warmup, ns.iterations))
             print(f"  {name} round {r} {kind:6s}: {rounds[kind][-1][0]:6.2f} it/s "
                   f"({rounds[kind][-1][1]:6.2f} critic steps/s)", flush=True)
     if ns.profile:
         print(f"\n{name}: torch profiler, module, 3 iterations after 1")
-        module_fit(gan_config(name, work / name / "profile"), fresh_module(cfg, initial), z,
+        module = fresh_module(cfg, initial)
+        if net is not None:
+            module.attach_autoencoder(SimpleNamespace(net=net))
+        module_fit(gan_config(name, work / name / "profile", ns.overrides), module, z,
                    ns.seed, 1, 3, profile=True)
     best = {k: max(v) for k, v in rounds.items()}
     return {"module_its": round(best["module"][0], 3), "plain_its": round(best["plain"][0], 3),
@@ -200,7 +227,8 @@ def measure(name: str, ns: argparse.Namespace, z: torch.Tensor, work: Path) -> d
             "plain_critic_steps_per_s": round(best["plain"][1], 2),
             "module_rounds": [round(v[0], 3) for v in rounds["module"]],
             "plain_rounds": [round(v[0], 3) for v in rounds["plain"]],
-            "n_critic": int(cfg.model.n_critic), "batch": batch}
+            "n_critic": int(cfg.model.n_critic), "batch": batch,
+            "validity_weight": float(cfg.model.get("validity_weight", 0))}
 
 
 def main() -> None:
@@ -213,7 +241,9 @@ def main() -> None:
     ap.add_argument("--threads", default="auto", help="auto, torch or N (as threads=)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--profile", action="store_true", help="torch profiler of the module")
+    ap.add_argument("overrides", nargs="*", help="Hydra overrides of task=train_lgan")
     ns = ap.parse_args()
+    ns.overrides = tuple(ns.overrides)
     if ns.iterations < 1 or ns.warmup < 1 or ns.repeats < 1:
         ap.error("--iterations, --warmup and --repeats need at least 1")
 
@@ -225,7 +255,8 @@ def main() -> None:
     cpu = cpu_name()
     print(f"cpu: {cpu}; torch {torch.__version__}, {torch.get_num_threads()} thread(s) "
           f"({choice.line}); {ns.latents} latents, {ns.warmup} + {ns.iterations} iterations "
-          f"a round, {ns.repeats} rounds each", flush=True)
+          f"a round, {ns.repeats} rounds each; overrides: {' '.join(ns.overrides) or 'none'}",
+          flush=True)
     z = torch.tanh(torch.randn(ns.latents, D_Z, generator=torch.Generator().manual_seed(ns.seed)))
     results = {}
     with tempfile.TemporaryDirectory(prefix="latent_gan_bench_") as tmp:
@@ -239,7 +270,8 @@ def main() -> None:
     print(json.dumps({"gans": results, "min_ratio": min(r["ratio"] for r in results.values()),
                       "cpu": cpu, "threads": torch.get_num_threads(),
                       "thread_choice": choice.line, "iterations": ns.iterations,
-                      "warmup": ns.warmup, "repeats": ns.repeats, "latents": ns.latents}))
+                      "warmup": ns.warmup, "repeats": ns.repeats, "latents": ns.latents,
+                      "overrides": list(ns.overrides)}))
 
 
 if __name__ == "__main__":

@@ -28,12 +28,16 @@ def test_rate_counts_from_the_warm_up_to_the_end():
     assert its == pytest.approx(2 / 4) and steps == pytest.approx(4 / 4)
 
 
-@pytest.mark.parametrize("gan", ["latent_gan", "latent_gan_release"])
-def test_the_plain_loop_is_the_modules_training_step(gan, tmp_path, monkeypatch):
+@pytest.mark.parametrize("gan, overrides", [("latent_gan", ()), ("latent_gan_release", ()),
+                                             ("latent_gan", ("model.validity_weight=1",))])
+def test_the_plain_loop_is_the_modules_training_step(gan, overrides, tmp_path, monkeypatch):
     """From the same weights and the same random stream, 3 iterations (15 critic steps, 3
     generator steps) of the plain loop and of the module under task=train_lgan's Trainer end in
-    the same weights, bit for bit: the benchmark compares the same step. (One epoch holds all
-    15 batches: at an epoch's end Lightning's loader draws its next order otherwise.)"""
+    the same weights, bit for bit: the benchmark compares the same step, the decoded-validity
+    term's too (both through one decoder network). (One epoch holds all 15 batches: at an
+    epoch's end Lightning's loader draws its next order otherwise.)"""
+    from types import SimpleNamespace
+
     import hydra
 
     monkeypatch.chdir(tmp_path)                  # the benchmark's compose changes directory
@@ -41,23 +45,28 @@ def test_the_plain_loop_is_the_modules_training_step(gan, tmp_path, monkeypatch)
     torch.set_num_threads(1)
     try:
         b = bench()
-        cfg = b.gan_config(gan, tmp_path / "cfg")
+        cfg = b.gan_config(gan, tmp_path / "cfg", overrides)
         torch.manual_seed(0)
         initial = hydra.utils.instantiate(cfg.model, ae_ckpt="", ae_sha256="").state_dict()
+        net = b.decoder_net() if overrides else None
         z = torch.tanh(torch.randn(15 * int(cfg.lgan_batch_size), b.D_Z,
                                    generator=torch.Generator().manual_seed(0)))
         plain = b.fresh_module(cfg, initial)
         torch.manual_seed(7)
         plain_marks = b.plain_loop(plain.generator, plain.critic, plain.hparams, z,
-                                   int(cfg.lgan_batch_size), 0, 1, 2)
+                                   int(cfg.lgan_batch_size), 0, 1, 2, net)
         module = b.fresh_module(cfg, initial)
+        if net is not None:
+            module.attach_autoencoder(SimpleNamespace(net=net))
         torch.manual_seed(7)
-        module_marks = b.module_fit(b.gan_config(gan, tmp_path / "fit"), module, z, 0, 1, 2)
+        module_marks = b.module_fit(b.gan_config(gan, tmp_path / "fit", overrides), module, z,
+                                    0, 1, 2)
     finally:
         torch.set_num_threads(threads)
     assert [it for _, it in plain_marks] == [it for _, it in module_marks]
     assert plain_marks[-1][1] == 3 and len(plain_marks) == 15
     assert int(module.iterations_done) == 3 and int(module.critic_steps) == 15
+    assert module.hparams.validity_weight == (1.0 if overrides else 0.0)
     for name, net in (("generator", plain.generator), ("critic", plain.critic)):
         trained = getattr(module, name).state_dict()
         still = []
@@ -69,6 +78,31 @@ def test_the_plain_loop_is_the_modules_training_step(gan, tmp_path, monkeypatch)
         # penalty (a gradient in x) do not depend on it
         assert still == (["net.6.bias"] if name == "critic" and gan.endswith("release")
                          else ["net.8.bias"] if name == "critic" else []), (name, still)
+
+
+def test_the_validity_term_changes_the_generators_step(tmp_path, monkeypatch):
+    """The plain loop's generator step with the term is not the one without it (the test above
+    would pass with a term that did nothing on both sides)."""
+    import hydra
+
+    monkeypatch.chdir(tmp_path)
+    b = bench()
+    generators = []
+    for overrides in ((), ("model.validity_weight=1",)):
+        cfg = b.gan_config("latent_gan", tmp_path / "cfg", overrides)
+        torch.manual_seed(0)
+        initial = hydra.utils.instantiate(cfg.model, ae_ckpt="", ae_sha256="").state_dict()
+        z = torch.tanh(torch.randn(5 * int(cfg.lgan_batch_size), b.D_Z,
+                                   generator=torch.Generator().manual_seed(0)))
+        gan = b.fresh_module(cfg, initial)
+        torch.manual_seed(0)                     # the same decoder weights both times
+        net = b.decoder_net() if overrides else None
+        torch.manual_seed(7)
+        b.plain_loop(gan.generator, gan.critic, gan.hparams, z, int(cfg.lgan_batch_size), 0,
+                     1, 0, net)
+        generators.append(gan.generator.state_dict())
+    same = all(torch.equal(v, generators[1][k]) for k, v in generators[0].items())
+    assert not same
 
 
 def test_the_benchmark_ends_with_one_json_line(tmp_path):
