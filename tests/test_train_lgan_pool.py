@@ -232,9 +232,14 @@ def test_the_main_job_passes_gan_latents_to_its_gan_stage(data, tmp_path):
                               "ae.ckpt").lgan_batch_size == 256      # the task's, the paper's
     assert main.gan_stage_cfg(compose_run(["budget=null"], tmp_path / "p"),
                               "ae.ckpt").lgan_batch_size == 256      # the paper's schedule
-    assert default.model.validity_weight == 0.0    # the paper's GAN
+    assert default.model.validity_weight == 1.0    # the main job's, measured at its budget
     assert main.gan_stage_cfg(compose_run(["gan_validity_weight=2.5"], tmp_path / "v"),
                               "ae.ckpt").model.validity_weight == 2.5
+    for off in ("gan_validity_weight=0", "gan_validity_weight=null"):      # the paper's GAN
+        assert main.gan_stage_cfg(compose_run([off], tmp_path / "o"),
+                                  "ae.ckpt").model.validity_weight == 0.0
+    assert main.gan_stage_cfg(compose_run(["budget=null"], tmp_path / "q"),
+                              "ae.ckpt").model.validity_weight == 1.0
     cfg = compose_run(["gan_latents=train+pool", "gan_latents_pool=8"], tmp_path / "b")
     stage = main.gan_stage_cfg(cfg, "ae.ckpt")
     assert (stage.latents, stage.latents_pool, stage.ae_ckpt) == ("train+pool", 8, "ae.ckpt")

@@ -297,9 +297,12 @@ def write_markdown(run_dir: Path, cfg: DictConfig, result: dict[str, Any]) -> Pa
         sources = gen["train"].get("latents_from") or {}
         on = (" on " + " + ".join(f"{n:,} {name}" for name, n in sources.items()) + " latents"
               if sources else "")
+        weight = cfg.get("gan_validity_weight") or 0
+        term = (f" (the generator's loss with the decoded-validity term, weight {weight:g}: "
+                "not the paper's GAN)" if weight > 0 else "")
         lines += ["## Random generation (latent GAN)", "",
-                  f"{gen['train']['iterations']} generator iterations{on}; {g['drawn']} models "
-                  f"drawn, {g['valid']} valid ({percent(g['valid_share'])} %, "
+                  f"{gen['train']['iterations']} generator iterations{on}{term}; "
+                  f"{g['drawn']} models drawn, {g['valid']} valid ({percent(g['valid_share'])} %, "
                   f"{g.get('protocol', 'strict')} protocol){beside}; failures: "
                   f"{g['failures_by_class'] or 'none'}.",
                   *([f"Sampling: {g['sampling']}."] if g.get("sampling") else []),
