@@ -243,7 +243,11 @@ def main() -> None:
     ap.add_argument("--profile", action="store_true", help="torch profiler of the module")
     ap.add_argument("overrides", nargs="*", help="Hydra overrides of task=train_lgan")
     ns = ap.parse_args()
-    ns.overrides = tuple(ns.overrides)
+    # argparse gives ``--gans a KEY=VALUE`` all to --gans; a GAN's name has no "="
+    ns.overrides = tuple([g for g in ns.gans if "=" in g] + ns.overrides)
+    ns.gans = [g for g in ns.gans if "=" not in g]
+    if not ns.gans:
+        ap.error("--gans names no GAN (model=latent_gan, latent_gan_release)")
     if ns.iterations < 1 or ns.warmup < 1 or ns.repeats < 1:
         ap.error("--iterations, --warmup and --repeats need at least 1")
 

@@ -105,6 +105,25 @@ def test_the_validity_term_changes_the_generators_step(tmp_path, monkeypatch):
     assert not same
 
 
+def test_overrides_after_the_gans_are_overrides(monkeypatch):
+    """``--gans latent_gan lgan_batch_size=64``: argparse hands both to --gans; the one with
+    "=" is an override, as it would be before --gans."""
+    seen = {}
+    b = bench()
+    monkeypatch.setattr(b, "measure", lambda name, ns, z, work: seen.setdefault(
+        "call", (name, ns.overrides)) and {"module_its": 1.0, "plain_its": 1.0, "ratio": 1.0,
+                                           "module_critic_steps_per_s": 5.0,
+                                           "plain_critic_steps_per_s": 5.0})
+    monkeypatch.setattr(sys, "argv", ["latent_gan.py", "--threads", "1", "--latents", "8",
+                                      "--gans", "latent_gan", "lgan_batch_size=64",
+                                      "model.validity_weight=1"])
+    b.main()
+    assert seen["call"] == ("latent_gan", ("lgan_batch_size=64", "model.validity_weight=1"))
+    monkeypatch.setattr(sys, "argv", ["latent_gan.py", "--gans", "lgan_batch_size=64"])
+    with pytest.raises(SystemExit):
+        b.main()
+
+
 def test_the_benchmark_ends_with_one_json_line(tmp_path):
     proc = subprocess.run([sys.executable, str(BENCH), "--iterations", "1", "--warmup", "1",
                            "--repeats", "1", "--latents", "600", "--threads", "1",
