@@ -117,7 +117,11 @@ def test_overrides_after_the_gans_are_overrides(monkeypatch):
     monkeypatch.setattr(sys, "argv", ["latent_gan.py", "--threads", "1", "--latents", "8",
                                       "--gans", "latent_gan", "lgan_batch_size=64",
                                       "model.validity_weight=1"])
-    b.main()
+    threads = torch.get_num_threads()
+    try:
+        b.main()
+    finally:
+        torch.set_num_threads(threads)                  # main() set the benchmark's
     assert seen["call"] == ("latent_gan", ("lgan_batch_size=64", "model.validity_weight=1"))
     monkeypatch.setattr(sys, "argv", ["latent_gan.py", "--gans", "lgan_batch_size=64"])
     with pytest.raises(SystemExit):
