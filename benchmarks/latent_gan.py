@@ -181,10 +181,14 @@ def module_fit(cfg, module, z: torch.Tensor, seed: int, warmup: int, iterations:
     return marks
 
 
-def fresh_module(cfg, initial: dict):
+def fresh_module(cfg, initial: dict, net=None):
+    """The GAN module of ``cfg`` with weights ``initial``; ``net``: the decoder its
+    validity term reads (:func:`decoder_net`), attached where given."""
     import hydra
     module = hydra.utils.instantiate(cfg.model, ae_ckpt="", ae_sha256="")
     module.load_state_dict(initial)
+    if net is not None:
+        module.attach_autoencoder(SimpleNamespace(net=net))
     return module
 
 
@@ -201,13 +205,11 @@ def measure(name: str, ns: argparse.Namespace, z: torch.Tensor, work: Path) -> d
         order = ("plain", "module") if r % 2 == 0 else ("module", "plain")
         for kind in order:
             torch.manual_seed(ns.seed + r)
-            module = fresh_module(cfg, initial)
+            module = fresh_module(cfg, initial, net)
             if kind == "plain":
                 marks = plain_loop(module.generator, module.critic, module.hparams, z, batch,
                                    ns.seed, ns.warmup, ns.iterations, net)
             else:
-                if net is not None:
-                    module.attach_autoencoder(SimpleNamespace(net=net))
                 run_cfg = gan_config(name, work / name / f"round_{r}", ns.overrides)
                 marks = module_fit(run_cfg, module, z, ns.seed, ns.warmup, ns.iterations)
             rounds[kind].append(rate(marks, ns.warmup, ns.iterations))
@@ -215,11 +217,8 @@ def measure(name: str, ns: argparse.Namespace, z: torch.Tensor, work: Path) -> d
                   f"({rounds[kind][-1][1]:6.2f} critic steps/s)", flush=True)
     if ns.profile:
         print(f"\n{name}: torch profiler, module, 3 iterations after 1")
-        module = fresh_module(cfg, initial)
-        if net is not None:
-            module.attach_autoencoder(SimpleNamespace(net=net))
-        module_fit(gan_config(name, work / name / "profile", ns.overrides), module, z,
-                   ns.seed, 1, 3, profile=True)
+        module_fit(gan_config(name, work / name / "profile", ns.overrides),
+                   fresh_module(cfg, initial, net), z, ns.seed, 1, 3, profile=True)
     best = {k: max(v) for k, v in rounds.items()}
     return {"module_its": round(best["module"][0], 3), "plain_its": round(best["plain"][0], 3),
             "ratio": round(best["module"][0] / best["plain"][0], 3),

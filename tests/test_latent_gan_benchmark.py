@@ -36,8 +36,6 @@ def test_the_plain_loop_is_the_modules_training_step(gan, overrides, tmp_path, m
     the same weights, bit for bit: the benchmark compares the same step, the decoded-validity
     term's too (both through one decoder network). (One epoch holds all 15 batches: at an
     epoch's end Lightning's loader draws its next order otherwise.)"""
-    from types import SimpleNamespace
-
     import hydra
 
     monkeypatch.chdir(tmp_path)                  # the benchmark's compose changes directory
@@ -55,9 +53,7 @@ def test_the_plain_loop_is_the_modules_training_step(gan, overrides, tmp_path, m
         torch.manual_seed(7)
         plain_marks = b.plain_loop(plain.generator, plain.critic, plain.hparams, z,
                                    int(cfg.lgan_batch_size), 0, 1, 2, net)
-        module = b.fresh_module(cfg, initial)
-        if net is not None:
-            module.attach_autoencoder(SimpleNamespace(net=net))
+        module = b.fresh_module(cfg, initial, net)
         torch.manual_seed(7)
         module_marks = b.module_fit(b.gan_config(gan, tmp_path / "fit", overrides), module, z,
                                     0, 1, 2)
