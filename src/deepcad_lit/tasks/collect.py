@@ -222,10 +222,11 @@ def _seed_key(seed: Any) -> tuple[int, str]:
         0, str(seed))
 
 
-def _several(rows: list[dict[str, Any]]) -> set[str]:
-    """The methods with more than one row (their rows are labelled by seed)."""
+def row_labels(rows: list[dict[str, Any]]) -> list[str]:
+    """Each row's method cell (:func:`row_label`), a method with more than one row labelled
+    by seed."""
     methods = [r["method"] for r in rows]
-    return {m for m in methods if methods.count(m) > 1}
+    return [row_label(r, methods.count(r["method"]) > 1) for r in rows]
 
 
 def paper_line(method: str) -> str | None:
@@ -240,9 +241,8 @@ def paper_line(method: str) -> str | None:
 def to_markdown(rows: list[dict[str, Any]]) -> str:
     """Our rows in the paper's order, each method's paper line after its last row."""
     lines = [TABLE_HEADER, TABLE_RULE]
-    several = _several(rows)
-    for i, r in enumerate(rows):
-        lines.append(table_line(row_label(r, r["method"] in several), r))
+    for i, (r, label) in enumerate(zip(rows, row_labels(rows))):
+        lines.append(table_line(label, r))
         last = i + 1 == len(rows) or rows[i + 1]["method"] != r["method"]
         if last and paper_line(r["method"]):
             lines.append(paper_line(r["method"]))
@@ -256,10 +256,8 @@ def to_csv(rows: list[dict[str, Any]]) -> str:
     writer = csv.writer(buf, lineterminator="\n")
     header = [c.strip() for c in TABLE_HEADER.strip("|").split("|")]
     writer.writerow(header + ["status", "reason", "run"])
-    several = _several(rows)
-    for r in rows:
-        cells = [c.strip() for c in table_line(row_label(r, r["method"] in several),
-                                               r).strip().strip("|").split("|")]
+    for r, label in zip(rows, row_labels(rows)):
+        cells = [c.strip() for c in table_line(label, r).strip().strip("|").split("|")]
         writer.writerow(cells + [r.get("status", "ok"), r.get("reason") or "", r["run"]])
     return buf.getvalue()
 
