@@ -129,6 +129,43 @@ def test_decoder_loss_reaches_the_encoder_through_the_frozen_decoder(ae_ckpt):
         rel=1e-4)
 
 
+def test_validity_term_is_the_decoded_commands_syntax_nll_and_reaches_the_encoder(ae_ckpt):
+    from deepcad_lit.models.validity import syntax_nll
+    batch = _batch()
+    model = _module(ae_ckpt, decoder_loss=0.5, validity_weight=2.0)
+    model.train()
+    z_hat = model(batch["points"])
+    ce, nll = model.decoder_terms(z_hat, batch)
+    assert nll.shape == (len(batch["command"]),) and bool((nll >= 0).all())
+    with torch.no_grad():                   # -log P(valid) of every row's command logits
+        cmd_logits, _ = model.ae.net.decode(z_hat)
+    torch.testing.assert_close(nll.detach(), syntax_nll(cmd_logits), rtol=1e-5, atol=1e-5)
+    # one pass gives the same cross-entropy as the scored rows alone do
+    torch.testing.assert_close(ce.detach(), model.decoder_cross_entropy(z_hat, batch).detach(),
+                               rtol=1e-5, atol=1e-5)
+    assert model.decoder_terms(z_hat, batch, ce=False)[0] is None
+    assert model.decoder_terms(z_hat, batch, validity=False)[1] is None
+    nll.mean().backward()
+    assert all(p.grad is None for p in model.ae.parameters())         # frozen
+    grads = [p.grad for p in model.net.parameters() if p.grad is not None]
+    assert grads and any(g.abs().sum() > 0 for g in grads)
+    # the training step adds it to the MSE and the cross-entropy, each at its weight
+    model.zero_grad()
+    loss = model.training_step(batch, 0)
+    z_hat = model(batch["points"])
+    mse = torch.nn.functional.mse_loss(z_hat, model.target(batch))
+    ce, nll = model.decoder_terms(z_hat, batch)
+    assert loss.item() == pytest.approx(mse.item() + 0.5 * ce.item() + 2.0 * nll.mean().item(),
+                                        rel=1e-4)
+    # and alone, without the cross-entropy
+    alone = _module(ae_ckpt, validity_weight=1.0)
+    alone.train()
+    z_hat = alone(batch["points"])
+    want = (torch.nn.functional.mse_loss(z_hat, alone.target(batch))
+            + alone.decoder_terms(z_hat, batch, ce=False)[1].mean())
+    assert alone.training_step(batch, 0).item() == pytest.approx(want.item(), rel=1e-4)
+
+
 def test_validation_and_test_score_through_the_decoder(ae_ckpt, tmp_path):
     batch = _batch()
     model = _module(ae_ckpt, acc_every_n_epochs=1)
@@ -202,6 +239,10 @@ def test_bad_configurations_are_refused(ae_ckpt, tmp_path):
                                 use_normals=True)
     with pytest.raises(FileNotFoundError, match="ae_ckpt"):
         PointCloudEncoderModule(str(tmp_path / "none.ckpt"), net_config={})
+    for key in ("decoder_loss", "validity_weight"):
+        with pytest.raises(ValueError, match=f"{key}=-1"):
+            PointCloudEncoderModule(str(ae_ckpt), net=PointNet2Encoder(out_dim=D_Z, **NET),
+                                    **{key: -1})
     with pytest.raises(ValueError, match="no optimizer"):
         PointCloudEncoderModule(str(ae_ckpt), net=PointNet2Encoder(out_dim=D_Z, **NET)
                                 ).configure_optimizers()

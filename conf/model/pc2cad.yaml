@@ -9,6 +9,7 @@ use_normals: false      # xyz only (a scan has no normals); true needs net.in_fe
 acc_every_n_epochs: 5   # val ACC_cmd / ACC_param through the decoder every this many epochs
 tolerance: 3
 decoder_loss: 0.0       # ours: + this x the frozen decoder's cross-entropy of z_hat (0: MSE only)
+validity_weight: 0.0    # ours: + this x -log P(valid) of z_hat's decoded commands (0: off)
 
 net:
   _target_: deepcad_lit.models.pointnet2.PointNet2Encoder

@@ -4,7 +4,11 @@ Training (the supplement): the autoencoder encodes each model's vector into z (e
 no gradients: its target); the PointNet++ encoder maps the model's point cloud to z_hat;
 the loss is MSE(z_hat, z). Adam 1e-4, batch 128, 200 epochs as the full schedule. At
 inference the autoencoder's decoder turns z_hat into a CAD vector. ``decoder_loss`` (ours,
-off by default) adds the decoder's own cross-entropy of z_hat against the ground truth.
+off by default) adds the decoder's own cross-entropy of z_hat against the ground truth;
+``validity_weight`` (ours, off by default) adds ``-log P(valid)`` of the commands the frozen
+decoder makes of z_hat (:func:`~deepcad_lit.models.validity.syntax_nll`, the release's
+command rules: the latent GAN's term of issue 26), since a prediction that breaks them builds
+nothing however close its z is.
 
 The autoencoder is a submodule (it moves with the module, and decodes in validation) but
 its weights are not in this module's checkpoint: the checkpoint records the autoencoder
@@ -20,7 +24,8 @@ encoder learns from (``bbox`` or ``dataset``), recorded in the hyperparameters s
 record one was trained before the option, on clouds in the dataset frame, and loads as such.
 
 Logged: ``train/mse`` (per step and epoch), ``val/mse`` every validation (and
-``train/decoder_ce``, ``val/decoder_ce`` with ``decoder_loss``); every
+``train/decoder_ce``, ``val/decoder_ce`` with ``decoder_loss``; ``train/syntax_valid``,
+the mean P(valid), with ``validity_weight``); every
 ``acc_every_n_epochs`` epochs (and on the last) ``val/acc_cmd`` / ``val/acc_param`` through the
 decoder, against the release vectors of the batch; ``test/mse``, ``test/acc_cmd``,
 ``test/acc_param`` on every test run. Accuracies are fractions in [0, 1].
@@ -38,6 +43,7 @@ import torch.nn.functional as F
 from ..cad.frame import DATASET, check_frame
 from ..metrics import CommandAccuracy, ParameterAccuracy
 from ..models.pointnet2 import PointNet2Encoder
+from ..models.validity import syntax_nll
 from .frozen import AutoencoderRef, load_frozen_autoencoder
 
 AE_PREFIX = "ae."
@@ -61,6 +67,9 @@ class PointCloudEncoderModule(L.LightningModule):
             cross-entropy (eq. 3) of decoding z_hat against the model's ground truth
             (gradients through the frozen decoder into z_hat: the directions of z the
             decoder is sensitive to count more); 0 (default): MSE to z alone, the supplement.
+        validity_weight: the weight of ``-log P(valid)`` of the decoded commands of z_hat
+            under the release's command rules (module doc; gradients through the frozen
+            decoder); 0 (default): none, the supplement.
         cloud_frame: the frame of the clouds it reads (module doc); the default,
             ``dataset``, is what a checkpoint without the key was trained on
             (``task=train_pc2cad`` passes its ``points.frame``; not ``frame``, a name
@@ -74,10 +83,14 @@ class PointCloudEncoderModule(L.LightningModule):
                  optimizer: Callable[..., torch.optim.Optimizer] | None = None,
                  scheduler: Callable[..., Any] | None = None, use_normals: bool = False,
                  acc_every_n_epochs: int = 5, tolerance: float = 3,
-                 decoder_loss: float = 0.0, cloud_frame: str = DATASET,
+                 decoder_loss: float = 0.0, validity_weight: float = 0.0,
+                 cloud_frame: str = DATASET,
                  net_config: Mapping | None = None, ae=None):
         super().__init__()
         self.cloud_frame = check_frame(cloud_frame, "cloud_frame")
+        for name, value in (("decoder_loss", decoder_loss), ("validity_weight", validity_weight)):
+            if not float(value) >= 0:
+                raise ValueError(f"{name}={value}: expected a weight >= 0 (0: off)")
         if ae is None:                    # an autoencoder: task=train's or the release's
             from .checkpoints import AUTOENCODERS, expect
             expect(ae_ckpt, AUTOENCODERS, "ae_ckpt")
@@ -110,6 +123,7 @@ class PointCloudEncoderModule(L.LightningModule):
         self.use_normals = bool(use_normals)
         self.acc_every_n_epochs = max(1, int(acc_every_n_epochs))
         self.decoder_loss_weight = float(decoder_loss)
+        self.validity_weight = float(validity_weight)
         self._z_cache: dict[str, torch.Tensor] = {}
         self.val_acc_cmd, self.val_acc_param = CommandAccuracy(), ParameterAccuracy(tolerance)
         self.test_acc_cmd, self.test_acc_param = CommandAccuracy(), ParameterAccuracy(tolerance)
@@ -174,12 +188,30 @@ class PointCloudEncoderModule(L.LightningModule):
     def decoder_cross_entropy(self, z_hat: torch.Tensor, batch: Mapping) -> torch.Tensor:
         """The autoencoder's loss (eq. 3) of decoding ``z_hat`` against the batch's ground
         truth; differentiable in ``z_hat`` (the decoder's weights stay frozen)."""
+        return self.decoder_terms(z_hat, batch, validity=False)[0]
+
+    def decoder_terms(self, z_hat: torch.Tensor, batch: Mapping, *, ce: bool = True,
+                      validity: bool = True) -> tuple[torch.Tensor | None, torch.Tensor | None]:
+        """What the frozen decoder makes of ``z_hat``, from one pass of it: the cross-entropy
+        of :meth:`decoder_cross_entropy` (``ce``) and the per-model ``-log P(valid)`` (B,) of
+        its commands (``validity``; every row's, not only those the loss scores); None for
+        each not asked. Differentiable in ``z_hat``."""
         command, args = batch["command"], batch["args"]
         net, loss = self.ae.net, self.ae.loss
-        masks = loss.masks(command)
-        hidden = net.decode_hidden(z_hat, masks.rows)
-        return loss(net.command_logits(hidden), net.args_logits(hidden, masks.args[masks.rows]),
-                    command, args, masks)["loss"]
+        masks = loss.masks(command) if ce else None
+        nll = None
+        if validity:
+            hidden = net.decode_hidden(z_hat)                     # (B, L, d): every row
+            nll = syntax_nll(net.command_logits(hidden))
+            hidden = hidden[masks.rows] if ce else None
+        else:
+            hidden = net.decode_hidden(z_hat, masks.rows) if ce else None
+        if not ce:
+            return None, nll
+        value = loss(net.command_logits(hidden),
+                     net.args_logits(hidden, masks.args[masks.rows]), command, args,
+                     masks)["loss"]
+        return value, nll
 
     # --- steps -----------------------------------------------------------------------
     def training_step(self, batch: Mapping, batch_idx: int):
@@ -190,11 +222,17 @@ class PointCloudEncoderModule(L.LightningModule):
         loss = mse = F.mse_loss(z_hat, self.target(batch))
         self.log("train/mse", mse, on_step=True, on_epoch=True, prog_bar=True,
                  sync_dist=True, batch_size=n)
-        if self.decoder_loss_weight:
-            ce = self.decoder_cross_entropy(z_hat, batch)
-            self.log("train/decoder_ce", ce, on_step=False, on_epoch=True, sync_dist=True,
-                     batch_size=n)
-            loss = mse + self.decoder_loss_weight * ce
+        if self.decoder_loss_weight or self.validity_weight:
+            ce, nll = self.decoder_terms(z_hat, batch, ce=bool(self.decoder_loss_weight),
+                                         validity=bool(self.validity_weight))
+            if ce is not None:
+                self.log("train/decoder_ce", ce, on_step=False, on_epoch=True,
+                         sync_dist=True, batch_size=n)
+                loss = loss + self.decoder_loss_weight * ce
+            if nll is not None:
+                self.log("train/syntax_valid", torch.exp(-nll.detach()).mean(),
+                         on_step=False, on_epoch=True, sync_dist=True, batch_size=n)
+                loss = loss + self.validity_weight * nll.mean()
         return loss
 
     def _score_now(self, stage: str) -> bool:
