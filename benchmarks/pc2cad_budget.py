@@ -72,7 +72,9 @@ def main() -> None:
                              "value wins, e.g. budget=30; seeds=K: this row's seed count); "
                              "every row's seeds share one queue")
     parser.add_argument("--no-recipe", action="store_true",
-                        help="leave out +experiment=pc2cad_cpu")
+                        help="leave out +experiment=pc2cad_cpu (a row, or the common "
+                             "overrides, naming +experiment=... leaves it out anyway: "
+                             "pc2cad_small_data and those over it include it)")
     parser.add_argument("--prepare", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("overrides", nargs="*", help="Hydra overrides of the training")
     ns = parser.parse_args()
@@ -96,8 +98,9 @@ def main() -> None:
         one_thread = ["threads=1", "points.workers=1"]
     recipe = [] if ns.no_recipe else ["+experiment=pc2cad_cpu"]
     common = ["task=train_pc2cad", f"ae_ckpt={ae}", f"data={ns.data}", f"budget={ns.minutes:g}",
-              "test=false", "epochs=100000", *recipe, *ns.overrides]
-    configs = parse_rows(ns)                      # [(label, folder, overrides, seeds)]
+              "test=false", "epochs=100000", *ns.overrides]
+    configs = [(label, folder, with_recipe(recipe, ns.overrides, overrides), seeds)
+               for label, folder, overrides, seeds in parse_rows(ns)]
     eval_args = ["task=evaluate_pc2cad", f"data={ns.data}"]
     for _, _, overrides, _ in configs:            # each distinct point cache, once
         prepare([*common, *overrides], env)
@@ -154,6 +157,17 @@ def main() -> None:
         print_table(results)
     print(json.dumps(results[0] if len(configs) == 1 else {"rows": results, "cpu": cpu}))
     sys.exit(1 if any(r["failed"] for r in results) else 0)
+
+
+def with_recipe(recipe: list[str], common: list[str], overrides: list[str]) -> list[str]:
+    """A row's ``overrides`` (after the ``common`` ones), ``recipe`` (``+experiment=
+    pc2cad_cpu``) first unless the row or the common overrides name an experiment of their
+    own, which Hydra would refuse as a second value of the group (those experiments include
+    pc2cad_cpu). Key overrides win either way: Hydra applies them after every config of the
+    defaults list."""
+    if any(o.lstrip("+~").startswith("experiment=") for o in [*common, *overrides]):
+        return list(overrides)
+    return [*recipe, *overrides]
 
 
 def parse_rows(ns: argparse.Namespace) -> list[tuple[str, str, list[str], range]]:

@@ -90,6 +90,25 @@ def test_train_pc2cad_on_cached_clouds(trained, proc):
     assert result["points"]["frame"] == "bbox"
 
 
+def test_the_budget_benchmark_adds_its_recipe_only_where_no_experiment_is_named(tmp_path):
+    """pc2cad_budget.py puts +experiment=pc2cad_cpu before a row's overrides, except where the
+    row or the common overrides name an experiment (Hydra refuses a second value of the group):
+    each such row composes, with the recipe's network and the row's own keys."""
+    bench = load_benchmark("pc2cad_budget")
+    recipe = ["+experiment=pc2cad_cpu"]
+    assert bench.with_recipe(recipe, [], ["points.hole=0.2"]) == [*recipe, "points.hole=0.2"]
+    row = ["+experiment=pc2cad_mix", "encoder.validity_weight=1"]
+    assert bench.with_recipe(recipe, [], row) == row
+    assert bench.with_recipe(recipe, ["+experiment=pc2cad_small_data"], ["x=1"]) == ["x=1"]
+    base = ["task=train_pc2cad", "ae_ckpt=x"]
+    cfg = compose_run([*base, *bench.with_recipe(recipe, [], row)], tmp_path / "a")
+    assert cfg.points.mix.share == 0.5 and cfg.encoder.validity_weight == 1
+    assert cfg.encoder.net.k == 16                          # pc2cad_cpu's, through the row's
+    plain = compose_run([*base, *bench.with_recipe(recipe, [], ["points.hole=0.2"])],
+                        tmp_path / "b")
+    assert plain.encoder.net.k == 16 and plain.points.hole == 0.2
+
+
 def test_the_small_data_recipe_is_what_its_benchmark_rows_ran(tmp_path):
     """conf/experiment/pc2cad_small_data.yaml composes to the overrides the README's 30-minute
     rows ran (benchmarks/pc2cad_budget.py with +experiment=pc2cad_cpu and these)."""
