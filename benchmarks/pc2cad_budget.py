@@ -12,7 +12,10 @@ included, and shapes the learning rate: warm-up over 5%, cosine decay), then
 ``task=evaluate_pc2cad ckpt=<its best checkpoint>`` on the test ids: the clean clouds, the
 noisy ones (0.02 along the normal, one fixed draw a model) and the autoencoder's own
 reconstruction of the same ids, each scored by the release's protocol (format.md section 5;
-the strict protocol beside it in the run's files). The test clouds are always the data's
+the strict protocol beside it in the run's files) and each decoded both ways
+(``task=evaluate_pc2cad``'s ``decode``); ``--decode`` picks the rows read: ``argmax`` (the
+paper's, default) or ``rules`` (ours), the same in every row and the autoencoder's. A seed
+whose evaluation has no rows of that decode (an older one) is evaluated again. The test clouds are always the data's
 standard 2,048-point cache, whatever the training read (``points.n=8192
 points.subsample=2048`` trains on a dense pool), so rows compare.
 
@@ -75,6 +78,10 @@ def main() -> None:
                         help="leave out +experiment=pc2cad_cpu (a row, or the common "
                              "overrides, naming +experiment=... leaves it out anyway: "
                              "pc2cad_small_data and those over it include it)")
+    parser.add_argument("--decode", default="argmax", choices=("argmax", "rules"),
+                        help="the rows read from each evaluation (it scores both): argmax, "
+                             "the paper's (default), or rules (ours: the most probable vector "
+                             "that the release's command rules accept)")
     parser.add_argument("--prepare", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("overrides", nargs="*", help="Hydra overrides of the training")
     ns = parser.parse_args()
@@ -126,7 +133,7 @@ def main() -> None:
         best = _best_checkpoint(run / "train")
         if best is None:
             print(f"{run}: no checkpoint", file=sys.stderr)
-        elif not (run / "eval" / "metrics.json").is_file():
+        elif read_row(run, s, ns.decode) is None:    # not scored, or not with this decode
             evals[key] = [sys.executable, "-m", "deepcad_lit", *eval_args, f"ckpt={best}",
                           *(["workers=1", "points.workers=1"] if ns.side_by_side else []),
                           f"hydra.run.dir={run / 'eval'}"]
@@ -135,11 +142,12 @@ def main() -> None:
     cpu = cpu_name()
     results = []
     for label, folder, overrides, seeds in configs:
-        rows = [r for r in (read_row(out / folder / f"seed_{s}", s) for s in seeds)
-                if r is not None]
+        rows = [r for r in (read_row(out / folder / f"seed_{s}", s, ns.decode)
+                            for s in seeds) if r is not None]
         if not rows:
             print(f"{label}: no scored seed under {out / folder}", file=sys.stderr)
-            results.append({"label": label, "overrides": overrides, "failed": list(seeds)})
+            results.append({"label": label, "overrides": overrides, "failed": list(seeds),
+                            "decode": ns.decode})
             continue
         minutes = float([o for o in [*common, *overrides] if o.startswith("budget=")][-1]
                         .split("=", 1)[1])          # the row's own budget= wins
@@ -147,6 +155,7 @@ def main() -> None:
         result = summarize(rows) if len(rows) > 1 else dict(rows[0])
         result.update(cpu=cpu, label=label, overrides=[*ns.overrides, *overrides],
                       ae_ckpt=str(ae), data=ns.data, budget_minutes=minutes,
+                      decode=ns.decode,
                       mode="side-by-side" if ns.side_by_side else "sequential",
                       threads=1 if ns.side_by_side else None,
                       failed=[s for s in seeds if s not in {r["seed"] for r in rows}])
@@ -213,7 +222,8 @@ def print_table(results: list[dict]) -> None:
               f"{_e3(r['clean']['median_cd'])} | {_p(r['clean']['invalid_ratio'])} | "
               f"{both('noisy', 'acc_cmd')} | {_p(r['noisy']['invalid_ratio'])} | "
               f"{_p(r['ae_acc_cmd'])} | {_p(r['gap_cmd'])} | {_p(r['ae']['invalid_ratio'])} |")
-    print("(median over seeds, min in brackets; %, release protocol)")
+    print(f"(median over seeds, min in brackets; %, release protocol; "
+          f"{results[0].get('decode', 'argmax')} decode)")
 
 
 def prepare(overrides: list[str], env: dict) -> None:
@@ -247,8 +257,9 @@ def _best_checkpoint(train_dir: Path) -> str | None:
     return str(final) if final.is_file() else None
 
 
-def read_row(folder: Path, seed: int) -> dict[str, Any] | None:
-    """One seed's figures from its training and evaluation ``metrics.json``."""
+def read_row(folder: Path, seed: int, decode: str = "argmax") -> dict[str, Any] | None:
+    """One seed's figures from its training and evaluation ``metrics.json``: the rows of
+    ``decode`` (None where the evaluation has none: it is not done, or scored no such rows)."""
     try:
         train = json.loads((folder / "train" / "metrics.json").read_text())
         ev = json.loads((folder / "eval" / "metrics.json").read_text())
@@ -257,6 +268,7 @@ def read_row(folder: Path, seed: int) -> dict[str, Any] | None:
     row: dict[str, Any] = {"seed": seed}
     for key, method in ROWS.items():
         found = [r for r in ev["rows"] if r["method"] == method and
+                 r.get("decode", "argmax") == decode and
                  r.get("protocol", "release") == "release"]
         if not found:
             return None
@@ -333,8 +345,8 @@ def print_rows(rows: list[dict], label: str, cpu: str, ns: argparse.Namespace,
         for name, agg in (("min", s["min"]), ("med", s)):
             print(f"{name:>4} {agg['steps'] or '-':>6} {'':>5} | {cells(agg)} | "
                   f"{_p(agg['gap_cmd']):>7} {_p(agg['noisy_drop_cmd']):>6}")
-    print("(%; median CD x 10^3; release protocol; gap cmd = autoencoder - clean ACC_cmd; "
-          "noisy- = clean - noisy ACC_cmd)")
+    print(f"(%; median CD x 10^3; release protocol; {ns.decode} decode; gap cmd = autoencoder "
+          "- clean ACC_cmd; noisy- = clean - noisy ACC_cmd)")
 
 
 def _p(v) -> str:

@@ -21,7 +21,8 @@ divided by the square of the part's scale (``cd_x1e3``: in the normalised frame'
 10^3); beside it ``cd_dataset_x1e3``, the same model's Chamfer distance from its dataset-frame
 cloud, as ``task=evaluate_pc2cad`` scores it (2,048 points on the ground truth, put in the
 frame the checkpoint was trained in, encoded, decoded by the release's rules, against the
-ground truth in the dataset frame: the frame's cost is the ratio of the two); and the
+ground truth in the dataset frame: the frame's cost is the ratio of the two; both decoded by
+``--decode``, default ``rules``, the task's); and the
 pictures: ``out/NAME.png``, the input points beside the solid, both in the scan's frame.
 The last line is one JSON object: ``inputs``, ``step_files``, ``step_read_back``, ``summary``
 (per kind of input, ``stl`` and ``ply``: STEP files read back, the medians of ``cd_x1e3`` and
@@ -114,7 +115,7 @@ def box_fit(placed: np.ndarray, scan: np.ndarray) -> dict:
 
 
 def dataset_frame_reference(ckpt: str, models: list[tuple[str, Path]],
-                            workers: int | None) -> dict[str, dict]:
+                            workers: int | None, decode: str = "rules") -> dict[str, dict]:
     """{id: valid, reason, cd_dataset_x1e3}: each model's prediction from its dataset-frame
     cloud (module doc), in process (the solids in the fault-isolated workers)."""
     from deepcad_lit.cad.errors import CADFormatError
@@ -134,7 +135,7 @@ def dataset_frame_reference(ckpt: str, models: list[tuple[str, Path]],
         items.append(Input(Path(path), mid, points=cloud[:, :3].astype(np.float32),
                            normals=cloud[:, 3:]))
         truth[mid] = np.asarray(sample_points(solid, 2000, seed=0))
-    encode(model, items)
+    encode(model, items, decode=decode)
     out, vectors = {}, {}
     for it in items:
         try:
@@ -193,6 +194,9 @@ def main() -> None:
     parser.add_argument("--out", default=None, help="default: logs/pc2cad_scans/<time>")
     parser.add_argument("--workers", type=int, default=None,
                         help="task=pc2cad's workers (default: all cores)")
+    parser.add_argument("--decode", default="rules", choices=("rules", "argmax"),
+                        help="task=pc2cad's decode, also for the dataset-frame reference "
+                             "(default: rules, the task's)")
     ns = parser.parse_args()
     import trimesh
     from build123d import import_step
@@ -207,6 +211,7 @@ def main() -> None:
     inputs = write_inputs(models, out / "in")
     cmd = [sys.executable, "-m", "deepcad_lit", "task=pc2cad", f"input={out / 'in'}",
            f"ckpt={Path(ns.ckpt).resolve()}", f"out={out / 'out'}", f"hydra.run.dir={out}",
+           f"decode={ns.decode}",
            *([f"workers={ns.workers}"] if ns.workers is not None else [])]
     print("$ " + " ".join(cmd), flush=True)
     code = subprocess.run(cmd, cwd=ROOT).returncode
@@ -214,7 +219,7 @@ def main() -> None:
     if (out / "out" / "report.json").is_file():
         report = {Path(f["input"]).stem: f for f in
                   json.loads((out / "out" / "report.json").read_text())["files"]}
-    reference = dataset_frame_reference(ns.ckpt, models, ns.workers)
+    reference = dataset_frame_reference(ns.ckpt, models, ns.workers, ns.decode)
     rows = []
     for item in inputs:
         step = out / "out" / f"{item['name']}.step"
@@ -257,7 +262,7 @@ def main() -> None:
     result = {"inputs": len(inputs), "step_files": sum(r["step"] for r in rows),
               "step_read_back": sum(bool(r.get("read_back")) for r in rows),
               "summary": summary, "frame": report_frame(out), "rows": rows, "cpu": cpu_name(),
-              "ckpt": str(ns.ckpt), "exit_code": code}
+              "ckpt": str(ns.ckpt), "decode": ns.decode, "exit_code": code}
     print(json.dumps(result))
     sys.exit(code)
 

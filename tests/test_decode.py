@@ -11,7 +11,9 @@ import pytest
 import torch
 
 from deepcad_lit.cad import macro as M
-from deepcad_lit.lit.decoding import _k_best_subsets, decode_candidates, format_errors
+from deepcad_lit.lit.decoding import (_k_best_subsets, decode_candidates, decode_rules,
+                                      format_errors)
+from deepcad_lit.models.validity import syntax_valid_probability
 
 from test_lit_autoencoder import make_module
 from test_protocol import trained_ae, trained_ae_longer  # noqa: F401 (fixtures)
@@ -49,6 +51,44 @@ def test_candidates_are_the_argmax_then_vectors_valid_in_the_format(representati
             assert format_errors(cands[b, r].numpy()) == [], (representation, b, r)
             # changes only inside the rows that count
             assert torch.equal(cands[b, r, 12:], cands[b, 1, 12:])
+
+
+@pytest.mark.parametrize("representation", ["ours", "rel", "trans", "arcmid", "regr"])
+def test_the_rules_decode_passes_the_rules_and_keeps_the_rows_it_need_not_change(
+        representation):
+    """An untrained network's argmax mostly breaks the command rules; the rules decode of the
+    same z passes them (and, quantised, is valid in the format), and where the argmax row has
+    the command the decode chose, before its first EOS, and every parameter at a level the
+    format allows, the row is unchanged."""
+    module = make_module(representation, seed=3).eval()
+    z = torch.tanh(torch.randn(16, module.net.bottleneck.out_features,
+                               generator=torch.Generator().manual_seed(4)))
+    argmax, rules = module.decode_vectors(z), module.decode_vectors(z, "rules")
+    assert torch.equal(rules, decode_rules(module, z))
+    assert rules.shape == argmax.shape == (16, M.MAX_TOTAL_LEN, M.N_COLS)
+
+    def passes(v):
+        return syntax_valid_probability(torch.nn.functional.one_hot(v[..., 0], M.N_COMMANDS)
+                                        .double())
+    assert float(passes(argmax).sum()) < 16                      # the test can fail
+    assert torch.equal(passes(rules), torch.ones(16, dtype=torch.float64))
+    if representation != "regr":
+        for vec in rules.numpy():
+            assert format_errors(vec) == []
+    same_cmd = rules[..., 0] == argmax[..., 0]
+    first_eos = (rules[..., 0] == M.EOS_IDX).long().cumsum(1) == 0
+    keep = same_cmd & first_eos
+    if module.net.quantized:       # and every used parameter's argmax a level it may take
+        with torch.no_grad():
+            classes = module.net.args_logits(module.net.decode_hidden(z)).argmax(-1)
+        used = module.loss.cmd_args_mask[argmax[..., 0]]
+        levels = torch.tensor(module.representation.arg_levels)
+        keep &= ~(used & ((classes < 1) | (classes > levels))).any(-1)
+    assert keep.sum() > 0
+    if representation in ("ours", "regr"):       # rows decode apart from the others
+        assert torch.equal(rules[keep], argmax[keep])
+    with pytest.raises(ValueError, match="decode='beam'"):
+        module.decode_vectors(z, "beam")
 
 
 def test_format_errors_names_what_is_wrong():

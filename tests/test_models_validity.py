@@ -1,6 +1,7 @@
 """The differentiable command-rule validity (models/validity.py) against the rules it encodes:
 the release's reading of a generated vector (generated_rows) and the decoder
-(CADSequence.from_vector), on one-hot rows and, by enumeration, on soft ones."""
+(CADSequence.from_vector), on one-hot rows and, by enumeration, on soft ones; and the rules
+decode (the most probable accepted commands) against an enumeration of every sequence."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ import torch
 
 from deepcad_lit.cad import CADFormatError, macro as M
 from deepcad_lit.cad.sequence import CADSequence, generated_rows
-from deepcad_lit.models.validity import syntax_nll, syntax_valid_probability
+from deepcad_lit.models.validity import rules_commands, syntax_nll, syntax_valid_probability
 
 
 def vector_of(commands) -> np.ndarray:
@@ -121,3 +122,61 @@ def test_the_loss_is_finite_and_its_gradient_raises_the_probability():
 def test_a_wrong_shape_is_refused():
     with pytest.raises(ValueError, match="expected"):
         syntax_valid_probability(torch.ones(2, 60, 5))
+
+
+def _padded(seq) -> bool:
+    """EOS after the first EOS (what the rules decode writes)."""
+    seq = list(seq)
+    return E not in seq or all(c == E for c in seq[seq.index(E):])
+
+
+@pytest.mark.parametrize("length", [4, 5, 6])
+def test_the_rules_decode_is_the_most_probable_accepted_sequence(length):
+    """Against all 6^L sequences: the decode is accepted by the release's reading, EOS-padded,
+    and no accepted EOS-padded sequence scores higher (random logits, most argmaxes broken)."""
+    accepted = [seq for seq in itertools.product(range(M.N_COMMANDS), repeat=length)
+                if _padded(seq) and rules_accept(list(seq))]
+    index = torch.tensor(accepted)                                # (K, L)
+    rows = torch.arange(length)
+    logits = torch.randn(20, length, M.N_COMMANDS, dtype=torch.float64,
+                         generator=torch.Generator().manual_seed(length)) * 3
+    got = rules_commands(logits)
+    logp = torch.log_softmax(logits, -1)
+    broken = 0
+    for b in range(len(logits)):
+        seq = got[b].tolist()
+        assert rules_accept(seq) and _padded(seq), seq
+        best = logp[b][rows, index].sum(-1).max()
+        assert float(logp[b][rows, got[b]].sum()) == pytest.approx(float(best), abs=1e-9)
+        broken += not rules_accept(logits[b].argmax(-1).tolist())
+    assert broken >= 5                                            # the test can fail
+
+
+def test_the_rules_decode_keeps_an_accepted_argmax():
+    """Where the argmax passes the rules and is EOS-padded, the decode is the argmax."""
+    good = [S, C, X, S, L, L, L, X, E, E, E]
+    logits = torch.nn.functional.one_hot(torch.tensor(good), M.N_COMMANDS).float()[None] * 4
+    logits = logits + 0.1 * torch.randn(logits.shape, generator=torch.Generator().manual_seed(0))
+    assert rules_commands(logits)[0].tolist() == good
+    # an argmax broken only after its first EOS: the padding is made EOS, the rest kept
+    junk = torch.nn.functional.one_hot(torch.tensor(good[:9] + [S, X]), M.N_COMMANDS).float()
+    junk = junk[None] * 4
+    junk[0, 9:, E] = 3.0                          # EOS second in the rows after the first EOS
+    assert rules_commands(junk)[0].tolist() == good
+
+
+def test_the_rules_decode_mends_a_segment_without_sol():
+    """The argmax [L, L, L, X, E, E] breaks the first rule (a segment starts with SOL); the
+    decode makes row 0 a SOL, its second choice, and keeps every other row's first choice."""
+    probs = torch.full((1, 6, M.N_COMMANDS), 0.01)
+    for t, (c, p) in enumerate([(L, 0.8), (L, 0.9), (L, 0.5), (X, 0.9), (E, 0.9), (E, 0.9)]):
+        probs[0, t, c] = p
+    probs[0, 0, S] = 0.1
+    probs[0, 2, S] = 0.4
+    assert not rules_accept(probs[0].argmax(-1).tolist())
+    assert rules_commands(probs.log())[0].tolist() == [S, L, L, X, E, E]
+
+
+def test_the_rules_decode_refuses_a_wrong_shape():
+    with pytest.raises(ValueError, match="expected"):
+        rules_commands(torch.ones(2, 60, 5))

@@ -204,6 +204,7 @@ def test_pc2cad_on_a_scan_and_a_mesh_in_a_fresh_process(trained, inputs, tmp_pat
             vec = f["vec"][()]
             assert vec.shape[1] == 17 and f.attrs["valid"] and f["points"].shape == (2048, 3)
             assert f.attrs["frame"] == "bbox" and f.attrs["normalize"] == "bbox"
+            assert f.attrs["decode"] == "rules"                          # the task's default
             np.testing.assert_allclose(f.attrs["placed_box"], [b_lo, b_hi], rtol=1e-3,
                                        atol=1e-3 * size)
             np.testing.assert_allclose(np.abs(f["points"][()]).max(), 0.75, atol=1e-5)
@@ -246,6 +247,37 @@ def test_one_bad_file_is_one_clear_error(trained, inputs, tmp_path):
                                 "protocol=lenient"], tmp_path))
 
 
+def test_evaluate_pc2cad_scores_both_decodes_and_the_rules_rows_pass_the_rules(
+        trained, proc, tmp_path):
+    """task=evaluate_pc2cad: the paper's rows (argmax) and the same rows decoded by the rules
+    decode beside them, labelled; every prediction of a rules row passes the command rules."""
+    from deepcad_lit.data.results import load_predictions
+    from deepcad_lit.models.validity import syntax_valid_probability
+    from deepcad_lit.tasks import evaluate_pc2cad
+
+    out = tmp_path / "ev"
+    result = evaluate_pc2cad.run(compose_run([
+        "task=evaluate_pc2cad", f"ckpt={trained['pc']}", *_data(proc), "noise=[0.0]",
+        "workers=0", "progress=false", "points.progress=false"], out))
+    assert [(r["method"], r["decode"]) for r in result["rows"]
+            if r.get("protocol", "release") == "release"] == [
+        ("Ours", "argmax"), ("Autoencoder (same ids)", "argmax"),
+        ("Ours", "rules"), ("Autoencoder (same ids)", "rules")]
+    table = (out / "table.md").read_text()
+    assert "| Ours (release protocol) |" in table
+    assert "| Ours (release protocol, rules decode) |" in table
+    preds, unreadable = load_predictions(out / "predictions_ours_rules")
+    assert preds and not unreadable
+    for p in preds:
+        rows = torch.as_tensor(p.out_vec[:, 0])
+        one_hot = torch.nn.functional.one_hot(rows, 6).double()[None]
+        assert float(syntax_valid_probability(one_hot)[0]) == 1.0, p.id
+        assert p.decode == "rules"
+    with pytest.raises(Exception, match="decode=\\['beam'\\]"):
+        evaluate_pc2cad.run(compose_run(["task=evaluate_pc2cad", f"ckpt={trained['pc']}",
+                                         *_data(proc), "decode=beam"], tmp_path / "bad"))
+
+
 def test_resume_skips_done_inputs(trained, inputs, tmp_path):
     """In process, inline workers: a second run over the same folder does nothing again."""
     from deepcad_lit.tasks import pc2cad
@@ -273,7 +305,7 @@ class _KnownVector(torch.nn.Module):
     def forward(self, points):
         return torch.zeros(len(points), 4)
 
-    def decode_vectors(self, z):
+    def decode_vectors(self, z, decode="argmax"):
         return torch.as_tensor(np.stack([self.vec] * len(z)))
 
 

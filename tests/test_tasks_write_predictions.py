@@ -92,17 +92,24 @@ def test_evaluate_pc2cad_writes_each_decoder_s_output(tmp_path):
 
         def __init__(self):
             super().__init__()
-            self.ae = SimpleNamespace(reconstruct=lambda c, a: torch.cat([c[..., None], a], -1)
+            # its "z" is the input rows reversed, which the decoding below hands back as they are
+            self.ae = SimpleNamespace(encode=lambda c, a: torch.cat([c[..., None], a], -1)
                                       .flip(1))
+            self.decodes = []
 
         def forward(self, points):
             return points[:, 0, 0]
 
-        def decode_vectors(self, z):
+        def decode_vectors(self, z, decode="argmax"):
+            self.decodes.append(decode)
+            if z.dim() == 3:
+                return z
             return torch.stack([torch.from_numpy(fixed) + int(v) for v in z])
 
     data = _Data(vectors)
-    report = predict(Encoder(), data, tmp_path / "pc", progress=False)
+    encoder = Encoder()
+    report = predict(encoder, data, tmp_path / "pc", progress=False, decode="rules")
+    assert set(encoder.decodes) == {"rules"}
     assert report == {"written": N, "out": str(tmp_path / "pc")} and data.stages == ["test"]
     for i, mid in enumerate(ids):
         pred = read_prediction(tmp_path / "pc" / prediction_filename(mid))

@@ -17,6 +17,8 @@ n_points: 2048      # points read from each file (subsampled / topped up; meshes
 seed: 0
 protocol: release   # the solid's rows, as task=generate reads a decoded latent: release (sketch
                     # rows after the last extrusion dropped) | strict (the rows as decoded)
+decode: rules       # rules (ours): the most probable vector whose commands pass the release's
+                    # rules (a row after an extrusion that is not SOL, ...) | argmax (the paper's)
 device: cpu
 batch_size: 32
 workers: null       # processes building the solids; null: all cores; 0: here (no isolation)

@@ -9,8 +9,9 @@ Written by ``task=reconstruct``, read by the evaluation tasks. Files are flat:
   protocol can read it;
 - ``gt_vec``: the input, (N, 17) int64, unpadded, ending in its EOS row;
 - attributes ``id`` (the model's id as the split spells it), ``out_rows`` (``"raw"``: all
-  the decoder's rows) and ``decode`` (``"argmax"``, or the validity-aware decode's
-  ``"valid"`` with ``candidates``, ``candidate`` and ``protocol``).
+  the decoder's rows) and ``decode`` (``"argmax"``; the rules decode's ``"rules"``, EOS after
+  its first EOS; or the validity-aware decode's ``"valid"`` with ``candidates``,
+  ``candidate`` and ``protocol``).
 
 The release wrote both vectors cut before the ground truth's EOS (its files are named
 ``ID_vec.h5``); :func:`read_prediction` reads those too. Files of an older

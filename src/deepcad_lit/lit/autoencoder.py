@@ -34,6 +34,10 @@ from ..data.variants import get_representation
 from ..metrics import CommandAccuracy, ParameterAccuracy
 from ..models import CADLoss, CADNetwork, LossMasks, build_network
 
+#: How :meth:`CADAutoencoder.decode_vectors` turns z into a vector: ``argmax`` (the paper's)
+#: or ``rules`` (ours: the most probable vector that the release's command rules accept).
+DECODES = ("argmax", "rules")
+
 
 class StepOutput(NamedTuple):
     losses: dict[str, torch.Tensor]   # loss, loss_cmd, loss_args (scalars)
@@ -112,10 +116,19 @@ class CADAutoencoder(L.LightningModule):
         return self.net.encode(command, args)
 
     @torch.no_grad()
-    def decode_vectors(self, z: torch.Tensor) -> torch.Tensor:
-        """z (B, d_z) -> release vectors (B, L, 17) int64 (argmax, decoded from the
-        representation; EOS-padded as the network wrote it)."""
-        return self._to_release(*self.net.predict(z, self.loss.cmd_args_mask))
+    def decode_vectors(self, z: torch.Tensor, decode: str = "argmax") -> torch.Tensor:
+        """z (B, d_z) -> release vectors (B, L, 17) int64, decoded from the representation.
+
+        ``decode`` (:data:`DECODES`): ``argmax`` (the paper's: every row's most probable
+        command and parameters, EOS-padded as the network wrote it) or ``rules`` (ours: the
+        most probable vector whose commands pass the release's command rules,
+        :func:`~deepcad_lit.lit.decoding.decode_rules`)."""
+        if decode == "argmax":
+            return self._to_release(*self.net.predict(z, self.loss.cmd_args_mask))
+        if decode == "rules":
+            from .decoding import decode_rules
+            return decode_rules(self, z)
+        raise ValueError(f"decode={decode!r}: expected one of {', '.join(DECODES)}")
 
     @torch.no_grad()
     def reconstruct(self, command: torch.Tensor, args: torch.Tensor) -> torch.Tensor:
@@ -271,4 +284,4 @@ def _cut_at_own_eos(vectors: torch.Tensor) -> torch.Tensor:
     return out
 
 
-__all__ = ["CADAutoencoder"]
+__all__ = ["CADAutoencoder", "DECODES"]

@@ -1,4 +1,8 @@
-"""Candidate decodes of the autoencoder: the argmax, then the next most probable vectors.
+"""Decodes of the autoencoder beside the argmax: the rules decode, and candidate decodes.
+
+:func:`decode_rules`: the most probable vector whose commands pass the release's command rules
+(no kernel: an exact Viterbi pass of :mod:`deepcad_lit.models.validity`'s automaton).
+:func:`decode_candidates`: the argmax, then the next most probable vectors.
 
 The decoder is feed-forward: given z, every row's command and every parameter is an
 independent categorical distribution, so a vector's log-probability is the sum of its
@@ -140,6 +144,34 @@ def decode_candidates(module, z: torch.Tensor, k: int, rows: torch.Tensor | None
     return torch.from_numpy(out), torch.from_numpy(count)
 
 
+@torch.no_grad()
+def decode_rules(module, z: torch.Tensor) -> torch.Tensor:
+    """z (B, d_z) -> release vectors (B, L, 17) int64: the rules decode (ours, no kernel).
+
+    The commands: the most probable rows that pass the release's command rules, EOS after
+    the first EOS (:func:`~deepcad_lit.models.validity.rules_commands`, an exact Viterbi
+    pass); the parameters: each used one's most probable level among those the format
+    allows (never the "unused" class; a discrete one within its range), as candidate 1 of
+    :func:`decode_candidates`; regression representations keep the network's values. Where
+    the argmax passes the rules, is EOS-padded and uses no "unused" class, it is the argmax.
+    """
+    from ..models.validity import rules_commands
+
+    net, rep = module.net, module.representation
+    mask = module.loss.cmd_args_mask
+    hidden = net.decode_hidden(z)
+    command = rules_commands(net.command_logits(hidden))
+    if not net.quantized:
+        return module._to_release(*net.predict_from_hidden(hidden, mask, command))
+    allowed = _allowed_classes(rep.arg_levels, net.n_arg_classes, z.device)
+    used = mask.to(z.device)[command]                                       # (B, L, n)
+    logits = net.args_logits(hidden, used).float()                          # (k, C)
+    best = logits.masked_fill(~allowed.expand(*used.shape, -1)[used], float("-inf"))
+    args = torch.full(used.shape, macro.PAD_VAL, dtype=torch.long, device=z.device)
+    args[used] = best.max(-1).indices - 1
+    return module._to_release(command, args)
+
+
 def _as_tensors(array: np.ndarray, device, net) -> tuple[torch.Tensor, torch.Tensor]:
     """(1, L, 1 + n) representation array -> (command (1, L), args (1, L, n)) tensors."""
     t = torch.as_tensor(array, dtype=torch.long, device=device)
@@ -168,4 +200,4 @@ def format_errors(vec: np.ndarray) -> list[str]:
     return errors
 
 
-__all__ = ["decode_candidates", "format_errors", "MAX_CHANGES"]
+__all__ = ["decode_candidates", "decode_rules", "format_errors", "MAX_CHANGES"]

@@ -160,9 +160,11 @@ class PointCloudEncoderModule(L.LightningModule):
         return self.net(self.cloud_input(points))
 
     @torch.no_grad()
-    def decode_vectors(self, z: torch.Tensor) -> torch.Tensor:
-        """z (B, d_z) -> release vectors (B, 60, 17) int64, through the autoencoder."""
-        return self.ae.decode_vectors(z)
+    def decode_vectors(self, z: torch.Tensor, decode: str = "argmax") -> torch.Tensor:
+        """z (B, d_z) -> release vectors (B, 60, 17) int64, through the autoencoder, decoded
+        by ``decode`` (``argmax``, the paper's; ``rules``: the most probable vector that the
+        release's command rules accept; :meth:`CADAutoencoder.decode_vectors`)."""
+        return self.ae.decode_vectors(z, decode)
 
     @torch.no_grad()
     def target(self, batch: Mapping) -> torch.Tensor:

@@ -369,11 +369,15 @@ class CADNetwork(nn.Module):
         return self.predict_from_hidden(self.decode_hidden(z), cmd_args_mask)
 
     @torch.no_grad()
-    def predict_from_hidden(self, hidden: torch.Tensor, cmd_args_mask: torch.Tensor
+    def predict_from_hidden(self, hidden: torch.Tensor, cmd_args_mask: torch.Tensor,
+                            command: torch.Tensor | None = None
                             ) -> tuple[torch.Tensor, torch.Tensor]:
         """``predict`` from ``decode_hidden(z)`` (B, L, d). Only the parameters that the
-        predicted commands use are computed."""
-        command = self.command_logits(hidden).argmax(-1)
+        predicted commands use are computed. ``command`` (B, L): the rows' commands chosen
+        otherwise (e.g. :func:`~deepcad_lit.models.validity.rules_commands`); None: the
+        argmax."""
+        if command is None:
+            command = self.command_logits(hidden).argmax(-1)
         used = cmd_args_mask.to(hidden.device)[command]
         if self.quantized:     # max(-1).indices: argmax's first maximum, ~2x faster on CPU
             best = self.args_logits(hidden, used, reduce=lambda t: t.max(-1).indices)

@@ -23,6 +23,14 @@ The rules, on the commands alone (what no kernel is needed for):
 Not covered: what the kernel finds (a degenerate profile, an empty boolean result, an invalid
 B-rep) and parameters out of range; those need the parameters and a solid.
 
+The same automaton decodes (:func:`rules_commands`): the most probable command rows that the
+rules accept, an exact Viterbi pass over its states (the decoder's rows are independent given
+z, so a sequence's log-probability is the sum of its rows'). The vector it stands for ends at
+its first EOS and is EOS after it (the release's padding), so it is read alike whether a
+reader stops at that EOS or goes on to the ground truth's length (the release's scoring,
+format.md section 5). Where the argmax sequence passes the rules and is EOS after its first
+EOS, it is the argmax.
+
 What it is for: the latent GAN's generator can add ``-log P(valid)`` of its decoded samples
 to its loss (:class:`~deepcad_lit.lit.latent_gan.LatentGANModule`, ``validity_weight``), a
 critic-side signal of decoded validity beside the paper's WGAN-gp (issue 26 item 3). On the
@@ -127,4 +135,80 @@ def syntax_nll(cmd_logits: torch.Tensor, eps: float = 1e-6) -> torch.Tensor:
     return -torch.log(prob.clamp_min(eps))
 
 
-__all__ = ["STATES", "syntax_nll", "syntax_valid_probability"]
+def _incoming() -> tuple[torch.Tensor, torch.Tensor]:
+    """(N_STATES, N_STATES * N_COMMANDS) bool: [s', s * N_COMMANDS + c] where row c takes s
+    to s' (EOS never: it ends the rows), and the same pairs' previous states (N_STATES *
+    N_COMMANDS,) int64."""
+    into = TRANSITIONS.permute(2, 1, 0).reshape(N_STATES, N_STATES * M.N_COMMANDS) > 0
+    into[DEAD] = False                     # no path through DEAD is ever accepted
+    prev = torch.arange(N_STATES).repeat_interleave(M.N_COMMANDS)
+    return into, prev
+
+
+INCOMING, _PREV = _incoming()
+
+
+@torch.no_grad()
+def rules_commands(cmd_logits: torch.Tensor) -> torch.Tensor:
+    """(B, L, 6) command logits -> (B, L) int64: the most probable command rows that pass
+    the release's command rules (module doc), EOS after their first EOS.
+
+    A sequence's score is the sum over its rows of ``log_softmax(cmd_logits)`` at the row's
+    command, the EOS padding after the first EOS included. Candidates: an EOS at row t after
+    rows that leave the automaton in an accepting state, or no EOS at all (all L rows read,
+    the last state accepting). Scored in float64. Some sequence is accepted whenever
+    L >= 3 (SOL, Circle, Ext); where L is too short for one, the argmax is returned.
+    """
+    if cmd_logits.ndim != 3 or cmd_logits.shape[-1] != M.N_COMMANDS:
+        raise ValueError(f"command logits of shape {tuple(cmd_logits.shape)}, expected "
+                         f"(B, L, {M.N_COMMANDS})")
+    logp = torch.log_softmax(cmd_logits.double(), dim=-1)          # (B, L, 6)
+    b, length, _ = logp.shape
+    device = logp.device
+    into, prev = INCOMING.to(device), _PREV.to(device)
+    accept = ACCEPT.to(device)
+    neg = torch.tensor(float("-inf"), dtype=logp.dtype, device=device)
+    eos = logp[..., M.EOS_IDX]                                     # (B, L)
+    # pad[t] = the EOS padding's score of rows t.. (pad[L] = 0)
+    pad = torch.cat([eos.flip(1).cumsum(1).flip(1), eos.new_zeros(b, 1)], dim=1)
+    delta = torch.full((b, N_STATES), float("-inf"), dtype=logp.dtype, device=device)
+    delta[:, START] = 0.0
+    back = torch.empty((length, b, N_STATES), dtype=torch.long, device=device)
+    best = torch.full((b,), float("-inf"), dtype=logp.dtype, device=device)
+    best_end = torch.full((b,), -1, dtype=torch.long, device=device)   # the EOS row; L: none
+    best_state = torch.zeros((b,), dtype=torch.long, device=device)
+    rows = torch.arange(b, device=device)
+
+    def consider(t: int, scores: torch.Tensor) -> None:
+        """Ending the rows at t (an EOS at row t, or t = L: no EOS) from ``delta``."""
+        nonlocal best
+        value, state = torch.where(accept, delta, neg).max(dim=1)
+        total = value + scores
+        better = total > best
+        best = torch.where(better, total, best)
+        best_end[better] = t
+        best_state[better] = state[better]
+
+    for t in range(length):
+        consider(t, eos[:, t] + pad[:, t + 1])
+        pairs = delta.repeat_interleave(M.N_COMMANDS, dim=1) + logp[:, t].repeat(1, N_STATES)
+        value, arg = torch.where(into, pairs.unsqueeze(1), neg).max(dim=2)   # (B, S')
+        back[t] = arg
+        delta = value
+    consider(length, torch.zeros_like(best))
+    out = torch.full((b, length), M.EOS_IDX, dtype=torch.long, device=device)
+    found = torch.isfinite(best)
+    if not bool(found.all()):              # no accepted reading fits L rows: the argmax
+        out[~found] = logp[~found].argmax(-1)
+    state = best_state.clone()
+    for t in range(length - 1, -1, -1):
+        active = found & (t < best_end)
+        if not bool(active.any()):
+            continue
+        pair = back[t, rows, state]
+        out[active, t] = (pair % M.N_COMMANDS)[active]
+        state = torch.where(active, prev[pair], state)
+    return out
+
+
+__all__ = ["STATES", "rules_commands", "syntax_nll", "syntax_valid_probability"]

@@ -3,7 +3,11 @@
     python -m deepcad_lit task=evaluate_pc2cad ckpt=PATH [data=...] [noise=[0.0,0.02]]
 
 For each input setting (``noise``: 0 is the clean row ``Ours``, 0.02 the noisy
-``Ours-noise``, uniform in [-0.02, 0.02] along the normal, one fixed draw per model): the
+``Ours-noise``, uniform in [-0.02, 0.02] along the normal, one fixed draw per model) and each
+decode (``decode``, default both: ``argmax``, the paper's, in the rows above; ``rules``, ours,
+the most probable vector that the release's command rules accept, in rows labelled
+``rules decode`` and recorded in each result file's ``decode``:
+:func:`deepcad_lit.lit.decoding.decode_rules`): the
 encoder maps every test model's cloud (the data's point-cloud cache, ``points``, put in the
 frame its checkpoint records unless ``points.frame`` says otherwise) to z, the
 autoencoder decodes it, and the predictions (``predictions_<row>/``, the release's result
@@ -29,6 +33,7 @@ from typing import Any
 from omegaconf import DictConfig, OmegaConf
 
 from deepcad_lit.cad.atomic import write_text
+from deepcad_lit.cad.errors import UsageError
 from deepcad_lit.data.results import load_predictions
 
 from .evaluate_ae import (TABLE_HEADER, TABLE_RULE, config_protocols, default_gt_json,
@@ -53,18 +58,20 @@ def row_name(noise: float) -> str:
 
 
 def predict(model, datamodule, out: str | os.PathLike, use_ae: bool = False,
-            device: str = "cpu", progress: bool = True) -> dict[str, Any]:
+            device: str = "cpu", progress: bool = True, decode: str = "argmax"
+            ) -> dict[str, Any]:
     """Write one result file per test model: the point-cloud encoder's decoded prediction
-    (or, ``use_ae``, the autoencoder's reconstruction from the vector), and the stored
-    vector as ground truth. Returns counts."""
+    (or, ``use_ae``, the autoencoder's reconstruction from the vector), decoded by
+    ``decode`` (:data:`~deepcad_lit.lit.autoencoder.DECODES`), and the stored vector as
+    ground truth. Returns counts."""
 
     def decode_batch(batch: dict, keep: list[int], gts) -> tuple:
         if use_ae:
-            vecs = model.ae.reconstruct(batch["command"][keep].to(device),
-                                        batch["args"][keep].to(device))
+            z = model.ae.encode(batch["command"][keep].to(device),
+                                batch["args"][keep].to(device))
         else:
-            vecs = model.decode_vectors(model(batch["points"][keep].to(device)))
-        return vecs.cpu().numpy(), [None] * len(keep)
+            z = model(batch["points"][keep].to(device))
+        return model.decode_vectors(z, decode).cpu().numpy(), [{"decode": decode}] * len(keep)
 
     out = Path(out)
     datamodule.setup("test")
@@ -94,9 +101,12 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     gt_json = default_gt_json(cfg)
     noises = [float(x) for x in (OmegaConf.to_container(cfg.noise)
                                  if OmegaConf.is_list(cfg.noise) else [cfg.noise])]
-    settings: list[tuple[str, float, bool]] = [(row_name(x), x, False) for x in noises]
-    if cfg.get("ae_reference", True):
-        settings.append(("Autoencoder (same ids)", 0.0, True))
+    decodes = config_decodes(cfg)
+    settings: list[tuple[str, float, bool, str]] = []
+    for decode in decodes:
+        settings += [(row_name(x), x, False, decode) for x in noises]
+        if cfg.get("ae_reference", True):
+            settings.append(("Autoencoder (same ids)", 0.0, True, decode))
     protocols = config_protocols(cfg)
     # the clouds in the frame the encoder was trained on (its checkpoint says), unless told
     frame = cfg.points.get("frame") or model.cloud_frame
@@ -105,7 +115,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
                     frame, model.cloud_frame)
     rows, details = [], {}
     ids: list[str] | None = None
-    for name, noise, use_ae in settings:
+    for name, noise, use_ae, decode in settings:
         # only the test split is scored: no clouds are sampled for the others
         datamodule = build_datamodule(cfg, points={**dict(OmegaConf.to_container(
             cfg.points, resolve=True)), "noise": noise, "frame": frame},
@@ -116,22 +126,23 @@ def run(cfg: DictConfig) -> dict[str, Any]:
             ids = list(datamodule.split_ids["test"])
             log.info("test split: %d models with a point cloud (%d without, left out)",
                      len(ids), datamodule.dropped_points.get("test", 0))
-        folder = out_dir / f"predictions_{_slug(name)}"
+        slug = _slug(name) + ("" if decode == "argmax" else f"_{decode}")
+        folder = out_dir / f"predictions_{slug}"
         predict(model, datamodule, folder, use_ae=use_ae, device=device,
-                progress=bool(cfg.get("progress", True)))
+                progress=bool(cfg.get("progress", True)), decode=decode)
         preds, unreadable = load_predictions(folder)
         report = evaluate_predictions(
             preds, gt_json=gt_json, n_points=int(cfg.n_points), seed=int(cfg.seed),
             workers=cfg.get("workers"), timeout=cfg.get("timeout"),
             cache_dir=cfg.get("cache_dir"), progress=bool(cfg.get("progress", True)),
             eta=int(cfg.get("eta", 3)), unreadable=unreadable, protocols=protocols)
-        write_report(out_dir / _slug(name), name, report)
+        write_report(out_dir / slug, name, report)
         for protocol in protocols:          # the headline protocol first, each line labelled
             summary = {"method": name, "noise": noise,
-                       **report["protocols"][protocol]["summary"]}
+                       **report["protocols"][protocol]["summary"], "decode": decode}
             rows.append(summary)
             log.info("%s", table_line(name, summary))
-        details[name] = rows[-len(protocols)]
+        details[(name, decode)] = rows[-len(protocols)]
     text = table(rows + PAPER_ROWS)
     write_text(out_dir / "table.md", text + "\n")
     result = {"ckpt": str(cfg.ckpt), "frame": frame, "ae_ckpt": model.hparams["ae_ckpt"],
@@ -140,6 +151,21 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     write_json(out_dir / "metrics.json", result)
     print(text)
     return result
+
+
+def config_decodes(cfg: DictConfig) -> list[str]:
+    """``decode``: one name or a list of :data:`~deepcad_lit.lit.autoencoder.DECODES`, each a
+    set of rows (the paper's argmax first where it is asked)."""
+    from deepcad_lit.lit.autoencoder import DECODES
+
+    value = cfg.get("decode") or "argmax"
+    names = [str(x) for x in (OmegaConf.to_container(value) if OmegaConf.is_list(value)
+                              else [value])]
+    bad = [n for n in names if n not in DECODES]
+    if bad or not names:
+        raise UsageError(f"decode={names}: expected {' or '.join(DECODES)} (or a list of them)",
+                         "decode=[argmax,rules] (the default) or decode=argmax")
+    return sorted(dict.fromkeys(names), key=DECODES.index)
 
 
 def _slug(name: str) -> str:

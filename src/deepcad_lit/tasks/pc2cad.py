@@ -18,7 +18,11 @@ box: its box centred on the scan's with the scan's largest extent
 its units. A checkpoint trained on dataset-frame clouds (one that records no frame) still
 runs the same way, with a warning: its encoder never saw a centred cloud, so its solids are
 often invalid or off; retrain it (task=train_pc2cad, points.frame=bbox, the default).
-``normalize=none`` takes the input as it is, already in the checkpoint's frame, and writes the
+The decode (``decode``): ``rules`` (default, ours) writes the most probable vector whose
+commands pass the release's command rules (:func:`deepcad_lit.lit.decoding.decode_rules`: a
+row after an extrusion that is not SOL, a circle among other curves, an extrusion of nothing
+-- what most argmax predictions of a point cloud that build nothing break); ``argmax`` the
+paper's, every row's most probable command. ``normalize=none`` takes the input as it is, already in the checkpoint's frame, and writes the
 solid as decoded (the DeepCAD frame). ``n_points`` points (2048) are read from each file (a
 larger cloud subsampled, a smaller one topped up by repetition, seeded by ``seed``).
 
@@ -27,7 +31,7 @@ Outputs per input ``NAME.EXT`` in ``out`` (default: the run dir), each written a
 - ``NAME.h5``: ``vec`` (N, 17) int64, the CAD vector (normalised frame, up to its EOS;
   ``read_vec`` reads it), ``z`` (d_z,), ``points`` (n, 3) float32 the input as the encoder
   read it; attributes ``input``, ``center``, ``scale`` (the scan's frame), ``frame`` (the
-  checkpoint's), ``normalize``, ``ckpt``, ``valid``, ``reason``, and for a solid
+  checkpoint's), ``normalize``, ``ckpt``, ``valid``, ``reason``, ``decode``, and for a solid
   ``solid_box`` (its (2, 3) box as decoded) and ``placed_box`` (as written);
 - ``NAME.step``: the solid in the input's frame (absent where the vector makes no solid),
   built from the decoded rows by the release's rules (``protocol=release``, as
@@ -116,8 +120,11 @@ def prepare_input(item: Input, n_points: int, seed: int, normalize: str) -> None
     item.normals, item.frame = normals, frame
 
 
-def encode(model, items: list[Input], device: str = "cpu", batch_size: int = 32) -> None:
-    """z and the decoded vector of every prepared item (in batches)."""
+def encode(model, items: list[Input], device: str = "cpu", batch_size: int = 32,
+           decode: str = "rules") -> None:
+    """z and the vector ``decode`` makes of it (``rules`` or ``argmax``,
+    :meth:`~deepcad_lit.lit.pc2cad.PointCloudEncoderModule.decode_vectors`) of every
+    prepared item (in batches)."""
     import torch
 
     from deepcad_lit.data.results import cut_at_eos
@@ -131,13 +138,13 @@ def encode(model, items: list[Input], device: str = "cpu", batch_size: int = 32)
         batch = torch.as_tensor(np.stack(clouds), dtype=torch.float32, device=device)
         with torch.no_grad():
             z = model(batch)
-            vecs = model.decode_vectors(z).cpu().numpy()
+            vecs = model.decode_vectors(z, decode).cpu().numpy()
         for it, zi, v in zip(chunk, z.cpu().numpy(), vecs):
             it.z, it.vec = zi, cut_at_eos(v).astype(np.int64)
 
 
 def write_vector_file(path: Path, item: Input, ckpt: str, valid: bool, reason: str,
-                      frame: str, normalize: str) -> None:
+                      frame: str, normalize: str, decode: str) -> None:
     import h5py
 
     with atomic_path(path) as tmp, h5py.File(tmp, "w") as f:
@@ -146,7 +153,8 @@ def write_vector_file(path: Path, item: Input, ckpt: str, valid: bool, reason: s
         f.create_dataset("points", data=item.points.astype(np.float32))
         f.attrs.update({"input": str(item.path), "center": item.frame.center,
                         "scale": item.frame.scale, "frame": frame, "normalize": normalize,
-                        "ckpt": str(ckpt), "valid": valid, "reason": reason})
+                        "ckpt": str(ckpt), "valid": valid, "reason": reason,
+                        "decode": decode})
         if valid and item.boxes is not None:
             f.attrs.update({"solid_box": item.boxes[:2], "placed_box": item.boxes[2:]})
 
@@ -217,7 +225,7 @@ def pc2cad(model, inputs: list[Path], out: str | os.PathLike, ckpt: str = "",
            n_points: int = 2048, seed: int = 0, normalize: str = "bbox", device: str = "cpu",
            workers: int | None = None, timeout: float | None = 60.0,
            overwrite: bool = False, progress: bool = True, batch_size: int = 32,
-           protocol: str = "release") -> list[Input]:
+           protocol: str = "release", decode: str = "rules") -> list[Input]:
     """Run every input file through ``model`` (a PointCloudEncoderModule); write the outputs
     (module doc). A bad file is recorded (status ``bad``) and the others go on."""
     frame = getattr(model, "cloud_frame", DATASET)
@@ -246,7 +254,7 @@ def pc2cad(model, inputs: list[Path], out: str | os.PathLike, ckpt: str = "",
                     it.status, it.reason = "bad", e.reason
                     log.warning("skipping %s: %s", it.path, e.reason)
             update(advance=1)
-        encode(model, todo, device=device, batch_size=batch_size)
+        encode(model, todo, device=device, batch_size=batch_size, decode=decode)
     payloads = {}
     for it in todo:
         it.outputs = {k: str(out / f"{it.name}.{k}") for k in ("h5", "step", "png")}
@@ -267,7 +275,7 @@ def pc2cad(model, inputs: list[Path], out: str | os.PathLike, ckpt: str = "",
             _failure_png(it, it.reason, Path(it.outputs["png"]))
             log.warning("%s: no solid (%s)", it.path, it.reason)
         write_vector_file(Path(it.outputs["h5"]), it, ckpt, valid, it.reason, frame,
-                          normalize)
+                          normalize, decode)
     return items
 
 
@@ -308,6 +316,12 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         raise UsageError(f"protocol={cfg.protocol!r} is not a protocol of task=pc2cad",
                          "protocol=release (the release's rules, the default) or "
                          "protocol=strict")
+    from deepcad_lit.lit.autoencoder import DECODES
+    decode = str(cfg.get("decode") or "rules")
+    if decode not in DECODES:
+        raise UsageError(f"decode={decode!r} is not a decode of task=pc2cad",
+                         "decode=rules (the most probable vector the release's command rules "
+                         "accept, the default) or decode=argmax (the paper's)")
     if cfg.get("workers") != 0:
         from deepcad_lit.cad.workers import warm_up
         warm_up()                  # the workers' kernel imports while torch imports here
@@ -325,9 +339,9 @@ def run(cfg: DictConfig) -> dict[str, Any]:
                    overwrite=bool(cfg.get("overwrite", False)),
                    progress=bool(cfg.get("progress", True)),
                    batch_size=int(cfg.get("batch_size", 32)),
-                   protocol=str(cfg.get("protocol") or "release"))
+                   protocol=str(cfg.get("protocol") or "release"), decode=decode)
     summary = {**report(items, time.perf_counter() - t0), "frame": model.cloud_frame,
-               "normalize": str(cfg.normalize)}
+               "normalize": str(cfg.normalize), "decode": decode}
     write_text(out / REPORT_NAME, json.dumps(summary, indent=1))
     if single and items[0].status == "bad":
         raise PointCloudInputError(items[0].path, items[0].reason)
