@@ -125,15 +125,18 @@ def test_a_wrong_shape_is_refused():
 
 
 def _padded(seq) -> bool:
-    """EOS after the first EOS (what the rules decode writes)."""
+    """EOS after the first EOS, and an Ext the last row before it (what the rules decode
+    writes: no dangling sketch)."""
     seq = list(seq)
-    return E not in seq or all(c == E for c in seq[seq.index(E):])
+    end = seq.index(E) if E in seq else len(seq)
+    return all(c == E for c in seq[end:]) and end > 0 and seq[end - 1] == X
 
 
 @pytest.mark.parametrize("length", [4, 5, 6])
 def test_the_rules_decode_is_the_most_probable_accepted_sequence(length):
-    """Against all 6^L sequences: the decode is accepted by the release's reading, EOS-padded,
-    and no accepted EOS-padded sequence scores higher (random logits, most argmaxes broken)."""
+    """Against all 6^L sequences: the decode is accepted by the release's reading, ends in
+    an Ext, is EOS-padded, and no such sequence scores higher (random logits, most argmaxes
+    broken)."""
     accepted = [seq for seq in itertools.product(range(M.N_COMMANDS), repeat=length)
                 if _padded(seq) and rules_accept(list(seq))]
     index = torch.tensor(accepted)                                # (K, L)
@@ -163,6 +166,12 @@ def test_the_rules_decode_keeps_an_accepted_argmax():
     junk = junk[None] * 4
     junk[0, 9:, E] = 3.0                          # EOS second in the rows after the first EOS
     assert rules_commands(junk)[0].tolist() == good
+    # a dangling sketch after the last Ext (which the release drops): made EOS where that
+    # costs less than closing it with an Ext
+    dangling = torch.nn.functional.one_hot(torch.tensor(good[:8] + [S, L, E]),
+                                           M.N_COMMANDS).float()[None] * 4
+    dangling[0, 8:10, E] = 3.0
+    assert rules_commands(dangling)[0].tolist() == good
 
 
 def test_the_rules_decode_mends_a_segment_without_sol():

@@ -148,12 +148,13 @@ def decode_candidates(module, z: torch.Tensor, k: int, rows: torch.Tensor | None
 def decode_rules(module, z: torch.Tensor) -> torch.Tensor:
     """z (B, d_z) -> release vectors (B, L, 17) int64: the rules decode (ours, no kernel).
 
-    The commands: the most probable rows that pass the release's command rules, EOS after
-    the first EOS (:func:`~deepcad_lit.models.validity.rules_commands`, an exact Viterbi
-    pass); the parameters: each used one's most probable level among those the format
+    The commands: the most probable rows that pass the release's command rules and end
+    right after an Ext, EOS after (:func:`~deepcad_lit.models.validity.rules_commands`, an
+    exact Viterbi pass); the parameters: each used one's most probable level among those the format
     allows (never the "unused" class; a discrete one within its range), as candidate 1 of
     :func:`decode_candidates`; regression representations keep the network's values. Where
-    the argmax passes the rules, is EOS-padded and uses no "unused" class, it is the argmax.
+    the argmax passes the rules, ends in Ext then EOS padding, and uses no "unused" class, it
+    is the argmax.
     """
     from ..models.validity import rules_commands
 

@@ -26,9 +26,10 @@ B-rep) and parameters out of range; those need the parameters and a solid.
 The same automaton decodes (:func:`rules_commands`): the most probable command rows that the
 rules accept, an exact Viterbi pass over its states (the decoder's rows are independent given
 z, so a sequence's log-probability is the sum of its rows'). The vector it stands for ends at
-its first EOS and is EOS after it (the release's padding), so it is read alike whether a
-reader stops at that EOS or goes on to the ground truth's length (the release's scoring,
-format.md section 5). Where the argmax sequence passes the rules and is EOS after its first
+its first EOS, right after an Ext, and is EOS after it (the release's layout), so it is read
+alike whether a reader stops at that EOS or goes on to the ground truth's length (the
+release's scoring, format.md section 5), and whether it drops a dangling sketch after the
+last Ext (the release) or refuses it (the strict reading): it has none. Where the argmax sequence passes the rules and is EOS after its first
 EOS, it is the argmax.
 
 What it is for: the latent GAN's generator can add ``-log P(valid)`` of its decoded samples
@@ -105,6 +106,10 @@ TRANSITIONS = _transitions()
 #: a valid segment, and no rule is broken in a segment that an Ext closes
 ACCEPT = torch.tensor([STATES[s].endswith("+") for s in range(N_STATES)])
 START = _state(0, "start")
+#: where the rules decode may end: right after an Ext (no rows after the last Ext but EOS,
+#: so that every reader -- the release's, which drops them, and the strict one, which
+#: refuses a dangling sketch -- reads the same model)
+CLOSED = torch.tensor([s == _state(1, "start") for s in range(N_STATES)])
 
 
 def syntax_valid_probability(cmd_probs: torch.Tensor) -> torch.Tensor:
@@ -151,12 +156,13 @@ INCOMING, _PREV = _incoming()
 @torch.no_grad()
 def rules_commands(cmd_logits: torch.Tensor) -> torch.Tensor:
     """(B, L, 6) command logits -> (B, L) int64: the most probable command rows that pass
-    the release's command rules (module doc), EOS after their first EOS.
+    the release's command rules (module doc), whose last row before the first EOS is an Ext
+    (no dangling sketch: every reader reads the same model), EOS after their first EOS.
 
     A sequence's score is the sum over its rows of ``log_softmax(cmd_logits)`` at the row's
-    command, the EOS padding after the first EOS included. Candidates: an EOS at row t after
-    rows that leave the automaton in an accepting state, or no EOS at all (all L rows read,
-    the last state accepting). Scored in float64. Some sequence is accepted whenever
+    command, the EOS padding after the first EOS included. Candidates: an EOS at row t right
+    after an Ext that closes a valid segment (:data:`CLOSED`), or no EOS at all (the L-th row
+    such an Ext). Scored in float64. Some sequence is accepted whenever
     L >= 3 (SOL, Circle, Ext); where L is too short for one, the argmax is returned.
     """
     if cmd_logits.ndim != 3 or cmd_logits.shape[-1] != M.N_COMMANDS:
@@ -166,7 +172,7 @@ def rules_commands(cmd_logits: torch.Tensor) -> torch.Tensor:
     b, length, _ = logp.shape
     device = logp.device
     into, prev = INCOMING.to(device), _PREV.to(device)
-    accept = ACCEPT.to(device)
+    accept = CLOSED.to(device)
     neg = torch.tensor(float("-inf"), dtype=logp.dtype, device=device)
     eos = logp[..., M.EOS_IDX]                                     # (B, L)
     # pad[t] = the EOS padding's score of rows t.. (pad[L] = 0)
