@@ -7,9 +7,11 @@
 # - misaligned: turned by up to 3 degrees before the frame, scaled by up to 2% and shifted by
 #   up to 0.02 per axis after it, p 0.5;
 # the count kept (2,048, refilled from what is left of the 8,192-point pool). Validation and
-# test clouds stay clean. Not measured yet: each is a lever row of its own on top of
-# pc2cad_small_data (points.density=0.3, points.missing_side=0.2, points.hole=0.2,
-# points.misalign=0.5; the magnitudes are the task's defaults).
+# test clouds stay clean. Measured together at 10 minutes, 3 seeds (benchmarks/pc2cad_budget.py,
+# s14_pc2cad10_levers.json): clean ACC_cmd 71.77, noisy 71.28 against the recipe's 71.65 /
+# 69.88 -- they cost nothing on the test clouds. Not measured: each on its own
+# (points.density=0.3, points.missing_side=0.2, points.hole=0.2, points.misalign=0.5; the
+# magnitudes are the task's defaults).
 #   python -m deepcad_lit task=train_pc2cad +experiment=pc2cad_scanlike ae_ckpt=AE data=shared0001 budget=30
 defaults:
   - pc2cad_small_data
