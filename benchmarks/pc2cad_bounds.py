@@ -22,8 +22,9 @@ the autoencoder's decoder makes of:
   (``encoder_snapped``).
 
 Every figure in both decodes (``argmax``, the paper's; ``rules``,
-:func:`deepcad_lit.lit.decoding.decode_rules`). The clouds are clean: the test split's
-standard 2,048-point cache; the training split's 2,048 of its 8,192-point pool, one fixed draw.
+:func:`deepcad_lit.lit.decoding.decode_rules`). The clouds are clean, 2,048 of each model's
+8,192-point pool, one fixed draw (as the recipe's training reads them; ``task=evaluate_pc2cad``
+reads the 2,048-point cache instead, so its ACC of the same encoder differs by about a point).
 No kernel is needed (no invalid ratio, no CD). Prints a table with the CPU's name; the last
 line is one JSON object: ``rows`` (name -> decode -> ``acc_cmd``, ``acc_param``, fractions),
 ``mse`` (each encoder's MSE to the latents, test and train), ``train_ids``, ``test_ids``, ``ae``,
