@@ -15,9 +15,9 @@ reconstruction of the same ids, each scored by the release's protocol (format.md
 the strict protocol beside it in the run's files) and each decoded both ways
 (``task=evaluate_pc2cad``'s ``decode``); ``--decode`` picks the rows read: ``argmax`` (the
 paper's, default) or ``rules`` (ours), the same in every row and the autoencoder's. A seed
-whose evaluation has no rows of that decode (an older one) is evaluated again. The test clouds are always the data's
-standard 2,048-point cache, whatever the training read (``points.n=8192
-points.subsample=2048`` trains on a dense pool), so rows compare.
+whose evaluation has no rows of that decode (an older one) is evaluated again. The test
+clouds are always the data's standard 2,048-point cache, whatever the training read
+(``points.n=8192 points.subsample=2048`` trains on a dense pool), so rows compare.
 
 ``--seeds K``: seeds 0..K-1, one after another with torch's threads, or ``--side-by-side``:
 two at once, each on one thread (``OMP_NUM_THREADS=1``, ``threads=1``, one evaluation

@@ -150,8 +150,8 @@ def decode_rules(module, z: torch.Tensor) -> torch.Tensor:
 
     The commands: the most probable rows that pass the release's command rules and end
     right after an Ext, EOS after (:func:`~deepcad_lit.models.validity.rules_commands`, an
-    exact Viterbi pass); the parameters: each used one's most probable level among those the format
-    allows (never the "unused" class; a discrete one within its range), as candidate 1 of
+    exact Viterbi pass); the parameters: each used one's most probable level among those the
+    format allows (never the "unused" class; a discrete one within its range), as candidate 1 of
     :func:`decode_candidates`; regression representations keep the network's values. Where
     the argmax passes the rules, ends in Ext then EOS padding, and uses no "unused" class, it
     is the argmax.

@@ -29,8 +29,8 @@ z, so a sequence's log-probability is the sum of its rows'). The vector it stand
 its first EOS, right after an Ext, and is EOS after it (the release's layout), so it is read
 alike whether a reader stops at that EOS or goes on to the ground truth's length (the
 release's scoring, format.md section 5), and whether it drops a dangling sketch after the
-last Ext (the release) or refuses it (the strict reading): it has none. Where the argmax sequence passes the rules and is EOS after its first
-EOS, it is the argmax.
+last Ext (the release) or refuses it (the strict reading): it has none. Where the argmax
+sequence passes the rules, ends at an Ext and is EOS after, it is the argmax.
 
 What it is for: the latent GAN's generator can add ``-log P(valid)`` of its decoded samples
 to its loss (:class:`~deepcad_lit.lit.latent_gan.LatentGANModule`, ``validity_weight``), a

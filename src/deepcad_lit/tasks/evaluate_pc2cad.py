@@ -113,7 +113,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     if frame != model.cloud_frame:
         log.warning("points.frame=%s: the encoder was trained on clouds in the %s frame",
                     frame, model.cloud_frame)
-    rows, details = [], {}
+    rows = []
     ids: list[str] | None = None
     for name, noise, use_ae, decode in settings:
         # only the test split is scored: no clouds are sampled for the others
@@ -142,7 +142,6 @@ def run(cfg: DictConfig) -> dict[str, Any]:
                        **report["protocols"][protocol]["summary"], "decode": decode}
             rows.append(summary)
             log.info("%s", table_line(name, summary))
-        details[(name, decode)] = rows[-len(protocols)]
     text = table(rows + PAPER_ROWS)
     write_text(out_dir / "table.md", text + "\n")
     result = {"ckpt": str(cfg.ckpt), "frame": frame, "ae_ckpt": model.hparams["ae_ckpt"],

@@ -22,9 +22,10 @@ The decode (``decode``): ``rules`` (default, ours) writes the most probable vect
 commands pass the release's command rules (:func:`deepcad_lit.lit.decoding.decode_rules`: a
 row after an extrusion that is not SOL, a circle among other curves, an extrusion of nothing
 -- what most argmax predictions of a point cloud that build nothing break); ``argmax`` the
-paper's, every row's most probable command. ``normalize=none`` takes the input as it is, already in the checkpoint's frame, and writes the
-solid as decoded (the DeepCAD frame). ``n_points`` points (2048) are read from each file (a
-larger cloud subsampled, a smaller one topped up by repetition, seeded by ``seed``).
+paper's, every row's most probable command. ``normalize=none`` takes the input as it is,
+already in the checkpoint's frame, and writes the solid as decoded (the DeepCAD frame).
+``n_points`` points (2048) are read from each file (a larger cloud subsampled, a smaller one
+topped up by repetition, seeded by ``seed``).
 
 Outputs per input ``NAME.EXT`` in ``out`` (default: the run dir), each written atomically:
 
