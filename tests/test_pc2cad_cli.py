@@ -290,6 +290,11 @@ def test_resume_skips_done_inputs(trained, inputs, tmp_path):
     assert first["done"] == 1
     second = pc2cad.run(compose_run(overrides, tmp_path / "b"))
     assert second["skipped"] == 1 and second["done"] == 0
+    # another decode is another output: done again, not skipped
+    third = pc2cad.run(compose_run([*overrides, "decode=argmax"], tmp_path / "c"))
+    assert third["skipped"] == 0 and third["done"] + third["invalid"] == 1
+    with h5py.File(tmp_path / "out" / "scan.h5", "r") as f:
+        assert f.attrs["decode"] == "argmax"
 
 
 class _KnownVector(torch.nn.Module):

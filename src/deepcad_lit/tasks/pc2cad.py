@@ -45,7 +45,8 @@ Outputs per input ``NAME.EXT`` in ``out`` (default: the run dir), each written a
 and ``report.json`` (every input: done, invalid with the kernel's reason, or bad with the
 reader's). Solids are built, exported and drawn in the fault-isolated workers of
 :mod:`deepcad_lit.cad.workers` (a model that hangs or crashes the kernel fails alone). A rerun
-skips inputs whose ``.h5`` exists (``overwrite=true`` redoes them).
+skips inputs whose ``.h5`` exists and was written with the same ``decode`` (``overwrite=true``
+redoes them all).
 """
 
 from __future__ import annotations
@@ -160,6 +161,20 @@ def write_vector_file(path: Path, item: Input, ckpt: str, valid: bool, reason: s
             f.attrs.update({"solid_box": item.boxes[:2], "placed_box": item.boxes[2:]})
 
 
+def _written_by(path: Path, decode: str) -> bool:
+    """Whether ``path`` (an output's NAME.h5) exists and was written with ``decode`` (a file
+    without the attribute is older than the option: the argmax); unreadable: False."""
+    import h5py
+
+    if not path.exists():
+        return False
+    try:
+        with h5py.File(path, "r") as f:
+            return str(f.attrs.get("decode", "argmax")) == decode
+    except OSError:
+        return False
+
+
 # --- in the workers ------------------------------------------------------------------------
 
 def build_export_job(payload: dict, n_points: int, seed: int) -> np.ndarray:
@@ -241,7 +256,7 @@ def pc2cad(model, inputs: list[Path], out: str | os.PathLike, ckpt: str = "",
     todo: list[Input] = []
     with progress_bar("read + encode", len(items), enabled=progress) as update:
         for it in items:
-            if not overwrite and (out / f"{it.name}.h5").exists():
+            if not overwrite and _written_by(out / f"{it.name}.h5", decode):
                 it.status = "skipped"
             else:
                 try:
