@@ -2,9 +2,17 @@
 
 from __future__ import annotations
 
+import pytest
 from omegaconf import OmegaConf
 
 from deepcad_lit.lit import precision
+
+
+@pytest.fixture(autouse=True)
+def probe_as_the_machine_is(monkeypatch):
+    """These tests set what the CPU has themselves: a DEEPCAD_BF16 of the test run's
+    environment (the forced runs) must not decide them."""
+    monkeypatch.delenv("DEEPCAD_BF16", raising=False)
 
 
 def test_explicit_values_pass_through():
@@ -45,3 +53,21 @@ def test_apply_sets_the_trainer_config_and_logs(monkeypatch, caplog):
 
 def test_the_probe_measures_something():
     assert precision.bf16_speedup() > 0
+
+
+def test_the_environment_forces_either_path(monkeypatch):
+    """DEEPCAD_BF16 makes one machine take the other kind of CPU's path: force is bf16 even
+    without units (emulated), off is fp32 even with fast ones; a job that keeps fp32 keeps it."""
+    monkeypatch.setattr(precision, "cpu_bf16_units", lambda: None)
+    monkeypatch.setenv("DEEPCAD_BF16", "force")
+    chosen, why = precision.resolve("auto", "cpu")
+    assert chosen == "bf16-mixed" and "emulated" in why
+    assert precision.resolve("auto", "cpu", allow_bf16=False)[0] == "32-true"
+    assert precision.resolve("32-true", "cpu")[0] == "32-true"          # explicit wins
+    monkeypatch.setattr(precision, "cpu_bf16_units", lambda: "AMX")
+    monkeypatch.setattr(precision, "bf16_speedup", lambda: 3.5)
+    monkeypatch.setenv("DEEPCAD_BF16", "off")
+    assert precision.resolve("auto", "cpu") == ("32-true", "auto: DEEPCAD_BF16=off")
+    monkeypatch.setenv("DEEPCAD_BF16", "sometimes")
+    with pytest.raises(ValueError, match="DEEPCAD_BF16='sometimes'"):
+        precision.resolve("auto", "cpu")

@@ -331,13 +331,16 @@ def test_table2_sweep_path_at_toy_size_then_collect(procedural_root, tmp_path):
         "Alt-Regr (release protocol)", "Alt-Regr (paper)"]
 
 
-def test_ddp_on_two_cpu_processes_agrees_with_one(data_root, tmp_path):
+@pytest.mark.parametrize("precision", ["32-true", "bf16-mixed"])
+def test_ddp_on_two_cpu_processes_agrees_with_one(data_root, tmp_path, precision):
     """trainer=ddp_sim: 2 spawned processes (gloo) train; the validation ACC they report
-    together is the one a single process computes for the same weights on the same data."""
+    together is the one a single process computes for the same weights on the same data, in
+    the same precision (bf16 is emulated on a CPU without bf16 units, with bf16's rounding;
+    ``auto`` would pick by the machine, which is why both sides name it)."""
     out = tmp_path / "ddp"
     cfg = compose_run(["trainer=ddp_sim", "trainer.max_epochs=1", *small_run(data_root),
-                       "callbacks=model_checkpoint", "callbacks.model_checkpoint.save_top_k=0",
-                       "test=false"], out)
+                       f"trainer.precision={precision}", "callbacks=model_checkpoint",
+                       "callbacks.model_checkpoint.save_top_k=0", "test=false"], out)
     result = train.run(cfg)
     assert result["global_step"] == 2                          # 64 models / 2 ranks / 16
     last = out / "checkpoints" / "last.ckpt"
@@ -345,7 +348,7 @@ def test_ddp_on_two_cpu_processes_agrees_with_one(data_root, tmp_path):
     model = CADAutoencoder.load_from_checkpoint(last, map_location="cpu")
     dm = CADDataModule(root=str(data_root), batch_size=16, num_workers=0, seed=cfg.seed)
     trainer = L.Trainer(accelerator="cpu", devices=1, logger=False, enable_progress_bar=False,
-                        enable_model_summary=False)
+                        enable_model_summary=False, precision=precision)
     (single,) = trainer.validate(model, datamodule=dm, verbose=False)
     for name in ("val/acc_cmd", "val/acc_param"):
         assert result["metrics"][name] == pytest.approx(single[name], abs=1e-9), name

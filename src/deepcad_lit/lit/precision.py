@@ -9,12 +9,21 @@
 
 Any other value (``32-true``, ``bf16-mixed``, ...) is Lightning's and is passed through.
 Each resolution logs one line that says what was chosen and why.
+
+``DEEPCAD_BF16`` (environment) overrides what ``auto`` finds on a CPU, so that one machine can
+run the path that another would take: ``force`` resolves ``auto`` as a CPU with fast bf16
+units does (``bf16-mixed``; torch emulates bf16 where the CPU lacks the units, slowly but
+with bf16's rounding), ``off`` as a CPU without them (``32-true``); unset or ``auto``: the
+probe. A job that keeps fp32 (``allow_bf16=False``) keeps it either way, as it does on every
+machine. ``DEEPCAD_BF16=force make test`` and ``DEEPCAD_BF16=off make test`` are the test
+runs of both kinds of CPU.
 """
 
 from __future__ import annotations
 
 import functools
 import logging
+import os
 import time
 
 import torch
@@ -25,6 +34,17 @@ from deepcad_lit.machine import cpu_bf16_units
 log = logging.getLogger(__name__)
 
 AUTO = "auto"
+OVERRIDE_ENV = "DEEPCAD_BF16"
+OVERRIDES = ("auto", "force", "off")
+
+
+def cpu_override() -> str:
+    """``DEEPCAD_BF16``: "auto" (unset), "force" or "off" (module doc); anything else is
+    refused with the values it takes."""
+    value = os.environ.get(OVERRIDE_ENV, "auto").strip().lower() or "auto"
+    if value not in OVERRIDES:
+        raise ValueError(f"{OVERRIDE_ENV}={value!r}: expected one of {', '.join(OVERRIDES)}")
+    return value
 
 
 @functools.lru_cache(maxsize=1)
@@ -59,6 +79,13 @@ def resolve(precision: str, accelerator: str = "cpu", allow_bf16: bool = True
         if torch.cuda.is_available() and torch.cuda.is_bf16_supported():
             return "bf16-mixed", "auto: the GPU supports bf16"
         return "32-true", "auto: no bf16 on this GPU"
+    override = cpu_override()
+    if override == "force":
+        units = cpu_bf16_units()
+        how = f"the CPU has {units}" if units else "emulated: the CPU has no bf16 units"
+        return "bf16-mixed", f"auto: {OVERRIDE_ENV}=force ({how})"
+    if override == "off":
+        return "32-true", f"auto: {OVERRIDE_ENV}=off"
     units = cpu_bf16_units()
     if units is None:
         return "32-true", "auto: no native bf16 units on this CPU (AMX / AVX512-BF16)"
