@@ -39,6 +39,7 @@ again (see :func:`build_solid`).
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence, Union
 
@@ -108,6 +109,52 @@ class _NoVolume(InvalidSolidError):
 
 def _fail(reason: str, name: str | None, detail: str = "", cls=InvalidSolidError) -> InvalidSolidError:
     return cls(f"{reason}: {detail}" if detail else reason, name)
+
+
+# --- the record of a construction ----------------------------------------------------------
+# What :func:`construct` did, step by step, in plain data, so that
+# :mod:`deepcad_lit.cad.code` can write it down as a script that makes the same calls.
+
+@dataclass
+class LoopRecord:
+    """One loop a face was bounded by: its cleaned curves (plane coordinates), whether it is
+    the outer loop, and whether its wire was run the other way (the boundary runs
+    counter-clockwise about the normal, the holes clockwise)."""
+
+    curves: list
+    outer: bool
+    reversed: bool
+
+
+@dataclass
+class SweepRecord:
+    """One extrusion that sweeps volume: its index in the sequence, its boolean (``fuse``,
+    ``cut``, ``common``), the offsets ``lo`` .. ``hi`` along its plane's normal (the face is
+    made at ``lo``), its loops, and the faces the region was filled with where the loops'
+    face was invalid (careful build only; None otherwise)."""
+
+    index: int
+    kind: str
+    lo: float
+    hi: float
+    plane: SketchPlane
+    loops: list[LoopRecord] = field(default_factory=list)
+    dropped_loops: int = 0              # holes of no area, left out
+    filled: list | None = None          # TopoDS faces of :func:`_filled_region`
+
+
+@dataclass
+class Construction:
+    """How a solid was built: ``careful`` (one prism and one boolean at a time, each result
+    unified) or not; the sweeps; the extrusions of no volume skipped; and the ``steps``:
+    (kind, groups), each group the sweeps (positions in ``sweeps``) whose faces were united
+    and extruded together. The first step starts the body (module doc of :func:`build_solid`)."""
+
+    careful: bool
+    sweeps: list[SweepRecord]
+    skipped: list[int]
+    steps: list[tuple[str, list[list[int]]]]
+    sequence: CADSequence | None = None       # the model built
 
 
 # --- profiles ------------------------------------------------------------------------
@@ -245,7 +292,7 @@ def _planar_face(plane: SketchPlane, outer, holes: list):
 
 
 def _profile_faces(ext: Extrude, plane: SketchPlane, name: str | None,
-                   strict: bool = False) -> list:
+                   strict: bool = False, record: SweepRecord | None = None) -> list:
     """The region of one extrusion's profile on ``plane``: the outer loop minus the holes.
 
     One face normally. With ``strict``, where that face is invalid (holes that touch or cross
@@ -270,14 +317,19 @@ def _profile_faces(ext: Extrude, plane: SketchPlane, name: str | None,
         if abs(area) <= max(REL_AREA_TOL * size * size, tol * tol):
             if k == outer_k:
                 raise _fail("degenerate profile", name, "outer loop has no area", _NoVolume)
+            if record is not None:
+                record.dropped_loops += 1
             continue                      # a hole of no area removes nothing
         try:
             wire = _wire(_edges(curves, plane))
         except Exception as e:            # GC_MakeArcOfCircle / MakeEdge raise bare OCCT errors
             raise _fail("face construction failed", name, f"edges: {type(e).__name__}: {e}") from e
         # The boundary runs counter-clockwise about the normal, the holes clockwise.
-        if (area < 0) == (k == outer_k):
+        flip = (area < 0) == (k == outer_k)
+        if flip:
             wire = TopoDS.Wire(wire.Reversed())
+        if record is not None:
+            record.loops.append(LoopRecord(curves, k == outer_k, flip))
         if k == outer_k:
             outer = wire
         else:
@@ -295,6 +347,8 @@ def _profile_faces(ext: Extrude, plane: SketchPlane, name: str | None,
         raise _fail("face construction failed", name, f"fill: {type(e).__name__}: {e}") from e
     if not faces:
         raise _fail("degenerate profile", name, "the holes cover the whole region", _NoVolume)
+    if record is not None:
+        record.filled = faces
     return faces
 
 
@@ -394,9 +448,11 @@ class _Sweep:
     """One extrusion before its boolean: its profile faces on the plane where the sweep
     starts, and the sweep vector (the plane normal times the extent's length)."""
 
-    def __init__(self, kind: str, faces: list, normal: np.ndarray, start: float, length: float):
+    def __init__(self, kind: str, faces: list, normal: np.ndarray, start: float, length: float,
+                 record: SweepRecord | None = None):
         self.kind, self.faces = kind, faces
         self.normal, self.start, self.length = normal, start, length
+        self.record = record
 
     def same_slab(self, other: "_Sweep") -> bool:
         """Whether both sweep the same slab: the same start plane, direction and length."""
@@ -413,7 +469,7 @@ class _Sweep:
         return out
 
 
-def _sweep(ext: Extrude, kind: str, name: str | None, strict: bool) -> _Sweep:
+def _sweep(ext: Extrude, kind: str, name: str | None, strict: bool, index: int = 0) -> _Sweep:
     lo, hi = extent_range(ext)
     plane = ext.plane
     if hi - lo <= max(REL_POINT_TOL * float(ext.sketch_size), ABS_POINT_TOL):
@@ -421,9 +477,10 @@ def _sweep(ext: Extrude, kind: str, name: str | None, strict: bool) -> _Sweep:
     # The face is made where the sweep starts, so one prism spans both sides of the plane.
     origin = plane.origin + lo * plane.normal
     start = SketchPlane(origin, plane.x_axis, plane.y_axis, plane.normal)
-    faces = _profile_faces(ext, start, name, strict)
+    record = SweepRecord(index, kind, lo, hi, plane)
+    faces = _profile_faces(ext, start, name, strict, record)
     return _Sweep(kind, faces, np.asarray(plane.normal, dtype=np.float64),
-                  float(np.dot(plane.normal, origin)), hi - lo)
+                  float(np.dot(plane.normal, origin)), hi - lo, record)
 
 
 def _united_faces(faces: list) -> list:
@@ -482,6 +539,13 @@ def build_solid(seq_or_vec: SolidInput, name: str | None = None, *,
     Raises InvalidSolidError (a classified reason, naming the model) or CADFormatError (a
     vector that does not decode).
     """
+    return construct(seq_or_vec, name, skip_degenerate=skip_degenerate)[0]
+
+
+def construct(seq_or_vec: SolidInput, name: str | None = None, *,
+              skip_degenerate: bool = True) -> tuple[Part, Construction]:
+    """:func:`build_solid`'s solid and the :class:`Construction` that made it (the one path
+    both take); raises as build_solid does."""
     seq = _as_sequence(seq_or_vec, name)
     name = name or seq.name
     if not seq.extrudes:
@@ -495,61 +559,71 @@ def build_solid(seq_or_vec: SolidInput, name: str | None = None, *,
 
 
 def _sweeps(seq: CADSequence, name: str | None, skip_degenerate: bool, careful: bool
-            ) -> tuple[list[_Sweep], int]:
-    """The sweeps of the extrusions that have volume, and how many were skipped."""
+            ) -> tuple[list[_Sweep], list[int]]:
+    """The sweeps of the extrusions that have volume, and the indices of those skipped."""
     sweeps: list[_Sweep] = []
     skipped: list[InvalidSolidError] = []
-    for ext in seq.extrudes:
+    skipped_at: list[int] = []
+    for index, ext in enumerate(seq.extrudes):
         kind = _BOOLEAN.get(int(ext.operation))
         if kind is None:
             raise _fail("boolean failed", name, f"unknown operation {ext.operation}")
         try:
-            sweeps.append(_sweep(ext, kind, name, strict=careful))
+            sweeps.append(_sweep(ext, kind, name, strict=careful, index=index))
         except _NoVolume as e:
             if not skip_degenerate or (kind == _COMMON and sweeps):
                 raise
             skipped.append(e)
+            skipped_at.append(index)
     if not sweeps:
         raise skipped[0]
-    return sweeps, len(skipped)
+    return sweeps, skipped_at
 
 
-def _steps_fast(sweeps: list[_Sweep]) -> tuple[list[tuple[str, list]], float | None]:
+def _steps_fast(sweeps: list[_Sweep]) -> tuple[list[tuple[str, list]], float | None,
+                                               list[tuple[str, list[list[int]]]]]:
     """(kind, solids) steps, the first of which starts the body: sweeps of the same slab and
     the same kind united as faces first (the first sweep counts as a fuse: it starts the
     body), then consecutive fuses (or cuts) merged into one step. Also the volume of the
-    body where it is one prism (its face's area times its length; None otherwise)."""
-    groups: list[tuple[str, _Sweep, list]] = []
+    body where it is one prism (its face's area times its length; None otherwise), and the
+    steps' plan: (kind, the sweeps of each group)."""
+    groups: list[tuple[str, _Sweep, list, list[int]]] = []
     for k, s in enumerate(sweeps):
         kind = _FUSE if k == 0 else s.kind
         if groups and kind != _COMMON and groups[-1][0] == kind and groups[-1][1].same_slab(s):
             groups[-1][2].extend(s.faces)
+            groups[-1][3].append(k)
         else:
-            groups.append((kind, s, list(s.faces)))
+            groups.append((kind, s, list(s.faces), [k]))
     steps: list[tuple[str, list]] = []
+    plan: list[tuple[str, list[list[int]]]] = []
     volume = None
-    for kind, s, faces in groups:
+    for kind, s, faces, members in groups:
         faces = _united_faces(faces)
         if len(groups) == 1 and len(faces) == 1:
             volume = _area(faces[0]) * s.length
         solids = s.prisms(faces)
         if steps and kind != _COMMON and steps[-1][0] == kind:
             steps[-1][1].extend(solids)
+            plan[-1][1].append(members)
         else:
             steps.append((kind, solids))
-    return steps, volume
+            plan.append((kind, [members]))
+    return steps, volume, plan
 
 
-def _build(seq: CADSequence, name: str | None, skip_degenerate: bool, careful: bool) -> Part:
+def _build(seq: CADSequence, name: str | None, skip_degenerate: bool, careful: bool
+           ) -> tuple[Part, Construction]:
     try:
-        sweeps, n_skipped = _sweeps(seq, name, skip_degenerate, careful)
+        sweeps, skipped = _sweeps(seq, name, skip_degenerate, careful)
         volume = None                             # unless known, computed by the check
         if careful:
+            plan = [(_FUSE if k == 0 else s.kind, [[k]]) for k, s in enumerate(sweeps)]
             steps = [(s.kind, s.prisms()) for s in sweeps]
             first = steps.pop(0)[1]
             body = first[0] if len(first) == 1 else _compound(first)   # a region filled as pieces
         else:
-            steps, volume = _steps_fast(sweeps)
+            steps, volume, plan = _steps_fast(sweeps)
             first = steps.pop(0)[1]
             body = first[0]
             if len(first) > 1:                    # the rest of the first run fuses with it
@@ -561,8 +635,9 @@ def _build(seq: CADSequence, name: str | None, skip_degenerate: bool, careful: b
     except Exception as e:           # whatever else the kernel raises: still one model's error
         raise _fail("kernel error", name, f"{type(e).__name__}: {e}") from e
     part = _part(body)
-    part.skipped_extrusions = n_skipped
-    return _check(part, name, volume)
+    part.skipped_extrusions = len(skipped)
+    record = Construction(careful, [s.record for s in sweeps], skipped, plan, seq)
+    return _check(part, name, volume), record
 
 
 def check_solid(part, name: str | None = None):
