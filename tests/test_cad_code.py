@@ -231,9 +231,13 @@ def test_real_models_in_both_units(deepcad_json_dir, tmp_path):
     from deepcad_lit.cad.json_io import load_json
 
     paths, refs = [], []
-    vectors = convert_vectors(sorted(deepcad_json_dir.glob("*.json"))[:24])
-    assert len(vectors) >= 6
-    for stem, vec in list(vectors.items())[:6]:
+    first = convert_vectors(sorted(deepcad_json_dir.glob("*.json"))[:24])
+    # and two whose profile makes no valid face (build_solid fills its region piece by piece)
+    vectors = {**dict(list(first.items())[:6]),
+               **convert_vectors([deepcad_json_dir / f"{s}.json" for s in ("00019719",
+                                                                          "00010121")])}
+    assert len(vectors) == 8
+    for stem, vec in vectors.items():
         src = deepcad_json_dir / f"{stem}.json"
         refs.append(measure(build_solid(load_json(src))))
         text = model_code(src)
@@ -242,6 +246,7 @@ def test_real_models_in_both_units(deepcad_json_dir, tmp_path):
         refs.append(measure(build_solid(vec)))
         text = model_code(vec, stem)
         assert "Units: DeepCAD's normalised frame" in text
+        assert (stem in ("00019719", "00010121")) == ("= filled(plane_1" in text), stem
         paths.append(write(tmp_path, f"{stem}_vec", text))
     for ref, got in zip(refs, run_scripts(paths, workers=2)):
         assert got.get("faces") == ref["faces"], got

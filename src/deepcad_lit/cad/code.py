@@ -18,12 +18,13 @@ Exactness: the script makes the same OpenCascade calls, in the same order and on
 numbers, as :func:`deepcad_lit.cad.solid.build_solid` did for that model -- the generator
 writes down the :class:`~deepcad_lit.cad.solid.Construction` that build_solid recorded (its
 cleaned loops, the slab-sharing extrusions united as faces, the booleans it merged into one
-kernel call, the careful rebuild where the fast one was not valid). Numbers are written with
-``repr`` (they read back as the same doubles). The solid's volume, face count and bounding box
-therefore agree with build_solid's (the tests and ``benchmarks/to_code.py`` check it on real
-data). The exceptions where it is only geometrically the same solid are named in the script:
-a loop that build_solid ran the other way (written reversed), and a profile whose face was
-not valid and was filled piece by piece (written as the pieces' own loops).
+kernel call, the careful rebuild where the fast one was not valid, a region filled piece by
+piece where its loops make no valid face: ``filled``, a helper only such scripts carry).
+Numbers are written with ``repr`` (they read back as the same doubles). The solid's volume,
+face count and bounding box therefore agree with build_solid's (the tests and
+``benchmarks/to_code.py`` check it on real data). One case is the same loop written another
+way, named in the script: a loop that build_solid ran clockwise (the script runs every loop
+counter-clockwise and every hole the other way), written reversed.
 
 Units and frame (what a script's numbers mean): a DeepCAD JSON is written in its own units
 (Onshape's, the model's world frame); a vector in the DeepCAD normalised frame (the model
@@ -201,6 +202,7 @@ class _Writer:
         # extrusions a group unites with the same extents share the first one's
         self.extent_of: dict[int, int] = {}
         self.shared: dict[int, list[int]] = {}
+        self.filled = False                   # a profile filled piece by piece: its helper
 
     # --- parameters -----------------------------------------------------------------------
     def param(self, pname: str, value: float, comment: str = "") -> str:
@@ -256,8 +258,9 @@ class _Writer:
         s = self.record.sweeps[pos]
         n = s.index + 1
         p = s.plane
-        self.body += [f"plane_{n} = sketch_plane(origin={vec(p.origin)}, x_axis={vec(p.x_axis)},",
-                      f"                       y_axis={vec(p.y_axis)}, normal={vec(p.normal)})"]
+        self.body += wrapped(f"plane_{n} = sketch_plane(", [
+            f"origin={vec(p.origin)}", f"x_axis={vec(p.x_axis)}", f"y_axis={vec(p.y_axis)}",
+            f"normal={vec(p.normal)}"])
         start = self.extent(s.index)
         circles = [0]
         if s.filled is not None:
@@ -284,18 +287,23 @@ class _Writer:
         return f"face_{n}"
 
     def filled_faces(self, s, n: int, start: str, circles: list[int]) -> str:
-        """A profile that build_solid filled piece by piece (its loops' face was not valid):
-        each piece's own loops, read back from the faces it made."""
-        self.notes.append(f"sketch {n}: its loops made no valid face; it is written as the "
-                          f"{len(s.filled)} piece(s) build_solid filled the region with")
-        pieces = []
-        for q, piece in enumerate(s.filled, 1):
-            loops = face_loops(piece, s.plane)
-            names = [self.loop(f"piece_{n}_{q}", loops[0], n, circles)]
-            for h, hole in enumerate(loops[1:], 1):
-                names.append(self.loop(f"piece_{n}_{q}_hole_{h}", hole, n, circles))
-            pieces.append(f"*face(plane_{n}, {start}, {', '.join(names)})")
-        self.body += wrapped(f"face_{n} = [", pieces, "]")
+        """A profile whose loops make no valid face (holes that touch or cross the outer
+        loop, a boundary that crosses itself): its loops as they are, in the profile's order,
+        and ``filled``, build_solid's way of making the region they enclose."""
+        self.filled = True
+        self.notes.append(f"sketch {n}: its loops make no valid face, so the region they "
+                          "enclose is filled piece by piece (filled), as build_solid does")
+        names, h, outer = [], 0, 0
+        for k, lp in enumerate(s.loops):
+            if lp.outer:
+                var, outer = f"outer_{n}", k
+            else:
+                h += 1
+                var = f"hole_{n}_{h}"
+            names.append(self.loop(var, curve_tuples(lp.curves), n, circles))
+        self.body += wrapped(f"face_{n} = filled(", [f"plane_{n}", start,
+                                                     "[" + ", ".join(names) + "]",
+                                                     f"outer={outer}", f"tol={num(s.tol)}"])
         return f"face_{n}"
 
     # --- the whole ------------------------------------------------------------------------
@@ -363,6 +371,8 @@ class _Writer:
                 filled = rec.sweeps[0].filled
                 self.body.append(f"body = {solids[0]}[0]" if filled is None or len(filled) == 1
                                  else f"body = compound({solids[0]})")
+            elif len(rec.steps[0][1]) == 1 and len(rec.steps[0][1][0]) == 1:
+                self.body.append(f"body = {solids[0]}[0]")        # one face: one prism
             else:
                 self.body += wrapped("body = fuse(", solids)
             return
@@ -408,8 +418,11 @@ class _Writer:
                 f"    export_step(part, str(out / \"{self.name}.step\"))",
                 f"    export_stl(part, str(out / \"{self.name}.stl\"), "
                 "tolerance=1e-3 * part.bounding_box().diagonal)"]
-        return "\n".join(doc + [HEADER_IMPORTS] + params + ["", HEADER_HELPERS.rstrip()]
-                         + self.body + tail) + "\n"
+        helpers = HEADER_HELPERS.rstrip() + (HEADER_FILLED.rstrip() if self.filled else "")
+        imports = HEADER_IMPORTS + ("\nimport math\n\nfrom build123d import Face\n"
+                                    "from OCP.BRepAlgoAPI import BRepAlgoAPI_Splitter"
+                                    if self.filled else "")
+        return "\n".join(doc + [imports] + params + ["", helpers] + self.body + tail) + "\n"
 
 
 UNITS_TEXT = {
@@ -448,73 +461,6 @@ def reversed_loop(curves: list[tuple]) -> list[tuple]:
     if curves[0][0] == "circle":
         return list(curves)
     return [(c[0], *c[:0:-1]) for c in reversed(curves)]
-
-
-def face_loops(face, plane) -> list[list[tuple]]:
-    """The loops of a planar face (outer first, then its holes), as :func:`curve_tuples`
-    writes them, in ``plane``'s (x, y), each counter-clockwise about the normal; the points
-    are the face's vertices and, for arcs, their mid points."""
-    from OCP.BRep import BRep_Tool
-    from OCP.BRepAdaptor import BRepAdaptor_Curve
-    from OCP.BRepTools import BRepTools, BRepTools_WireExplorer
-    from OCP.GeomAbs import GeomAbs_Circle, GeomAbs_Line
-    from OCP.TopAbs import TopAbs_WIRE
-    from OCP.TopExp import TopExp, TopExp_Explorer
-    from OCP.TopoDS import TopoDS
-
-    face = TopoDS.Face(face)
-    o, x, y = (np.asarray(a, np.float64) for a in (plane.origin, plane.x_axis, plane.y_axis))
-
-    def uv(p) -> np.ndarray:
-        d = np.array([p.X(), p.Y(), p.Z()]) - o
-        return np.array([float(d @ x), float(d @ y)])
-
-    outer = BRepTools.OuterWire_s(face)
-    wires, explorer = [outer], TopExp_Explorer(face, TopAbs_WIRE)
-    while explorer.More():
-        if not explorer.Current().IsSame(outer):
-            wires.append(TopoDS.Wire(explorer.Current()))
-        explorer.Next()
-    loops = []
-    for wire in wires:
-        curves, edges = [], BRepTools_WireExplorer(wire, face)
-        while edges.More():
-            e = edges.Current()
-            curve = BRepAdaptor_Curve(e)
-            a = uv(BRep_Tool.Pnt_s(TopExp.FirstVertex_s(e, True)))
-            b = uv(BRep_Tool.Pnt_s(TopExp.LastVertex_s(e, True)))
-            kind = curve.GetType()
-            if kind == GeomAbs_Line:
-                curves.append(("line", a, b))
-            elif kind == GeomAbs_Circle:
-                t = 0.5 * (curve.FirstParameter() + curve.LastParameter())
-                if curve.IsClosed() and np.allclose(a, b):
-                    c = curve.Circle()
-                    curves.append(("circle", uv(c.Location()), float(c.Radius())))
-                else:
-                    mid = uv(curve.Value(t))
-                    curves.append(("arc", a, mid, b))
-            else:
-                raise ValueError(f"a filled face with an edge of type {kind}")
-            edges.Next()
-        for k in range(1, len(curves)):        # each curve starts where the one before ends
-            curves[k] = (curves[k][0], curves[k - 1][-1], *curves[k][2:])
-        if len(curves) > 1:
-            curves[0] = (curves[0][0], curves[-1][-1], *curves[0][2:])
-        if _signed_area(curves) < 0:
-            curves = reversed_loop(curves)
-        loops.append(curves)
-    return loops
-
-
-def _signed_area(curves: list[tuple]) -> float:
-    """The signed area of the polygon through a loop's points (arcs by their mid points):
-    its sign is the loop's sense."""
-    if curves[0][0] == "circle":
-        return math.pi * curves[0][2] ** 2
-    pts = [p for c in curves for p in c[1:-1]]
-    return 0.5 * sum(float(pts[k - 1][0] * pts[k][1] - pts[k][0] * pts[k - 1][1])
-                     for k in range(len(pts)))
 
 
 # --- the header every script carries -------------------------------------------------------
@@ -579,38 +525,50 @@ def _point(plane, start, p):
     return gp_Pnt(*[o[i] + start * n[i] + u * x[i] + v * y[i] for i in range(3)])
 
 
-def _wire(plane, start, loop):
-    maker = BRepBuilderAPI_MakeWire()
+def _edges(plane, start, loop):
+    """The loop's edges on ``plane`` moved ``start``; each curve ends at the next one's start
+    and shares its vertex."""
     if loop[0][0] == "circle":
         axes = gp_Ax2(_point(plane, start, loop[0][1]), gp_Dir(*plane[3]), gp_Dir(*plane[1]))
-        maker.Add(BRepBuilderAPI_MakeEdge(gp_Circ(axes, float(loop[0][2]))).Edge())
-        return maker.Wire()
-    points = [_point(plane, start, c[1]) for c in loop]    # each curve starts where one ends
+        return [BRepBuilderAPI_MakeEdge(gp_Circ(axes, float(loop[0][2]))).Edge()]
+    points = [_point(plane, start, c[1]) for c in loop]
     vertices = [BRepBuilderAPI_MakeVertex(p).Vertex() for p in points]
+    edges = []
     for k, c in enumerate(loop):
         if tuple(c[-1]) != tuple(loop[(k + 1) % len(loop)][1]):
             raise ValueError(f"curve {k + 1} of a loop ends where the next does not start")
         a, b = vertices[k], vertices[(k + 1) % len(loop)]
         if c[0] == "line":
-            edge = BRepBuilderAPI_MakeEdge(a, b)
+            edges.append(BRepBuilderAPI_MakeEdge(a, b).Edge())
         else:
             mid, end = _point(plane, start, c[2]), points[(k + 1) % len(loop)]
-            edge = BRepBuilderAPI_MakeEdge(GC_MakeArcOfCircle(points[k], mid, end).Value(), a, b)
-        maker.Add(edge.Edge())
+            arc3 = GC_MakeArcOfCircle(points[k], mid, end).Value()
+            edges.append(BRepBuilderAPI_MakeEdge(arc3, a, b).Edge())
+    return edges
+
+
+def _wire(plane, start, loop):
+    maker = BRepBuilderAPI_MakeWire()
+    for k, edge in enumerate(_edges(plane, start, loop)):
+        maker.Add(edge)
         if not maker.IsDone():
             raise ValueError(f"curve {k + 1} of a loop does not join the one before it")
     return maker.Wire()
 
 
-def face(plane, start, outer, *holes):
-    """[the face bounded by ``outer`` minus ``holes``] on ``plane`` moved ``start``."""
+def _plane_face(plane, start, outer, holes=()):
     o, x, _, n = plane
     origin = gp_Pnt(*[o[i] + start * n[i] for i in range(3)])
-    maker = BRepBuilderAPI_MakeFace(gp_Pln(gp_Ax3(origin, gp_Dir(*n), gp_Dir(*x))),
-                                    _wire(plane, start, outer), False)
+    maker = BRepBuilderAPI_MakeFace(gp_Pln(gp_Ax3(origin, gp_Dir(*n), gp_Dir(*x))), outer, False)
     for hole in holes:
-        maker.Add(TopoDS.Wire(_wire(plane, start, hole).Reversed()))
-    return [maker.Face()]
+        maker.Add(hole)
+    return maker.Face()
+
+
+def face(plane, start, outer, *holes):
+    """[the face bounded by ``outer`` minus ``holes``] on ``plane`` moved ``start``."""
+    holes = [TopoDS.Wire(_wire(plane, start, h).Reversed()) for h in holes]
+    return [_plane_face(plane, start, _wire(plane, start, outer), holes)]
 
 
 def _shapes(shape, kind):
@@ -699,6 +657,100 @@ def as_part(shape):
     if shape.ShapeType() == TopAbs_COMPOUND:
         return Part(TopoDS.Compound(shape))
     return Part(compound([shape]))
+'''
+
+HEADER_FILLED = '''
+
+
+# --- a region whose loops make no valid face: filled piece by piece (build_solid's way) ---
+def _arc_centre(s, m, e):
+    d = 2 * (s[0] * (m[1] - e[1]) + m[0] * (e[1] - s[1]) + e[0] * (s[1] - m[1]))
+    q = [p[0] ** 2 + p[1] ** 2 for p in (s, m, e)]
+    return ((q[0] * (m[1] - e[1]) + q[1] * (e[1] - s[1]) + q[2] * (s[1] - m[1])) / d,
+            (q[0] * (e[0] - m[0]) + q[1] * (s[0] - e[0]) + q[2] * (m[0] - s[0])) / d)
+
+
+def _polyline(loop, n_arc=48):
+    """Points along a loop (arcs and circles sampled), for winding numbers."""
+    if loop[0][0] == "circle":
+        (cx, cy), r = loop[0][1], loop[0][2]
+        return [(cx + r * math.cos(2 * math.pi * k / (4 * n_arc)),
+                 cy + r * math.sin(2 * math.pi * k / (4 * n_arc))) for k in range(4 * n_arc)]
+    pts = []
+    for c in loop:
+        pts.append(c[1])
+        if c[0] == "arc":
+            s, m, e = c[1:]
+            cx, cy = _arc_centre(s, m, e)
+            r = math.hypot(s[0] - cx, s[1] - cy)
+            a0, a1 = math.atan2(s[1] - cy, s[0] - cx), math.atan2(e[1] - cy, e[0] - cx)
+            ccw = (m[0] - s[0]) * (e[1] - m[1]) - (m[1] - s[1]) * (e[0] - m[0]) > 0
+            sweep = (a1 - a0) % (2 * math.pi) if ccw else -((a0 - a1) % (2 * math.pi))
+            pts += [(cx + r * math.cos(a0 + sweep * k / n_arc),
+                     cy + r * math.sin(a0 + sweep * k / n_arc)) for k in range(1, n_arc)]
+    return pts
+
+
+def _winding(p, poly):
+    n = 0
+    for k in range(len(poly)):
+        (ax, ay), (bx, by) = poly[k], poly[(k + 1) % len(poly)]
+        ax, ay, bx, by = ax - p[0], ay - p[1], bx - p[0], by - p[1]
+        side = ax * by - bx * ay
+        n += (ay <= 0 < by and side > 0) - (ay > 0 >= by and side < 0)
+    return n
+
+
+def filled(plane, start, loops, outer, tol):
+    """[the faces of the region ``loops`` enclose] where their own face is not valid: a
+    rectangle on the plane split by every edge, a piece kept where the outer loop winds
+    about it and no hole does, the pieces kept fused and cleaned."""
+    polys = [(k == outer, _polyline(loop)) for k, loop in enumerate(loops)]
+    pts = [p for _, poly in polys for p in poly]
+    lo = [min(p[i] for p in pts) for i in (0, 1)]
+    hi = [max(p[i] for p in pts) for i in (0, 1)]
+    margin = 0.05 * max(hi[0] - lo[0], hi[1] - lo[1]) + 10 * tol
+    lo, hi = [v - margin for v in lo], [v + margin for v in hi]
+    c = [(lo[0], lo[1]), (hi[0], lo[1]), (hi[0], hi[1]), (lo[0], hi[1])]
+    rect = _plane_face(plane, start, _wire(plane, start, [line(c[k - 1], c[k]) for k in range(4)]))
+    splitter, args, tools = BRepAlgoAPI_Splitter(), List_TopoDS_Shape(), List_TopoDS_Shape()
+    args.Append(rect)
+    for loop in loops:
+        for e in _edges(plane, start, loop):
+            tools.Append(e)
+    splitter.SetArguments(args)
+    splitter.SetTools(tools)
+    splitter.SetRunParallel(False)
+    splitter.Build()
+    o, x, y, n = plane
+    origin = [o[i] + start * n[i] for i in range(3)]
+    kept = []
+    for piece in map(Face, map(TopoDS.Face, _shapes(splitter.Shape(), TopAbs_FACE))):
+        try:      # a point inside the piece: the centre of its largest triangle
+            verts, tris = piece.tessellate(0.1 * piece.bounding_box(optimal=False).diagonal, 0.5)
+        except Exception:
+            continue
+        if not tris:
+            continue
+        uv = []
+        for v in verts:
+            d = (v.X - origin[0], v.Y - origin[1], v.Z - origin[2])
+            uv.append((sum(d[i] * x[i] for i in range(3)), sum(d[i] * y[i] for i in range(3))))
+
+        def area(t):
+            a, b, d = (uv[i] for i in t)
+            return abs((b[0] - a[0]) * (d[1] - a[1]) - (b[1] - a[1]) * (d[0] - a[0]))
+
+        t = max(tris, key=area)
+        p = tuple(sum(uv[i][j] for i in t) / 3 for j in (0, 1))
+        if any(_winding(p, q) != 0 for is_outer, q in polys if is_outer) and all(
+                _winding(p, q) == 0 for is_outer, q in polys if not is_outer):
+            kept.append(piece)
+    if len(kept) > 1:
+        kept = list(kept[0].fuse(*kept[1:]).clean().faces())
+    if not kept:
+        raise ValueError("the holes cover the whole region")
+    return [f.wrapped for f in kept]
 '''
 
 

@@ -141,6 +141,7 @@ class SweepRecord:
     loops: list[LoopRecord] = field(default_factory=list)
     dropped_loops: int = 0              # holes of no area, left out
     filled: list | None = None          # TopoDS faces of :func:`_filled_region`
+    tol: float = 0.0                    # the point tolerance of its profile
 
 
 @dataclass
@@ -309,6 +310,8 @@ def _profile_faces(ext: Extrude, plane: SketchPlane, name: str | None,
         raise _fail("degenerate profile", name, "profile without loops", _NoVolume)
     size = float(ext.sketch_size)         # the profile's extent from its start point
     tol = max(REL_POINT_TOL * size, ABS_POINT_TOL)
+    if record is not None:
+        record.tol = tol
     outer_k = profile.outer_index()
     outer, holes, loops = None, [], []
     for k, lp in enumerate(profile.loops):
