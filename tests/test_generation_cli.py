@@ -79,6 +79,28 @@ def test_the_main_job_writes_its_report(main_run):
     assert f"over all {s['models']} (an invalid one as infinite): median CD x10^3 " in console
 
 
+def test_the_main_job_writes_a_script_beside_every_step_file(main_run):
+    """Every STEP file of the run (reconstructions, ground truths, generated models) has its
+    build123d script beside it, which rebuilds the same solid in a fresh process; report.md
+    links the gallery's scripts."""
+    from deepcad_lit.cad.code_check import compare, measure_step, run_scripts
+
+    _, run = main_run
+    steps = sorted(run.glob("reconstructions/*.step")) + sorted(run.glob("generated/models/*.step"))
+    assert any("_gt" in p.name for p in steps)
+    scripts = [p.with_suffix(".py") for p in steps]
+    assert all(p.is_file() for p in scripts), [str(p) for p in scripts if not p.is_file()]
+    for step, got in zip(steps, run_scripts(scripts, workers=2)):
+        assert compare(measure_step(step), got, 1e-6) == [], (step, got)
+    report = (run / "report.md").read_text()
+    assert "#### Scripts of the gallery's models" in report
+    for p in scripts:
+        if p.parent.name == "reconstructions":
+            assert f"]({p.relative_to(run)})" in report, p
+    if any(p.parent.name == "models" for p in scripts):
+        assert "### Scripts of the generated models" in report
+
+
 def test_generate_writes_its_files_and_resumes(main_run, tmp_path):
     from build123d import import_step
 
@@ -95,7 +117,7 @@ def test_generate_writes_its_files_and_resumes(main_run, tmp_path):
     assert report["valid"] == len(valid)
     assert report["valid_share"] == pytest.approx(len(valid) / 8)
     for mid in valid:
-        for ext in (".step", ".stl", ".png"):
+        for ext in (".step", ".stl", ".png", ".py"):
             assert (out / "models" / f"{mid}{ext}").is_file()
         assert import_step(str(out / "models" / f"{mid}.step")).volume > 0
     assert set(report["failures"]) == set(status) - set(valid)
@@ -133,6 +155,8 @@ def test_evaluate_gen_with_baselines_and_interpolate(main_run, tmp_path):
     out = tmp_path / "interp" / "interpolation"
     assert (out / "strip.png").is_file()
     assert len(list(out.glob("step_*.h5"))) == 3
+    assert sorted(p.stem for p in out.glob("step_*.py")) == sorted(
+        p.stem for p in out.glob("step_*.step"))
 
 
 def test_export_model_on_real_vectors(deepcad_json_dir, tmp_path):

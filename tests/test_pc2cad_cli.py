@@ -342,6 +342,12 @@ def test_the_solid_is_placed_where_the_scan_is(deepcad_json_dir, tmp_path, caplo
         np.testing.assert_allclose([box.max.X, box.max.Y, box.max.Z], mesh.bounds[1],
                                    atol=0.01 * size)
         assert ("trained on clouds in the dataset frame" in caplog.text) == (frame == "dataset")
+    # the script beside the STEP file rebuilds the placed solid, in a fresh process
+    from deepcad_lit.cad.code_check import compare, measure_step, run_scripts
+    script = tmp_path / "bbox" / "part.py"
+    assert "part = part.scale(" in script.read_text()
+    (got,) = run_scripts([script], workers=1)
+    assert compare(measure_step(tmp_path / "bbox" / "part.step"), got, 1e-6) == []
 
 
 def test_the_picture_shows_input_and_model_whole(deepcad_json_dir, tmp_path):

@@ -28,6 +28,7 @@ timeout: 30            # seconds per model
 step: true
 stl: true
 png: true
+code: true             # NNNNNN.py beside each STEP: the build123d script that rebuilds it
 size: 256              # picture size, pixels
 gallery_n: 64          # models in gallery.png
 progress: true

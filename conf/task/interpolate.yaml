@@ -9,6 +9,7 @@ b: ???
 k: 8
 out: null          # null: <run dir>/interpolation
 size: 256
+code: true         # step_NN.py beside each STEP: the build123d script that rebuilds it
 workers: null
 timeout: 30
 progress: true

@@ -20,6 +20,8 @@ shares:
 ckpt_path: null        # resume the autoencoder from this checkpoint (or `last`)
 test: true
 n_reconstruct: 16      # test models written as STEP and shown beside their ground truth
+code: true             # each STEP file (reconstructed, generated) with its build123d script
+                       # NAME.py beside it, linked from report.md
 gan: true              # the latent GAN stage
 gan_latents: null      # the latents it learns from: null: task=train_lgan's (train, the
                        # split's); train+pool / pool: also / only the stream's pool's

@@ -23,5 +23,6 @@ device: cpu
 batch_size: 32
 workers: null       # processes building the solids; null: all cores; 0: here (no isolation)
 timeout: 60         # seconds per solid (build + STEP + PNG)
+code: true          # NAME.py beside NAME.step: the build123d script that rebuilds it
 overwrite: false    # false: inputs whose NAME.h5 exists are skipped (resume)
 progress: true

@@ -12,6 +12,8 @@ split: test         # test (the tables') | validation (what select=cd of task=tr
 device: cpu
 overwrite: false    # false: models whose file exists (same decode) are skipped (resume)
 progress: true
+code: true          # out/XXXX_ID.py beside each result whose rows build a solid (by protocol):
+                    # the build123d script that rebuilds it
 decode:
   mode: argmax      # argmax (the paper's) | valid: the argmax, then the next most probable
                     # vectors, built in turn; the first whose solid can be made is kept

@@ -1,5 +1,5 @@
 """The files of one decoded model, made in a fault-isolated worker: its solid as STEP and STL,
-its picture as PNG, and a point cloud on its surface.
+its picture as PNG, its build123d script, and a point cloud on its surface.
 
 :func:`export_model` has the :data:`~deepcad_lit.cad.workers.CloudJob` signature (bind the
 options with ``functools.partial``), so ``sample_clouds(paths, job=partial(export_model,
@@ -32,22 +32,24 @@ def read_vector_file(path: str | os.PathLike) -> np.ndarray:
 
 
 def export_model(payload: str, n_points: int, seed: int, step: bool = True, stl: bool = True,
-                 png: bool = True, size: int = 256, protocol: str | None = None) -> np.ndarray:
+                 png: bool = True, size: int = 256, protocol: str | None = None,
+                 code: bool = False) -> np.ndarray:
     """Build the solid of the vector file ``payload`` and write ``<stem>.step``,
-    ``<stem>.stl`` and ``<stem>.png`` beside it (as asked); return ``n_points`` points on its
-    surface (normalised units). ``protocol``: None builds the file's vector as it is;
+    ``<stem>.stl``, ``<stem>.png`` and ``<stem>.py`` (the build123d script that rebuilds the
+    solid, :mod:`deepcad_lit.cad.code`) beside it (as asked); return ``n_points`` points on
+    its surface (normalised units). ``protocol``: None builds the file's vector as it is;
     ``"release"`` / ``"strict"`` read a generated vector by that protocol first
     (:func:`deepcad_lit.cad.sequence.generated_rows`). Raises CADFormatError /
     InvalidSolidError naming the file."""
     from .points import sample_points
-    from .solid import build_solid, export_step, export_stl
+    from .solid import construct, export_step, export_stl
 
     path = Path(payload)
     vec = read_vector_file(path)
     if protocol is not None:
         from .sequence import generated_rows
         vec = generated_rows(vec, protocol, str(path))
-    solid = build_solid(vec, str(path))
+    solid, construction = construct(vec, str(path))
     if step:
         export_step(solid, path.with_suffix(".step"))
     if stl:
@@ -56,7 +58,32 @@ def export_model(payload: str, n_points: int, seed: int, step: bool = True, stl:
         from .render import render_solid_framed, save_png
         image, frame = render_solid_framed(solid, size=size)
         save_png(image, path.with_suffix(".png"), frame)
+    if code:
+        write_code(construction, path.with_suffix(".py"), source=path.name)
     return np.asarray(sample_points(solid, n_points, seed), dtype=np.float32)
+
+
+def write_code(construction, path: str | os.PathLike, source: str | None = None,
+               placement=None) -> bool:
+    """Write the script of a :class:`~deepcad_lit.cad.solid.Construction` (normalised
+    units; ``placement``: :class:`~deepcad_lit.cad.code.Placement`) at ``path``, atomically.
+    A model whose script cannot be written keeps its other files: a warning, no script,
+    False."""
+    import warnings
+
+    from .atomic import write_text
+    from .code import UNITS_NORMALISED, construction_code
+
+    path = Path(path)
+    try:
+        text = construction_code(construction, units=UNITS_NORMALISED, name=path.stem,
+                                 source=source, placement=placement)
+    except Exception as e:                  # the solid stands; only its script is missing
+        warnings.warn(f"{path}: no script ({type(e).__name__}: {e})", RuntimeWarning,
+                      stacklevel=2)
+        return False
+    write_text(path, text)
+    return True
 
 
 def framed_picture(vector_file: str | os.PathLike, reason: str | None = None
@@ -78,4 +105,5 @@ def picture(vector_file: str | os.PathLike, reason: str | None = None) -> np.nda
     return framed_picture(vector_file, reason)[0]
 
 
-__all__ = ["export_model", "picture", "framed_picture", "read_vector_file", "VECTOR_DATASETS"]
+__all__ = ["export_model", "write_code", "picture", "framed_picture", "read_vector_file",
+           "VECTOR_DATASETS"]

@@ -107,12 +107,19 @@ def solid_box(solid) -> tuple[np.ndarray, np.ndarray]:
             np.array([box.max.X, box.max.Y, box.max.Z]))
 
 
+def placement(solid, target: BoxFrame) -> tuple[float, tuple[float, float, float]]:
+    """(factor, offset) that :func:`place_solid` moves ``solid`` by: ``x -> factor x +
+    offset``."""
+    k, t = BoxFrame.of_box(*solid_box(solid)).then_out_of(target)
+    return float(k), tuple(float(x) for x in t)
+
+
 def place_solid(solid, target: BoxFrame):
     """A decoded solid placed on the cloud whose frame is ``target``: through its own box
     frame, then out of ``target`` (module doc). Returns the moved copy."""
-    k, t = BoxFrame.of_box(*solid_box(solid)).then_out_of(target)
-    return solid.scale(k).translate(tuple(float(x) for x in t))
+    k, t = placement(solid, target)
+    return solid.scale(k).translate(t)
 
 
-__all__ = ["BoxFrame", "frame_cloud", "place_solid", "solid_box", "check_frame", "FRAMES",
-           "BBOX", "DATASET", "HALF_EXTENT"]
+__all__ = ["BoxFrame", "frame_cloud", "place_solid", "placement", "solid_box", "check_frame",
+           "FRAMES", "BBOX", "DATASET", "HALF_EXTENT"]

@@ -8,7 +8,8 @@ the fault-isolated workers. Writes into ``out`` (default ``<run dir>/generated``
 
 - ``models/NNNNNN.h5``: dataset ``out_vec`` (the release's layout: the decoded rows up to and
   including the first EOS), attribute ``id``; beside each valid one ``NNNNNN.step``,
-  ``NNNNNN.stl`` and ``NNNNNN.png``;
+  ``NNNNNN.stl``, ``NNNNNN.png`` and ``NNNNNN.py``, the build123d script that rebuilds its
+  solid (``code=true``, the default; :mod:`deepcad_lit.cad.code`);
 - ``status.json``: id -> ``"valid"`` or the kernel's reason, updated after every chunk;
 - ``report.json``: counts, the valid share, the failures by class and each failure's reason,
   by ``protocol``, and the strict counts beside (``strict``);
@@ -231,7 +232,7 @@ def generate(gan, ae, out: str | os.PathLike, n: int, seed: int = 0, batch: int 
              timeout: float | None = 30.0, step: bool = True, stl: bool = True,
              png: bool = True, size: int = 256, n_points: int = 2000, gallery_n: int = 64,
              chunk: int = 64, progress: bool = True, protocol: str = "release",
-             truncation: float | None = None) -> dict[str, Any]:
+             truncation: float | None = None, code: bool = True) -> dict[str, Any]:
     """Draw (the noise truncated to [-``truncation``, ``truncation``] where given), decode,
     build (by ``protocol``) and write; returns the report (also ``out/report.json``)."""
     out = Path(out)
@@ -241,7 +242,7 @@ def generate(gan, ae, out: str | os.PathLike, n: int, seed: int = 0, batch: int 
     status = _read_status(out)
     _check_resume(out, status, check_protocol(protocol), truncation)
     job = functools.partial(export_model, step=step, stl=stl, png=png, size=size,
-                            protocol=protocol)
+                            protocol=protocol, code=code)
     max_draws = int(np.ceil(n * max_draw_factor)) if valid_only else n
     t0 = time.perf_counter()
     decode_s = build_s = 0.0
@@ -372,6 +373,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
                       workers=cfg.get("workers"), timeout=cfg.get("timeout"),
                       step=bool(cfg.get("step", True)), stl=bool(cfg.get("stl", True)),
                       png=bool(cfg.get("png", True)), size=int(cfg.get("size", 256)),
+                      code=bool(cfg.get("code", True)),
                       gallery_n=int(cfg.get("gallery_n", 64)),
                       progress=bool(cfg.get("progress", True)))
     share = report["valid_share"]

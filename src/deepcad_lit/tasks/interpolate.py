@@ -7,7 +7,8 @@ evenly spaced from z_a to z_b (both ends included: the ends are the two reconstr
 builds each in the fault-isolated workers, by the release's rules as ``task=generate`` does
 (sketch rows after the last extrusion dropped). Writes into ``out`` (default
 ``<run dir>/interpolation``): ``step_NN.h5`` (``out_vec``), ``step_NN.step`` / ``.stl`` /
-``.png`` for each valid one, and ``strip.png``: the k pictures in a row, captioned with t.
+``.png`` and ``step_NN.py`` (the build123d script that rebuilds the solid; ``code=false``:
+none) for each valid one, and ``strip.png``: the k pictures in a row, captioned with t.
 """
 
 from __future__ import annotations
@@ -76,7 +77,8 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     results = sample_clouds(paths, n_points=256, workers=cfg.get("workers"),
                             timeout=cfg.get("timeout"),
                             job=functools.partial(export_model, size=int(cfg.get("size", 256)),
-                                                  protocol="release"),   # as task=generate
+                                                  protocol="release",    # as task=generate
+                                                  code=bool(cfg.get("code", True))),
                             progress=bool(cfg.get("progress", True)),
                             description="interpolate")
     tiles, frames, captions = [], [], []

@@ -132,7 +132,8 @@ def reconstruct_and_score(cfg: DictConfig, run_dir: Path, ckpt: str) -> dict[str
             no_solid[("rec", p.id)], rows = rows, M.eos_row()[None]
         paths[("rec", p.id)] = str(write_generated(folder / f"{stem}_rec.h5", p.id, rows))
     results = sample_clouds(paths, n_points=64, workers=cfg.get("workers"), timeout=30.0,
-                            job=functools.partial(export_model, stl=False),
+                            job=functools.partial(export_model, stl=False,
+                                                  code=bool(cfg.get("code", True))),
                             progress=bool(cfg.get("progress", True)),
                             description="reconstructions -> STEP + PNG")
     results.update({key: CloudResult(None, reason) for key, reason in no_solid.items()})
@@ -142,7 +143,15 @@ def reconstruct_and_score(cfg: DictConfig, run_dir: Path, ckpt: str) -> dict[str
             "eval_dir": str(eval_dir), "predictions": str(predictions),
             "reconstructions": str(folder), "gallery": str(gallery),
             "step_files": sum(Path(v).with_suffix(".step").is_file() for v in paths.values()
-                              if "_rec" in v)}
+                              if "_rec" in v),
+            "scripts": [[p.id, _script(paths[("gt", p.id)]), _script(paths[("rec", p.id)])]
+                        for p in chosen]}
+
+
+def _script(vector_file: str) -> str | None:
+    """The build123d script written beside a model's vector file, if there is one."""
+    script = Path(vector_file).with_suffix(".py")
+    return str(script) if script.is_file() else None
 
 
 def _tile(path: str, result) -> tuple[np.ndarray | str, Any]:
@@ -227,6 +236,7 @@ def train_and_generate(cfg: DictConfig, run_dir: Path, ae_ckpt: str) -> dict[str
     gan, ae = load_generator(trained["checkpoint"])
     report = generate(gan, ae, run_dir / "generated", int(cfg.n_generate),
                       seed=int(cfg.seed or 0), workers=cfg.get("workers"), stl=True,
+                      code=bool(cfg.get("code", True)),
                       truncation=check_truncation(cfg.get("truncation")),
                       gallery_n=int(cfg.n_generate), progress=bool(cfg.get("progress", True)))
     return {"train": trained, "generate": report}
@@ -288,7 +298,8 @@ def write_markdown(run_dir: Path, cfg: DictConfig, result: dict[str, Any]) -> Pa
                   f"![reconstructions]({_rel(rec['gallery'], run_dir)})", "",
                   f"STEP files: `{_rel(rec['reconstructions'], run_dir)}/` "
                   f"({rec['step_files']} reconstructions built). Invalid by reason: "
-                  f"{rec['summary']['invalid_by_reason'] or 'none'}.", ""]
+                  f"{rec['summary']['invalid_by_reason'] or 'none'}.", "",
+                  *_script_lines(rec.get("scripts"), run_dir)]
     if gen:
         g = gen["generate"]
         strict = g.get("strict")              # the strict count beside the release protocol's
@@ -308,7 +319,7 @@ def write_markdown(run_dir: Path, cfg: DictConfig, result: dict[str, Any]) -> Pa
                   *([f"Sampling: {g['sampling']}."] if g.get("sampling") else []),
                   "",
                   f"![generated]({_rel(g['gallery'], run_dir)})" if g.get("gallery") else "",
-                  ""]
+                  "", *_generated_script_lines(g, run_dir)]
     for name, png in result.get("curves", {}).items():
         lines += [f"## Training curves ({name})", "", f"![{name}]({_rel(png, run_dir)})", ""]
     lines += ["## Time", "", "| stage | minutes |", "|---|---|"]
@@ -323,6 +334,35 @@ def write_markdown(run_dir: Path, cfg: DictConfig, result: dict[str, Any]) -> Pa
     path = run_dir / "report.md"
     write_text(path, "\n".join(lines))
     return path
+
+
+def _link(path: str | None, run_dir: Path) -> str:
+    return f"[{Path(path).name}]({_rel(path, run_dir)})" if path else "-"
+
+
+SCRIPTS_NOTE = ("Each model as editable code: a build123d script (normalised units) that "
+                "rebuilds its STEP file's solid; run it to write STEP and STL, or change its "
+                "named parameters first.")
+
+
+def _script_lines(scripts: list | None, run_dir: Path) -> list[str]:
+    """The table of the reconstruction gallery's scripts (none written: no lines)."""
+    if not scripts or not any(gt or rec for _, gt, rec in scripts):
+        return []
+    return ["#### Scripts of the gallery's models", "", SCRIPTS_NOTE, "",
+            "| test model | ground truth | reconstruction |", "|---|---|---|",
+            *[f"| {mid} | {_link(gt, run_dir)} | {_link(rec, run_dir)} |"
+              for mid, gt, rec in scripts], ""]
+
+
+def _generated_script_lines(g: dict, run_dir: Path) -> list[str]:
+    """The scripts of the generated models (those with a solid)."""
+    models = Path(g["out"]) / "models"
+    scripts = sorted(models.glob("*.py")) if models.is_dir() else []
+    if not scripts:
+        return []
+    return ["### Scripts of the generated models", "", SCRIPTS_NOTE, "",
+            " · ".join(_link(str(p), run_dir) for p in scripts), ""]
 
 
 def summary_lines(run_dir: Path, result: dict[str, Any]) -> list[str]:

@@ -38,6 +38,9 @@ Outputs per input ``NAME.EXT`` in ``out`` (default: the run dir), each written a
   built from the decoded rows by the release's rules (``protocol=release``, as
   ``task=generate``: sketch rows after the last extrusion dropped; ``protocol=strict``: the
   rows as decoded);
+- ``NAME.py`` (``code=true``, the default): the build123d script that rebuilds the STEP
+  file's solid (:mod:`deepcad_lit.cad.code`): the decoded model in the normalised frame,
+  its parameters named, then scaled and moved onto the input as the STEP file is;
 - ``NAME.png``: the input points beside the solid as written, both in the input's frame,
   each framed whole and the pair at one scale where their sizes allow (the caption says where
   not; a placeholder with the reason where there is no solid);
@@ -182,21 +185,25 @@ def build_export_job(payload: dict, n_points: int, seed: int) -> np.ndarray:
     rows read by ``payload["protocol"]``, as task=generate reads a decoded latent:
     :func:`deepcad_lit.cad.sequence.generated_rows`), place it in the input's frame
     (``payload["place"]`` true: on the input's box, :func:`deepcad_lit.cad.frame.place_solid`
-    with the frame ``center`` / ``scale``; false: as decoded), write the STEP file and the PNG
-    (the input points, ``payload["points"]`` taken out of that frame, beside the placed solid
-    at one scale). Returns (4, 3): the solid's box as decoded (2 rows), then as written."""
+    with the frame ``center`` / ``scale``; false: as decoded), write the STEP file, its
+    script (``payload["py"]``, where given) and the PNG (the input points,
+    ``payload["points"]`` taken out of that frame, beside the placed solid at one scale).
+    Returns (4, 3): the solid's box as decoded (2 rows), then as written."""
     del n_points, seed
-    from deepcad_lit.cad.frame import place_solid, solid_box
+    from deepcad_lit.cad.artifacts import write_code
+    from deepcad_lit.cad.code import Placement
+    from deepcad_lit.cad.frame import placement, solid_box
     from deepcad_lit.cad.render import (pair_gallery, render_points_framed, render_solid_framed,
                                         save_png)
     from deepcad_lit.cad.sequence import generated_rows
-    from deepcad_lit.cad.solid import build_solid, export_step
+    from deepcad_lit.cad.solid import construct, export_step
 
     rows = generated_rows(np.asarray(payload["vec"]), payload.get("protocol", "release"),
                           payload["name"])
-    solid = build_solid(rows, payload["name"])
+    solid, construction = construct(rows, payload["name"])
     frame = BoxFrame(np.asarray(payload["center"], np.float64), float(payload["scale"]))
-    placed = place_solid(solid, frame) if payload.get("place", False) else solid
+    moved = placement(solid, frame) if payload.get("place", False) else None
+    placed = solid.scale(moved[0]).translate(moved[1]) if moved else solid
     size = int(payload.get("size", PNG_SIZE))
     points, points_frame = render_points_framed(frame.from_frame(payload["points"]), size=size)
     model, model_frame = render_solid_framed(placed, size=size)
@@ -204,6 +211,9 @@ def build_export_job(payload: dict, n_points: int, seed: int) -> np.ndarray:
                            left_label="input points", right_label="CAD model",
                            left_frames=[points_frame], right_frames=[model_frame])
     export_step(placed, payload["step"])
+    if payload.get("py"):
+        write_code(construction, payload["py"], source=f"{payload['name']} (decoded)",
+                   placement=Placement(*moved) if moved else None)
     save_png(picture, payload["png"])
     return np.concatenate([np.stack(solid_box(solid)), np.stack(solid_box(placed))]
                           ).astype(np.float32)
@@ -241,7 +251,8 @@ def pc2cad(model, inputs: list[Path], out: str | os.PathLike, ckpt: str = "",
            n_points: int = 2048, seed: int = 0, normalize: str = "bbox", device: str = "cpu",
            workers: int | None = None, timeout: float | None = 60.0,
            overwrite: bool = False, progress: bool = True, batch_size: int = 32,
-           protocol: str = "release", decode: str = "rules") -> list[Input]:
+           protocol: str = "release", decode: str = "rules", code: bool = True
+           ) -> list[Input]:
     """Run every input file through ``model`` (a PointCloudEncoderModule); write the outputs
     (module doc). A bad file is recorded (status ``bad``) and the others go on."""
     frame = getattr(model, "cloud_frame", DATASET)
@@ -273,21 +284,25 @@ def pc2cad(model, inputs: list[Path], out: str | os.PathLike, ckpt: str = "",
         encode(model, todo, device=device, batch_size=batch_size, decode=decode)
     payloads = {}
     for it in todo:
-        it.outputs = {k: str(out / f"{it.name}.{k}") for k in ("h5", "step", "png")}
+        it.outputs = {k: str(out / f"{it.name}.{k}")
+                      for k in ("h5", "step", "png") + (("py",) if code else ())}
         payloads[it.name] = {"vec": it.vec, "name": it.name, "points": it.points,
                              "center": it.frame.center, "scale": it.frame.scale,
                              "place": normalize == "bbox",
                              "step": it.outputs["step"], "png": it.outputs["png"],
-                             "protocol": protocol}
+                             "py": it.outputs.get("py"), "protocol": protocol}
     results = build_all(payloads, workers, timeout, progress)
     for it in todo:
         r = results[it.name]
         valid = r.valid
         it.boxes = r.points if valid else None
         it.status, it.reason = ("done", "") if valid else ("invalid", r.reason or "failed")
+        if valid and "py" in it.outputs and not Path(it.outputs["py"]).is_file():
+            del it.outputs["py"]                              # its script could not be written
         if not valid:
-            Path(it.outputs["step"]).unlink(missing_ok=True)    # an older run's
-            del it.outputs["step"]
+            for k in ("step", "py"):                          # an older run's
+                if k in it.outputs:
+                    Path(it.outputs.pop(k)).unlink(missing_ok=True)
             _failure_png(it, it.reason, Path(it.outputs["png"]))
             log.warning("%s: no solid (%s)", it.path, it.reason)
         write_vector_file(Path(it.outputs["h5"]), it, ckpt, valid, it.reason, frame,
@@ -355,7 +370,8 @@ def run(cfg: DictConfig) -> dict[str, Any]:
                    overwrite=bool(cfg.get("overwrite", False)),
                    progress=bool(cfg.get("progress", True)),
                    batch_size=int(cfg.get("batch_size", 32)),
-                   protocol=str(cfg.get("protocol") or "release"), decode=decode)
+                   protocol=str(cfg.get("protocol") or "release"), decode=decode,
+                   code=bool(cfg.get("code", True)))
     summary = {**report(items, time.perf_counter() - t0), "frame": model.cloud_frame,
                "normalize": str(cfg.normalize), "decode": decode}
     write_text(out / REPORT_NAME, json.dumps(summary, indent=1))

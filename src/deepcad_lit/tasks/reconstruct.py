@@ -29,6 +29,10 @@ release's segment rules -- a decode that reads the ground truth's length, as tha
 scoring does; ``strict``: the prediction up to its own EOS). Its figures are reported apart
 from the paper's comparison, labelled ``valid decode``.
 
+With ``code=true`` (the default) each model whose rows build a solid (by ``protocol``, the
+rows the scoring builds) also gets ``out/XXXX_ID.py`` beside its file: the build123d script
+that rebuilds that solid (:mod:`deepcad_lit.cad.code`), made in the fault-isolated workers.
+
 Every file is written atomically; a rerun skips models whose file exists and was written the
 same way (``overwrite=true`` redoes them all; files of another decode, or of an older
 ``task=reconstruct`` that cut the prediction at its own EOS, are redone).
@@ -312,12 +316,62 @@ def run(cfg: DictConfig, out: str | os.PathLike | None = None) -> dict:
                          split=split)
     log.info("reconstructed %d %s models into %s (%d already there) in %.1fs, %s decode",
              report["written"], split, out, report["skipped"], report["seconds"], decode.mode)
+    if cfg.get("code", True):
+        report["scripts"] = write_scripts(out, decode.protocol, workers=cfg.get("workers"),
+                                          timeout=cfg.get("timeout"),
+                                          overwrite=bool(cfg.get("overwrite", False)))
+        s = report["scripts"]
+        log.info("scripts: %d written beside the result files (%d already there, %d rows "
+                 "without a solid, %d failed)", s["written"], s["already_there"],
+                 s["no_solid"], s["failed"])
     if decode.mode == "valid":
         log.info("valid decode (%d candidates, %s protocol): %d kept the argmax, %d another "
                  "candidate, %d none that builds (the argmax kept)", decode.candidates,
                  decode.protocol, report["kept_argmax"], report["kept_other"],
                  report["kept_none"])
     return report
+
+
+def write_scripts(out: str | os.PathLike, protocol: str = "release",
+                  workers: int | None = None, timeout: float | None = 60.0,
+                  overwrite: bool = False) -> dict:
+    """``XXXX_ID.py`` beside every result file of ``out`` whose rows build a solid (the rows
+    ``protocol`` scores, :func:`~deepcad_lit.data.results.prediction_rows`): the build123d
+    script of that solid. Files that have one are skipped (``overwrite``: written again).
+    Returns counts and each failure's reason."""
+    from deepcad_lit.cad.code import write_script_job
+    from deepcad_lit.cad.workers import default_workers, run_jobs
+    from deepcad_lit.data.results import prediction_files, prediction_rows
+
+    counts = {"written": 0, "already_there": 0, "no_solid": 0, "failed": 0}
+    payloads, failures = [], {}
+    for path in prediction_files(out):
+        script = path.with_suffix(".py")
+        if script.is_file() and not overwrite:
+            counts["already_there"] += 1
+            continue
+        try:
+            pred = read_prediction(path)
+        except CADFormatError as e:
+            failures[path.name] = e.reason
+            continue
+        rows = prediction_rows(pred, protocol)[1]
+        if isinstance(rows, str):                  # no rows to build: the reason
+            counts["no_solid"] += 1
+            continue
+        payloads.append({"source": rows, "name": pred.id, "stem": path.stem,
+                         "out": str(script)})
+
+    def done(index: int, result) -> None:
+        if result.valid:
+            counts["written"] += 1
+        else:
+            counts["no_solid"] += 1               # the kernel's verdict: no solid, no script
+
+    run_jobs(payloads, write_script_job, 0, 0,
+             default_workers() if workers is None else int(workers), timeout, done)
+    counts["failed"] = len(failures)
+    return {**counts, "failures": failures, "protocol": protocol}
 
 
 def decode_options(cfg: DictConfig) -> Decode:
