@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import math
 import os
+import textwrap
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -386,27 +387,29 @@ class _Writer:
                 + (f" ({len(rec.skipped)} of no volume left out)" if rec.skipped else ""))
         base, _, times = self.units.partition(" x ")
         units = UNITS_TEXT.get(base, base) + (f", times {times}" if times else "")
-        doc = [f'"""{self.name} as build123d code: {what}.', "",
-               f"Units: {units}.",
-               "Frame: the model's world frame. A sketch plane is its origin and unit axes "
-               "in that frame;",
-               "a curve is (x, y) in its plane; the outer loop comes first, every loop runs "
-               "counter-clockwise",
-               "about the normal (a hole is cut the other way).",
-               *(["Placed: scaled and moved onto the scan it was made from (the last lines)."]
-                 if self.placement else []),
-               "",
-               f"Run: python {self.name}.py [OUT_DIR] writes {self.name}.step and "
-               f"{self.name}.stl (beside this file by default).",
-               "Import: `part` is the solid (a build123d Part).",
-               "",
-               "Written by deepcad_lit.cad.code" + (f" from {self.source}" if self.source else "")
-               + ": the kernel calls of deepcad_lit's build_solid",
-               ("(its careful way: one boolean at a time, each result cleaned)"
+        paragraphs = [
+            [f"Units: {units}.",
+             "Frame: the model's world frame. A sketch plane is its origin and unit axes in "
+             "that frame; a curve is (x, y) in its plane; the outer loop comes first, every "
+             "loop runs counter-clockwise about the normal (a hole is cut the other way)."
+             + (" Placed: scaled and moved onto the scan it was made from (the last lines)."
+                if self.placement else "")],
+            [f"Run: python {self.name}.py [OUT_DIR] writes {self.name}.step and "
+             f"{self.name}.stl (beside this file by default).",
+             "Import: `part` is the solid (a build123d Part)."],
+            ["Written by deepcad_lit.cad.code" + (f" from {self.source}" if self.source else "")
+             + ": the kernel calls of deepcad_lit's build_solid "
+             + ("(its careful way: one boolean at a time, each result cleaned)"
                 if rec.careful else "(its fast way: booleans merged, results not cleaned)")
-               + ", so the same solid.",
-               *[f"Note: {note}." for note in dict.fromkeys(self.notes)],
-               '"""']
+             + ", so the same solid.",
+             *[f"Note: {note}." for note in dict.fromkeys(self.notes)]]]
+        doc = [f'"""{self.name} as build123d code: {what}.']
+        for para in paragraphs:
+            doc.append("")
+            for text in para:
+                doc += textwrap.wrap(text, WIDTH, break_long_words=False,
+                                     break_on_hyphens=False)
+        doc.append('"""')
         width = max((len(p) + len(v) + 3 for p, v, _ in self.params), default=0)
         params = ["", "# --- parameters: change one, run again " + "-" * 54]
         for p, v, c in self.params:
@@ -426,7 +429,7 @@ class _Writer:
 
 
 UNITS_TEXT = {
-    UNITS_MODEL: "the model's own (its DeepCAD JSON's, as Onshape saved it)",
+    UNITS_MODEL: "the model's own, as its JSON gives them (a DeepCAD JSON: Onshape's metres)",
     UNITS_NORMALISED: "DeepCAD's normalised frame (the model scaled about the world origin by "
                       "0.75 / its largest bounding-box coordinate, not centred), as its vector "
                       "decodes",
