@@ -150,3 +150,28 @@ def test_a_killed_batch_resumes(procedural, tmp_path):
     got = run_scripts([out / "m000.py", out / f"m{n - 1:03d}.py"], workers=1)
     assert compare(measure(build_solid(vecs[0])), got[0]) == []
     assert compare(measure(build_solid(vecs[(n - 1) % len(vecs)])), got[1]) == []
+
+
+def test_reconstruct_writes_a_script_beside_each_result_that_builds(procedural, tmp_path):
+    """task=reconstruct's scripts: beside each result file whose scored rows build (release
+    protocol), the script of that solid; none where they do not; a rerun writes nothing."""
+    from deepcad_lit.data.results import write_prediction
+    from deepcad_lit.tasks.reconstruct import write_scripts
+
+    _, vecs = procedural
+    pad = lambda v: np.concatenate([v, np.tile(M.eos_row(), (60 - len(v), 1))])  # noqa: E731
+    write_prediction(tmp_path, "0000/00000001", pad(vecs[0]), vecs[0])
+    write_prediction(tmp_path, "0000/00000002", pad(vecs[2]), vecs[1])   # a wrong one
+    junk = np.tile(M.eos_row(), (60, 1))
+    junk[0, 0] = M.EXT_IDX                                               # no SOL: no solid
+    write_prediction(tmp_path, "0000/00000003", junk, vecs[0])
+    report = write_scripts(tmp_path, "release", workers=1)
+    assert (report["written"], report["no_solid"], report["failed"]) == (2, 1, 0), report
+    assert not (tmp_path / "0000_00000003.py").exists()
+    got = run_scripts([tmp_path / "0000_00000001.py", tmp_path / "0000_00000002.py"], workers=1)
+    assert compare(measure(build_solid(vecs[0])), got[0]) == []
+    # the second is scored on the ground truth's rows: the prediction cut at its length
+    from deepcad_lit.cad.sequence import release_rows
+    rows = release_rows(pad(vecs[2])[:len(vecs[1]) - 1])
+    assert compare(measure(build_solid(rows)), got[1]) == []
+    assert write_scripts(tmp_path, "release", workers=1)["already_there"] == 2
