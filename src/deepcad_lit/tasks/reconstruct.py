@@ -316,7 +316,7 @@ def run(cfg: DictConfig, out: str | os.PathLike | None = None) -> dict:
                          split=split)
     log.info("reconstructed %d %s models into %s (%d already there) in %.1fs, %s decode",
              report["written"], split, out, report["skipped"], report["seconds"], decode.mode)
-    if cfg.get("code", True):
+    if cfg.get("code", False):       # task=reconstruct's own config: true; evaluate_ae's: none
         report["scripts"] = write_scripts(out, decode.protocol, workers=cfg.get("workers"),
                                           timeout=cfg.get("timeout"),
                                           overwrite=bool(cfg.get("overwrite", False)))
