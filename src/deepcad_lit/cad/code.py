@@ -38,7 +38,7 @@ from __future__ import annotations
 import math
 import os
 import textwrap
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -61,7 +61,7 @@ _BOOLEAN_CALL = {"fuse": "fuse", "cut": "cut", "common": "intersect"}
 
 def num(x: float) -> str:
     """A float as the script writes it: the shortest text that reads back as the same
-    double (``repr``), integers without a fraction kept as ``1.0``."""
+    double (``repr``)."""
     return repr(float(x))
 
 
@@ -135,7 +135,7 @@ def read_model(source, name: str | None = None, *, scale: float | None = None,
                           seq.normalized, seq.name)
         units = f"{units} x {float(scale):g}"
     if name and not seq.name:
-        seq.name = name
+        seq = replace(seq, name=name)            # the caller's sequence stays as it was
     return seq, units
 
 
@@ -431,8 +431,8 @@ class _Writer:
 UNITS_TEXT = {
     UNITS_MODEL: "the model's own, as its JSON gives them (a DeepCAD JSON: Onshape's metres)",
     UNITS_NORMALISED: "DeepCAD's normalised frame (the model scaled about the world origin by "
-                      "0.75 / its largest bounding-box coordinate, not centred), as its vector "
-                      "decodes",
+                      "0.75 / its largest bounding-box coordinate, not centred; a vector's "
+                      "levels decoded)",
 }
 
 
