@@ -179,7 +179,7 @@ def test_consecutive_booleans_in_one_call_equal_one_by_one():
 def careful(s: CADSequence):
     """The careful way (one extrusion, one boolean at a time, faces checked)."""
     from deepcad_lit.cad.solid import _build
-    return _build(s, s.name, True, careful=True)
+    return _build(s, s.name, True, careful=True)[0]      # (the solid, its construction)
 
 
 def faces_of(part) -> int:
