@@ -30,16 +30,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def step_measures(path: str) -> tuple[str, dict]:
-    from deepcad_lit.cad.code_check import measure_step
-    try:
-        return path, measure_step(path)
-    except Exception as e:
-        return path, {"error": f"STEP unreadable ({type(e).__name__}: {e})"}
-
-
 def check_folder(folder: Path, workers: int) -> dict:
-    from deepcad_lit.cad.code_check import compare, differences, run_scripts
+    from deepcad_lit.cad.code_check import compare, differences, run_scripts, step_measures
 
     def visible(p: Path) -> bool:
         return not any(part.startswith(".") for part in p.relative_to(folder).parts)

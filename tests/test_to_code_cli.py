@@ -175,3 +175,29 @@ def test_reconstruct_writes_a_script_beside_each_result_that_builds(procedural, 
     rows = release_rows(pad(vecs[2])[:len(vecs[1]) - 1])
     assert compare(measure(build_solid(rows)), got[1]) == []
     assert write_scripts(tmp_path, "release", workers=1)["already_there"] == 2
+
+
+def test_the_folder_check_finds_an_edited_script_and_a_missing_one(procedural, tmp_path):
+    """benchmarks/code_check.py over a folder of model outputs (NAME.h5, NAME.step, NAME.py,
+    as task=generate writes them): a script rebuilds its STEP file's solid, an edited one
+    differs, a STEP file without its script is named."""
+    import re
+
+    from conftest import load_benchmark
+    from deepcad_lit.cad.artifacts import export_model
+    from deepcad_lit.tasks.generate import write_generated
+
+    _, vecs = procedural
+    for k in range(3):
+        path = write_generated(tmp_path / "models" / f"{k:06d}.h5", f"{k:06d}", vecs[k])
+        export_model(str(path), 8, 0, stl=False, png=False, code=True)
+    (tmp_path / "models" / "000002.py").unlink()
+    edited = tmp_path / "models" / "000001.py"
+    text = edited.read_text()
+    edited.write_text(re.sub(r"^(extrude_1_depth = )(\S+)",
+                             lambda m: m.group(1) + repr(3 * float(m.group(2))), text,
+                             count=1, flags=re.M))
+    out = load_benchmark("code_check").check_folder(tmp_path, workers=1)
+    assert out["step_files"] == 3 and out["scripts"] == 2 and out["equal"] == 1
+    assert list(out["different"]) == ["models/000001.py"] and not out["failed"]
+    assert out["step_without_script"] == ["models/000002.step"]

@@ -77,6 +77,14 @@ def measure_step(path: str | os.PathLike) -> dict:
     return measure(import_step(os.fspath(path)))
 
 
+def step_measures(path: str) -> tuple[str, dict]:
+    """(``path``, the measures of its STEP file's solid or ``{"error": reason}``), for a pool."""
+    try:
+        return path, measure_step(path)
+    except Exception as e:
+        return path, {"error": f"STEP unreadable ({type(e).__name__}: {e})"}
+
+
 def compare(ref: dict, got: dict, rtol: float = 1e-6) -> list[str]:
     """How ``got`` differs from ``ref`` (both :func:`measure`'s); [] where it does not."""
     import numpy as np
@@ -202,4 +210,4 @@ def run_scripts(paths: Sequence[str | os.PathLike], workers: int = 2,
     return [r if r is not None else {"error": "not run"} for r in results]
 
 
-__all__ = ["measure", "measure_step", "compare", "differences", "run_scripts", "MEASURE"]
+__all__ = ["measure", "measure_step", "step_measures", "compare", "differences", "run_scripts", "MEASURE"]
