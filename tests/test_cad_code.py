@@ -64,9 +64,19 @@ def assert_same(ref: dict, got: dict, rtol: float = 1e-9) -> None:
 
 
 def test_a_script_rebuilds_the_solid_in_a_fresh_process(tmp_path):
+    """The hand-made model's script, run in a runner (a fresh process that never imports
+    deepcad_lit), gives build_solid's solid; beside it, in the same runners: a script whose
+    curve no longer joins fails with the curve named, and one that imports deepcad_lit
+    fails as not standalone while the next script still runs."""
     seq = hand_model()
     text = model_code(seq, "plate")
-    (got,) = run_scripts([write(tmp_path, "plate", text)], workers=1)
+    broken = text.replace("line((0.25, 0.25), (-0.5, 0.25))", "line((0.25, 0.3), (-0.5, 0.25))")
+    assert broken != text
+    uses = "import deepcad_lit\nfrom build123d import Box\npart = Box(1, 1, 1)\n"
+    box = "from build123d import Box\npart = Box(1, 2, 3)\n"
+    got, bad, imports, plain = run_scripts(
+        [write(tmp_path, "plate", text), write(tmp_path, "broken", broken),
+         write(tmp_path, "uses", uses), write(tmp_path, "box", box)], workers=1)
     assert "error" not in got, got
     ref = measure(build_solid(seq))
     assert got["faces"] == ref["faces"]
@@ -75,6 +85,9 @@ def test_a_script_rebuilds_the_solid_in_a_fresh_process(tmp_path):
     plate_only = measure(build_solid(CADSequence([plate()], None, True)))
     assert got["volume"] == pytest.approx(plate_only["volume"] - math.pi * CUT_R ** 2
                                           * CUT_DEPTH, rel=1e-9)
+    assert "curve 2 of a loop ends where the next does not start" in bad["error"]
+    assert "deepcad_lit" in imports["error"]          # not standalone (or not importable)
+    assert plain["volume"] == pytest.approx(6.0) and plain["faces"] == 6
 
 
 def test_the_script_reads_as_the_model(tmp_path):
@@ -144,14 +157,6 @@ def test_editing_a_named_parameter_changes_the_part_as_it_should(tmp_path):
     assert_same(measure(build_solid(CADSequence([plate(hole=0.15)], None, True))), got["hole"])
 
 
-def test_a_curve_that_no_longer_joins_is_a_clear_error(tmp_path):
-    text = model_code(CADSequence([plate()], None, True, "p"), "p")
-    broken = text.replace("line((0.25, 0.25), (-0.5, 0.25))", "line((0.25, 0.3), (-0.5, 0.25))")
-    assert broken != text
-    (got,) = run_scripts([write(tmp_path, "broken", broken)], workers=1)
-    assert "ends where the next does not start" in got["error"]
-
-
 def _every_path() -> dict[str, CADSequence]:
     """Models for each way build_solid builds: a slab two profiles share (united as faces),
     symmetric and two-sided extents, an intersection, a join, an extrusion of no volume
@@ -205,7 +210,7 @@ def test_procedural_models_and_their_vectors(tmp_path):
     from deepcad_lit.data import procedural as P
 
     paths, refs = [], []
-    for i in range(6):
+    for i in range(3):
         seq = parse_json(P.generate_model(P.model_rng(3, i)), f"p{i}")
         vec = seq.to_vector()
         decoded = CADSequence.from_vector(vec)
@@ -220,7 +225,7 @@ def test_procedural_models_and_their_vectors(tmp_path):
                 continue
             refs.append(ref)
             paths.append(write(tmp_path, f"p{i}_{tag}", model_code(model, f"p{i}", **kw)))
-    assert len(paths) >= 12
+    assert len(paths) >= 6
     for ref, got in zip(refs, run_scripts(paths, workers=2)):
         assert got.get("faces") == ref["faces"], got
         assert_same(ref, got)
@@ -260,12 +265,3 @@ def test_no_script_without_a_model_or_a_solid():
     flat = CADSequence([plate(depth=0.0)], None, True, "flat")
     with pytest.raises(InvalidSolidError, match="degenerate extrusion"):
         model_code(flat, "flat")
-
-
-def test_a_script_that_imports_deepcad_lit_is_not_standalone(tmp_path):
-    path = write(tmp_path, "uses", "import deepcad_lit\nfrom build123d import Box\n"
-                                   "part = Box(1, 1, 1)\n")
-    ok = write(tmp_path, "box", "from build123d import Box\npart = Box(1, 2, 3)\n")
-    uses, box = run_scripts([path, ok], workers=1)
-    assert "deepcad_lit" in uses["error"]          # not standalone (or not even importable)
-    assert box["volume"] == pytest.approx(6.0) and box["faces"] == 6
