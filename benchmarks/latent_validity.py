@@ -4,7 +4,7 @@ latents, between them, and of GANs' samples, each decoded and built by the relea
     .venv/bin/python benchmarks/latent_validity.py --ae AE.ckpt [--gan LGAN.ckpt ...] \\
         [--n 200] [--noise 0.05 0.1 0.2 0.5] [--seed 0] [--workers N]
 
-Why (issue 26): uniform z decodes to models that build ~18% of the time, the GANs' samples
+Why: uniform z decodes to models that build ~18% of the time, the GANs' samples
 to 42-66% after any training the main job affords, the training models themselves 100%. Whether a
 GAN's samples fail because they land *between* the training latents (where the decoder was
 never trained) or *near* them (where it is not robust) decides the remedy: a better GAN, or a

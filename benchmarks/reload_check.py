@@ -8,7 +8,7 @@ included), a fresh process (``python -m deepcad_lit task=reconstruct``) loads th
 evaluation scored; the rows it writes are compared, model by model, with those of the run's
 own evaluation (``evaluate_ae/predictions``). The same rows for every model mean that the
 checkpoint is whole and that the run's ACC / CD / invalid figures are what it gives when
-loaded again (the scores are a function of those rows). Issue 25's acceptance 2.
+loaded again (the scores are a function of those rows).
 
 Prints a line a run; the last line is one JSON object: ``runs`` [{``run``, ``method``,
 ``seed``, ``checkpoint``, ``models``, ``same``, ``differ``, ``missing``, ``ok``, ``seconds``,

@@ -22,6 +22,6 @@ budget: null
 # torch's threads for the training tasks (task=main, train, train_lgan, train_pc2cad,
 # equal_budget): auto = one per core that is free at start (sampled for 0.4 s; a core
 # another process keeps busy is left out and the process pinned to the free ones; on a quiet
-# machine torch's own), N = N threads, torch = torch's own threads unpinned (as before).
+# machine torch's own), N = N threads, torch = torch's own threads unpinned.
 # OMP_NUM_THREADS in the environment wins over auto.
 threads: auto

@@ -42,7 +42,7 @@ def test_a_cloud_in_the_frame_keeps_its_normals_and_the_dataset_frame_is_the_clo
 def test_a_decoded_solid_is_placed_on_the_scans_box(deepcad_json_dir):
     """The solid in the dataset frame (its box from z = 0 up: not centred) placed on a scan of
     the same part x 40, moved: the placed box is the scan's. The inverse of the scan's frame
-    alone (the mapping before issue 24) misses it by the solid's own offset."""
+    alone (the dataset frame's mapping) misses it by the solid's own offset."""
     from deepcad_lit.cad import build_solid, load_json
     from deepcad_lit.cad.points import to_trimesh
 

@@ -173,8 +173,7 @@ def test_the_sequence_stands_in_for_a_missing_timeline(single):
 def test_non_finite_numbers_in_every_kind_of_field_are_refused(fusion360_dir, tmp_path):
     """NaN, +Infinity and -Infinity in every kind of numeric field of the real files (sketch
     points, profile curves, planes, extents, taper angles, the design's properties, the
-    timeline): a CADFormatError naming the file, the entity and the field, by either reader
-    (issue 19, item 6)."""
+    timeline): a CADFormatError naming the file, the entity and the field, by either reader."""
     from test_cad_json_io import (NON_FINITE, assert_names_file_entity_field, numeric_fields,
                                   with_value)
 

@@ -45,7 +45,7 @@ def _cells(vec: np.ndarray) -> list[tuple[int, int]]:
 def test_non_finite_values_of_a_float_vector_file_are_named(deepcad_json_dir, tmp_path):
     """A vector stored as floats with NaN / +inf / -inf in any column of a real model: every
     reader of vector files raises a CADFormatError naming the file, the dataset, the row (its
-    command) and the column, instead of casting it to an arbitrary level (issue 19, item 6)."""
+    command) and the column, instead of casting it to an arbitrary level."""
     import h5py
 
     from deepcad_lit.cad import macro as M

@@ -1,6 +1,6 @@
 """The DeepCAD JSON reader refuses numbers that are not finite: NaN, +Infinity and -Infinity
 put into every kind of numeric field of real models of cad_json/0001 are each a
-CADFormatError naming the file, the entity and the field (issue 19, item 6).
+CADFormatError naming the file, the entity and the field.
 
 ``numeric_fields`` / ``with_value`` serve the Fusion 360 test too."""
 

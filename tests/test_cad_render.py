@@ -217,7 +217,7 @@ def test_render_job_in_the_workers(deepcad_json_dir, tmp_path):
     assert pairs[1][0] is None and pairs[1][1] == results[3].reason
 
 
-# --- whole pictures: each shape framed on its own bounding box (issue 19, item 1) ----------
+# --- whole pictures: each shape framed on its own bounding box ----------
 
 def _ring(img: np.ndarray) -> np.ndarray:
     """The outermost pixels of a picture, (4 S - 4, 3)."""

@@ -457,7 +457,7 @@ def test_a_training_cloud_and_a_scan_of_the_same_part_are_read_alike(deepcad_jso
         assert (hi - lo).max() / 2 == pytest.approx(0.75, rel=1e-6)
 
 
-# --- non-finite numbers in scans and meshes of a real model (issue 19, item 6) ---------------
+# --- non-finite numbers in scans and meshes of a real model ---------------
 
 NON_FINITE = {"NaN": np.nan, "Infinity": np.inf, "-Infinity": -np.inf}
 XYZ = ("x", "y", "z")

@@ -257,8 +257,7 @@ def test_evaluate_gen_builds_by_the_release_rules_and_counts_strict_beside(model
                                                                          cache_dir, tmp_path):
     """Generated shapes with a sketch after their last extrusion (what a decoder often
     makes): built by the release's rules they are the models themselves (COV 100 %, every one
-    valid), read strictly every one is invalid; both counts in metrics.json and the table
-    (issue 19, item 7)."""
+    valid), read strictly every one is invalid; both counts in metrics.json and the table."""
     from test_protocol import _dangling
 
     generated = tmp_path / "generated"

@@ -158,7 +158,7 @@ def test_export_model_on_real_vectors(deepcad_json_dir, tmp_path):
         assert Image.open(tmp_path / f"{mid}.png").size == (64, 64)
 
 
-# --- the protocol of generation (issue 19, item 7), no network needed ---------------------------
+# --- the protocol of generation, no network needed ---------------------------
 
 class _Decoded:
     """A stand-in for the latent GAN and its autoencoder: "decodes" draw i into the given
@@ -310,7 +310,7 @@ def test_generate_and_the_main_job_report_both_counts(decoded, tmp_path, monkeyp
            "valid (50.00 %)" in md
 
 
-# --- the truncation of the GAN's noise (issue 26, item 3) ------------------------------------
+# --- the truncation of the GAN's noise ------------------------------------
 
 @pytest.fixture(scope="module")
 def small_data(deepcad_json_dir, tmp_path_factory) -> Path:

@@ -1,5 +1,5 @@
 """lit/callbacks.py: TimeBudget's clock logged at each validation (``time/minutes``), the
-figure the time to quality is read from (issue 23, item 3). The budget's schedule and stop
+figure the time to quality is read from. The budget's schedule and stop
 are tested with the latent GAN (tests/test_lit_latent_gan.py)."""
 
 from __future__ import annotations

@@ -190,7 +190,7 @@ def test_a_fit_ended_by_max_steps_logs_its_last_step(tmp_path):
     assert rows == []
 
 
-# --- the truncation of the noise (issue 26, item 3) --------------------------------------
+# --- the truncation of the noise --------------------------------------
 
 def test_truncated_noise_stays_within_tau_and_is_the_truncated_normal():
     """Every coordinate within [-tau, tau]; the ones the plain draw had inside keep their

@@ -75,7 +75,7 @@ def test_missing_input_is_one_clear_error(tmp_path):
 
 def test_render_draws_vectors_past_the_cube_whole(deepcad_json_dir, tmp_path):
     """Decoded shapes leave the normalised cube or shrink to a speck; each PNG shows the
-    whole shape: nothing shaded on its border, never a blank tile (issue 19, item 1)."""
+    whole shape: nothing shaded on its border, never a blank tile."""
     from deepcad_lit.cad import load_json, macro as M, write_vec
 
     vec = load_json(deepcad_json_dir / "00010065.json").to_vector("release")   # one extrusion

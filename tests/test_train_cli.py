@@ -194,7 +194,7 @@ def test_collect_task_through_its_config(tmp_path):
         collect.collect(tmp_path / "empty")
 
 
-#: the release's network (issue 25's recipe for the ablations), small
+#: the release's network (the recipe of the ablations), small
 TINY_RELEASE = ["model=autoencoder_release", "model.net.d_model=64", "model.net.n_heads=4",
                 "model.net.n_layers_enc=1", "model.net.n_layers_dec=1", "model.net.dim_ff=128",
                 "model.net.d_z=64"]
@@ -262,7 +262,7 @@ def test_joblib_sweep_through_the_cli_then_collect(data_root, tmp_path):
     (model.ordinal_sigma=1.0 on the command line) Alt-Regr's run fails (regressed values
     have no levels: refused, not ignored) while Ours and Alt-Rel train: the sweep ends with
     that error, the failed job's folder holds failed.json, and collect shows Alt-Regr as a
-    failed row with the reason, not as a missing one (issue 25, item 3)."""
+    failed row with the reason, not as a missing one."""
     sweep = tmp_path / "sweep"
     proc = run_cli(["-m", "hydra/launcher=joblib", "hydra.launcher.n_jobs=2",
                     "+experiment=ours,ablation_rel,ablation_regr", "trainer=fdr",
@@ -397,7 +397,7 @@ def check_distributed_run(run: Path, data_root: Path, batch_size: int) -> dict:
 
 
 def test_ddp_sim_through_the_cli_ends_as_one_process_does(procedural_root, tmp_path):
-    """``trainer=ddp_sim`` with the default loggers, callbacks and test=true (issue 27): the
+    """``trainer=ddp_sim`` with the default loggers, callbacks and test=true: the
     fit in 2 spawned processes, the test of its best checkpoint in 2 more, on a test split
     of 3 models (so 2 processes cannot share it evenly: none may count one twice), within a
     budget (the processes agree on the clock). Its test ACC is one process's test of that

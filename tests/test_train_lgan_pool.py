@@ -1,5 +1,5 @@
 """``task=train_lgan latents=train+pool``: the latent GAN learns from the train split's latents
-plus those of the first models of the data's stream pool (issue 26, item 2). A toy training on
+plus those of the first models of the data's stream pool. A toy training on
 the project's own procedural data with a pool of 40 models, one of them planted as a
 validation model: the data module holds train + K latents, the planted model is left out, the
 pool's cache is encoded once and reused (and re-encoded for another pool), on real data the

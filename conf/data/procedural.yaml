@@ -17,7 +17,7 @@ num_workers: 0
 # its 1,800 models ~140 times and be memorised), made on first use into root/stream/ (vectors
 # only: ~4 ms of a core a model, ~2 minutes for 65,536 on 2 cores, outside the budget) and
 # kept for later runs; each epoch is as long as the training split, the training seed decides
-# its models; validation and test stay the fixed splits. Measured (issue 23, the main job's
+# its models; validation and test stay the fixed splits. Measured (docs/levers.md, the main job's
 # stage, one seed each, Intel Xeon): the 128-wide network made 2,210 steps on the fixed split,
 # ACC_cmd / ACC_param 92.06 / 68.56 % with 80.85 % on its training models (memorised), and
 # 2,571 steps on the stream, 94.55 / 70.62 % (invalid 18 -> 12 %).

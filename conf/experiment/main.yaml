@@ -13,9 +13,10 @@
 # blocks) sized to the budget: 128 wide, 2 + 2 blocks, feed-forward 256 (1.3M parameters
 # where the release's 256/4/512 has 5.9M), no dropout, ordinal targets and an ordinal start
 # for the level embedding; Adam 2e-3. The size, over 3 seeds at the main job's budget (the
-# README's lever table, AMD EPYC, benchmarks/results/s8_main_*.json; ACC_param min / median):
+# lever table of docs/levers.md, AMD EPYC, benchmarks/results/ae/main_stage_size_*.json;
+# ACC_param min / median):
 # 128/2/256 2,472-2,702 steps, 79.10 / 80.63 %; 256/2/512 1,137-1,251 steps, 72.79 / 72.84;
-# 256/4/512 523-557 steps, 65.13 / 65.15. The screening path (the README, Intel Xeon, one seed
+# 256/4/512 523-557 steps, 65.13 / 65.15. The screening path (docs/levers.md, Intel Xeon, one seed
 # a row): the release's own size made 278
 # steps, ACC_cmd / ACC_param 88.65 / 63.28 %, median CD 217.8e-3; 2 + 2 blocks 716 steps
 # (90.65 / 64.82); 128/2/256 2,210 steps (92.06 / 68.56, its training models 80.85: it
@@ -27,10 +28,10 @@
 # memorised, buys nothing. On small real data (cad_json/0001, 1,266 training models) the
 # recipe alone memorises them within a minute (4 minutes, 3 seeds, AMD EPYC: ACC_cmd / ACC_param
 # 91.17 / 80.16 % medians, 18.8% invalid); add data.augment=true data.mix.share=0.5 (the
-# paper's augmentation and procedural models mixed in, the README's real-data lever table:
+# paper's augmentation and procedural models mixed in, docs/levers.md's real-data table:
 # 96.16 / 85.02 %, 7.2% invalid; the mix alone 96.29 / 85.30 %, 5.8%), and at 30
-# minutes over 3 seeds the figures of benchmarks/results/s7_real30_augmix.json). The paper's
-# post-norm network under a 5% warm-up can sit on a plateau (issue 17's lever table), the
+# minutes over 3 seeds the figures of benchmarks/results/ae/real30_aug_mix.json). The paper's
+# post-norm network under a 5% warm-up can sit on a plateau (docs/levers.md's warm-up table), the
 # pre-norm one does not.
 defaults:
   - override /model: autoencoder_release

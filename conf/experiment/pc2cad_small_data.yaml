@@ -1,5 +1,5 @@
 # @package _global_
-# Point cloud to CAD that generalises from a small real set (issue 18: cad_json/0001's 1,266
+# Point cloud to CAD that generalises from a small real set (cad_json/0001's 1,266
 # training clouds): the CPU network of pc2cad_cpu, and
 # - a new cloud every epoch: 2,048 of a dense pool of 8,192 cached points per model
 #   (points.n / points.subsample; the test clouds stay the data's standard 2,048-point cache);
@@ -11,7 +11,7 @@
 # - the checkpoint kept by what is scored: validation ACC_cmd of the decoded sequences;
 # - batch 32 (more updates in a short budget).
 # Measured against pc2cad_cpu alone: 30 minutes, and a 5-minute lever table, 3 seeds a row:
-# benchmarks/pc2cad_budget.py, the README's "Point cloud to CAD".
+# benchmarks/pc2cad_budget.py, docs/results.md's "Point cloud to CAD".
 #   python -m deepcad_lit task=train_pc2cad +experiment=pc2cad_small_data ae_ckpt=AE data=shared0001 budget=30
 defaults:
   - pc2cad_cpu

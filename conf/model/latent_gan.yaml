@@ -22,6 +22,6 @@ n_critic: 5
 gp_weight: 10.0
 iterations: 200000
 # The generator's loss also gets validity_weight * E[-log P(valid)] of its samples' decoding
-# by the frozen autoencoder (the release's command rules; lit/latent_gan.py, issue 26 item 3).
+# by the frozen autoencoder (the release's command rules; lit/latent_gan.py).
 # 0: off, the paper's GAN.
 validity_weight: 0.0

@@ -26,12 +26,13 @@ gan_latents: null      # the latents it learns from: null: task=train_lgan's (tr
 gan_latents_pool: null # with pool: how many pool models; null: task=train_lgan's (16,384)
 gan_batch_size: 64     # the GAN stage's batch within a budget; null, or budget=null: task=
                        # train_lgan's (256, the paper's). At the stage's 1.35 minutes batch 64
-                       # builds 53.5-54.5% against 45-46% (3 seeds a row, twice: README)
+                       # builds 53.5-54.5% against 45-46% (3 seeds a row, twice: docs/levers.md)
 gan_validity_weight: 1.0   # the generator's decoded-validity term (model=latent_gan's
                        # validity_weight; 0 or null: the model's 0, the paper's GAN). At the
                        # stage's 1.35 minutes on cad_json/0001 weight 1 builds 93.0% (89.0-
                        # 96.5) against 55.0% without it at the same COV (3 seeds a row:
-                       # README, s12_gan_validity.json); budget=null keeps it (not measured)
+                       # docs/results.md, gan/validity_term_real_81s.json); budget=null
+                       # keeps it (not measured)
 n_generate: 16
 truncation: null       # of the generated models' GAN noise: null: N(0, 1), the paper's; TAU
                        # (> 0): truncated to [-TAU, TAU], named in the report (task=generate's)

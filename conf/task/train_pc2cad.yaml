@@ -48,7 +48,7 @@ points:             # the data's point clouds (deepcad_lit.data.datamodule, poin
   misalign_shift: 0.02      # the frame, which would undo them; frame units: half-extent 0.75)
   frame: bbox       # the clouds' frame, every split (deepcad_lit.cad.frame): bbox = each
                     # cloud's box centred, largest half-extent 0.75, as task=pc2cad frames a
-                    # scan | dataset = the DeepCAD normalised frame (before issue 24); the
+                    # scan | dataset = the DeepCAD normalised frame (older checkpoints'); the
                     # checkpoint records it, and task=pc2cad / evaluate_pc2cad follow it
   cache: null       # null: <data.root>/points_<source>_<n>.h5
   json_root: null   # null: data.convert_from, else <data.root>/cad_json

@@ -193,7 +193,7 @@ def decide_threads(allowed: Iterable[int], busy: Mapping[int, float], torch_thre
     Why: torch splits each operation evenly between its threads and waits for the last one.
     A thread on a core that another process keeps busy gets half of it, so every other
     thread waits for it: on 2 cores with one busy, 2 threads made 0.34x the steps of a quiet
-    machine where losing the core alone would explain 0.5x (issue 23).
+    machine where losing the core alone would explain 0.5x.
 
     - no core busy (at least ``threshold`` of the window): torch's threads, not pinned (what
       a quiet machine always had);
@@ -245,7 +245,7 @@ def choose_threads(threads: Any = None, *, seconds: float = SAMPLE_SECONDS,
     """Set torch's threads for this process, and log one line saying what and why.
 
     ``threads``: a number (that many, not pinned: the command's choice wins), ``torch``
-    (torch's own, as before this existed), or ``auto`` / None: the cores that are free now
+    (torch's own), or ``auto`` / None: the cores that are free now
     (:func:`core_busy` over ``seconds``, :func:`decide_threads`; a core busy in that window
     is sampled again, and is busy only if it is in both), the process pinned to them
     (``os.sched_setaffinity``) so that its threads do not land on a busy core. With

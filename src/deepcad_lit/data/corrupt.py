@@ -1,4 +1,4 @@
-"""Scan-like corruptions of a training cloud (issue 24 item 2): what a real scan does to a
+"""Scan-like corruptions of a training cloud: what a real scan does to a
 part's surface that a cloud sampled uniformly from the solid does not -- uneven density, a
 missing side, a hole, a small misalignment -- drawn anew for each training cloud, so the
 encoder learns to read a part from a cloud like a scan. Pure numpy on (N, 6) clouds (points,

@@ -2,7 +2,7 @@
 data.
 
 Why: on ``cad_json/0001`` (1,266 real training models) the autoencoder memorises its training
-set (issue 23: 100.00 / 99.86 ACC on it after 15 minutes, against 93.10 / 77.78 on the test
+set (100.00 / 99.86 ACC on it after 15 minutes, against 93.10 / 77.78 on the test
 ids). The project's generator can add models that no budget sees twice: the pool of
 :mod:`deepcad_lit.data.stream`, 65,536 vectors that ``data=procedural``'s stream already
 made on this machine. Whether they help on real test models is a lever row to measure, not

@@ -13,7 +13,7 @@ Why a pool, made ahead of time (``benchmarks/procedural.py --rates-only --checke
   (median 3.1; the draw 3.2, parse and ``to_vector`` 1.2), 230 models/s.
 - Made while training, batch 64 costs 64 x 4.3 = 0.28 s of a core a step vectors only,
   0.71 s checked, against a step of ~0.7 s on both cores (1.4 core-seconds; the main job's
-  470 steps in 5.4 minutes, issue 23): a DataLoader worker would take 20-50% more CPU from
+  470 steps in 5.4 minutes): a DataLoader worker would take 20-50% more CPU from
   torch's two threads on the same two cores. Made before
   the budget's clock starts (``prepare_data``, on first use) and kept on disk, it costs the
   budget nothing and later runs nothing: 16,384 models took 31 s vectors only (525

@@ -25,7 +25,7 @@ autoencoder's decoding of a sample passes the release's command rules
 (:func:`~deepcad_lit.models.validity.syntax_nll`: a segment starts with SOL, a circle is alone
 in its loop, a profile has a curve, there is an extrusion), the gradient flowing through the
 frozen decoder into the generator. The critic is the paper's; this term is a second,
-fixed critic of what the samples decode to (issue 26 item 3). It needs the autoencoder's
+fixed critic of what the samples decode to. It needs the autoencoder's
 network at training time (:meth:`LatentGANModule.attach_autoencoder`, which
 ``task=train_lgan`` calls); sampling does not. Logged: ``train/syntax_valid``, the mean
 P(valid) of the latest generator step's samples.

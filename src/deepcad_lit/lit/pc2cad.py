@@ -7,7 +7,7 @@ inference the autoencoder's decoder turns z_hat into a CAD vector. ``decoder_los
 off by default) adds the decoder's own cross-entropy of z_hat against the ground truth;
 ``validity_weight`` (ours, off by default) adds ``-log P(valid)`` of the commands the frozen
 decoder makes of z_hat (:func:`~deepcad_lit.models.validity.syntax_nll`, the release's
-command rules: the latent GAN's term of issue 26), since a prediction that breaks them builds
+command rules: the latent GAN's term), since a prediction that breaks them builds
 nothing however close its z is.
 
 The autoencoder is a submodule (it moves with the module, and decodes in validation) but

@@ -621,7 +621,7 @@ def median_all(values: Tensor, present: Tensor | None = None) -> Tensor:
 
     The release's median CD is taken over the valid models only; over all models, an invalid
     reconstruction counts as the worst, so a model that builds more of the hard cases is not
-    scored worse for it (issue 23).
+    scored worse for it.
 
     >>> nan = float("nan")
     >>> median_all(torch.tensor([0.01, nan, 0.03, 0.02, nan]))     # 0.01, 0.02, 0.03, inf, inf

@@ -34,8 +34,8 @@ sequence passes the rules, ends at an Ext and is EOS after, it is the argmax.
 
 What it is for: the latent GAN's generator can add ``-log P(valid)`` of its decoded samples
 to its loss (:class:`~deepcad_lit.lit.latent_gan.LatentGANModule`, ``validity_weight``), a
-critic-side signal of decoded validity beside the paper's WGAN-gp (issue 26 item 3). On the
-10-minute GANs of ``benchmarks/results/s10_latent_validity_10min.json``, 78% of the failures
+critic-side signal of decoded validity beside the paper's WGAN-gp. On the 10-minute GANs
+of ``benchmarks/results/gan/latent_validity_10min.json``, 78% of the failures
 of their samples (a segment without SOL, a circle among other curves, an empty profile) are
 of these rules.
 """

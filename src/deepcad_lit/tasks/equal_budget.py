@@ -189,7 +189,7 @@ def run_plateau(run_dir: Path, reference_step: int = 50, drop: float = 0.1
 # --- time to quality ---------------------------------------------------------------------
 
 #: (the key of equal_budget.json, the validation figure, the level it has to reach): the
-#: wall-clock minutes of the first validation at or above the level (issue 23, item 3)
+#: wall-clock minutes of the first validation at or above the level (the time to quality)
 QUALITY_TARGETS = (("minutes_to_val_acc_cmd_95", "val/acc_cmd", 0.95),
                    ("minutes_to_val_acc_param_80", "val/acc_param", 0.80))
 

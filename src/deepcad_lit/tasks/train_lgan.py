@@ -11,7 +11,7 @@ sha256). Writes, in the run dir: ``checkpoints/last.ckpt`` (+ periodic ones), ``
 last logged losses, where the latents came from: ``latents_from``) and ``lgan_curves.png``
 when a CSV logger ran.
 
-Which latents (``latents``, issue 26 item 2's last lever; off by default):
+Which latents (``latents``; off by default):
 
 - ``train`` (the default, the paper's): those of the ``split``, 1,800 models on the built-in
   data (1,266 on ``cad_json/0001``).
@@ -57,7 +57,7 @@ Which latents (``latents``, issue 26 item 2's last lever; off by default):
   upper bound of the paper's novelty (the share of generated vectors equal to a pool model
   is not measured).
 
-Decoded validity (``model.validity_weight=W``, issue 26 item 3; 0, the paper's, by default): the
+Decoded validity (``model.validity_weight=W``; 0, the paper's, by default): the
 generator also minimises W times ``-log P(valid)`` of its samples' decoding by the frozen
 autoencoder (:mod:`deepcad_lit.models.validity`), which is loaded here for it.
 
