@@ -162,7 +162,7 @@ TABLE2 = {
                               ".from_representation",
         "model.net.arg_embed_dim": 256}),
 }
-#: a run of the README's Table 2 sweep, less its experiment (threads=1: no sampling here)
+#: a run of the Table 2 sweep (docs/results.md), less its experiment (threads=1: no sampling here)
 SWEEP = ["task=equal_budget", "budget=10", "data=shared0001", "seed=1", "threads=1"]
 
 
@@ -183,7 +183,7 @@ def _trained_keys(cfg: DictConfig) -> dict:
 
 @pytest.mark.parametrize("experiment", list(TABLE2))
 def test_table2_methods_train_with_the_recipe(experiment, monkeypatch, tmp_path):
-    """Each Table 2 experiment, as the README's sweep runs it (task=equal_budget budget=10
+    """Each Table 2 experiment, as the Table 2 sweep runs it (task=equal_budget budget=10
     data=shared0001), trains what +experiment=main trains in the same run, but for its own
     keys (TABLE2): the release's network at 128 / 2 + 2 / 256 (d_z 256, no dropout), Adam
     2e-3, batch 64, clipping, validation every epoch, and the budget's schedule (no
@@ -221,16 +221,18 @@ def test_table2_methods_train_with_the_recipe(experiment, monkeypatch, tmp_path)
 
 
 def _readme_command(*needles: str) -> list[str]:
-    """The overrides of the README's command line holding every one of ``needles``."""
+    """The overrides of the command line of README.md or docs/ holding every one of ``needles``
+    (the Table 2 sweep: docs/results.md)."""
     import shlex
-    for line in (ROOT / "README.md").read_text(encoding="utf-8").splitlines():
+    pages = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+    for line in (ln for page in pages for ln in page.read_text(encoding="utf-8").splitlines()):
         if line.startswith("python -m deepcad_lit ") and all(n in line for n in needles):
             return shlex.split(line.split(" #")[0])[3:]
-    raise AssertionError(f"no README command with {needles}")
+    raise AssertionError(f"no command of README.md or docs/ with {needles}")
 
 
 def test_the_readme_table2_sweep(tmp_path):
-    """The README's Table 2 command: a multirun of the six methods (the paper's order) x
+    """The Table 2 command (docs/results.md): a multirun of the six methods (the paper's order) x
     seeds 0 and 1, seeds outermost (a sweep cut short has whole seeds), one run at a time
     (Hydra's basic launcher), 10 minutes each on cad_json/0001; Ours on the paper's network
     goes into a folder under it, so task=collect of that folder has both Ours rows."""

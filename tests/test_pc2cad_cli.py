@@ -110,7 +110,7 @@ def test_the_budget_benchmark_adds_its_recipe_only_where_no_experiment_is_named(
 
 
 def test_the_small_data_recipe_is_what_its_benchmark_rows_ran(tmp_path):
-    """conf/experiment/pc2cad_small_data.yaml composes to the overrides the README's 30-minute
+    """conf/experiment/pc2cad_small_data.yaml composes to the overrides docs/levers.md's 30-minute
     rows ran (benchmarks/pc2cad_budget.py with +experiment=pc2cad_cpu and these)."""
     from omegaconf import OmegaConf
     base = ["task=train_pc2cad", "ae_ckpt=x"]
