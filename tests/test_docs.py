@@ -26,15 +26,15 @@ def doc_files(root: Path = ROOT) -> list[Path]:
     return [root / "README.md", *sorted((root / "docs").glob("*.md"))]
 
 
-def prose_lines(text: str) -> list[tuple[int, str]]:
-    """(line number, line) outside fenced code blocks, inline code removed."""
+def prose_lines(text: str, inline_code: bool = False) -> list[tuple[int, str]]:
+    """(line number, line) outside fenced code blocks, inline code removed unless
+    ``inline_code`` (a heading's text includes it)."""
     out, fenced = [], False
     for n, line in enumerate(text.splitlines(), 1):
         if FENCE.match(line):
             fenced = not fenced
-            continue
-        if not fenced:
-            out.append((n, re.sub(r"`[^`]*`", "", line)))
+        elif not fenced:
+            out.append((n, line if inline_code else re.sub(r"`[^`]*`", "", line)))
     return out
 
 
@@ -58,7 +58,7 @@ def anchors(path: Path) -> set[str]:
     """Every anchor of a markdown file; a repeated heading gets -1, -2, ... as on GitHub."""
     seen: dict[str, int] = {}
     out = set()
-    for _, line in prose_lines_keep_code(path.read_text()):
+    for _, line in prose_lines(path.read_text(), inline_code=True):
         m = re.match(r"^#{1,6}\s+(.*?)\s*#*\s*$", line)
         if not m:
             continue
@@ -66,17 +66,6 @@ def anchors(path: Path) -> set[str]:
         k = seen.get(base, 0)
         out.add(base if k == 0 else f"{base}-{k}")
         seen[base] = k + 1
-    return out
-
-
-def prose_lines_keep_code(text: str) -> list[tuple[int, str]]:
-    """Lines outside fenced code blocks, inline code kept (a heading's text includes it)."""
-    out, fenced = [], False
-    for n, line in enumerate(text.splitlines(), 1):
-        if FENCE.match(line):
-            fenced = not fenced
-        elif not fenced:
-            out.append((n, line))
     return out
 
 
