@@ -33,6 +33,7 @@ from ..cad import macro
 from ..data.variants import get_representation
 from ..metrics import CommandAccuracy, ParameterAccuracy
 from ..models import CADLoss, CADNetwork, LossMasks, build_network
+from .checkpoint_kinds import Checkpoint, CheckpointError, expect
 
 #: How :meth:`CADAutoencoder.decode_vectors` turns z into a vector: ``argmax`` (the paper's)
 #: or ``rules`` (ours: the most probable vector that the release's command rules accept).
@@ -103,7 +104,6 @@ class CADAutoencoder(L.LightningModule):
         with ``weights_only=True``): the ``release`` architecture, in eval mode, fp32.
         ``encode(command, args)`` gives z (B, 256), ``net.decode(z)`` the logits and
         ``reconstruct(command, args)`` the release's vectors (B, 60, 17)."""
-        from .checkpoints import expect, release_autoencoder_module
         return release_autoencoder_module(expect(path, ("release_autoencoder",), "path"))
 
     # --- the network -----------------------------------------------------------------
@@ -284,4 +284,22 @@ def _cut_at_own_eos(vectors: torch.Tensor) -> torch.Tensor:
     return out
 
 
-__all__ = ["CADAutoencoder", "DECODES"]
+def release_autoencoder_module(ckpt: Checkpoint):
+    """The CADAutoencoder of a release autoencoder file (the ``release`` architecture, its
+    sizes read from the tensors), in eval mode, fp32."""
+    from ..models.release import (ReleaseCADTransformer, release_config,
+                                  state_dict_from_release)
+
+    state = ckpt.state["model_state_dict"]
+    sizes = release_config(state)
+    n_args = sizes.pop("n_args")
+    if n_args != macro.N_ARGS:
+        raise CheckpointError(f"{ckpt.path}: a release autoencoder of {n_args} parameters a "
+                              f"row; the release's vectors have {macro.N_ARGS}")
+    net = ReleaseCADTransformer.from_representation("ours", **sizes)
+    net.load_state_dict(state_dict_from_release(state))
+    module = CADAutoencoder(net=net, representation="ours")
+    return module.float().eval()
+
+
+__all__ = ["CADAutoencoder", "DECODES", "release_autoencoder_module"]

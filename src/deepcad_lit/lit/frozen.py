@@ -17,7 +17,8 @@ from pathlib import Path
 
 import torch
 
-from .autoencoder import CADAutoencoder
+from .autoencoder import CADAutoencoder, release_autoencoder_module
+from .checkpoint_kinds import AUTOENCODERS, expect
 
 
 class AutoencoderMismatchError(ValueError):
@@ -52,11 +53,9 @@ class AutoencoderRef:
 def load_autoencoder(path: str | os.PathLike, device: str | torch.device = "cpu",
                      option: str = "ckpt", task: str | None = None) -> CADAutoencoder:
     """The CADAutoencoder of an autoencoder checkpoint of this project or of the release's
-    ``ckpt_epoch*.pth`` (recognised by its keys, :mod:`.checkpoints`), loaded with
+    ``ckpt_epoch*.pth`` (recognised by its keys, :mod:`.checkpoint_kinds`), loaded with
     ``weights_only=True``. Any other file: a CheckpointError that says what it is and that
     ``option`` needs an autoencoder."""
-    from .checkpoints import AUTOENCODERS, expect, release_autoencoder_module
-
     ckpt = expect(path, AUTOENCODERS, option, task)
     if ckpt.kind == "release_autoencoder":
         return release_autoencoder_module(ckpt).to(device)

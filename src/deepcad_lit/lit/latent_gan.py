@@ -44,6 +44,7 @@ import torch
 
 from ..models.latent_gan import LatentCritic, LatentGenerator, gradient_penalty
 from ..models.validity import syntax_nll
+from .checkpoint_kinds import Checkpoint, expect
 
 
 class LatentGANModule(L.LightningModule):
@@ -115,7 +116,6 @@ class LatentGANModule(L.LightningModule):
         with ``weights_only=True``), in eval mode, fp32: ``forward(noise)`` gives z
         (B, 256), ``critic(z)`` the scores (B,). The file names no autoencoder (``ae_ckpt``
         is empty)."""
-        from .checkpoints import expect, release_gan_module
         return release_gan_module(expect(path, ("release_gan",), "path"))
 
     @property
@@ -211,4 +211,21 @@ class LatentGANModule(L.LightningModule):
                 torch.optim.Adam(self.critic.parameters(), lr=hp.lr, betas=betas)]
 
 
-__all__ = ["LatentGANModule"]
+def release_gan_module(ckpt: Checkpoint, ae_ckpt: str = "", ae_sha256: str = ""):
+    """The LatentGANModule of a release GAN file (three hidden layers, LeakyReLU 0.01, a
+    tanh output: format.md section 8), in eval mode, fp32."""
+    from ..models.latent_gan import mlp_config, state_dict_from_release
+
+    g_state, d_state = ckpt.state["netG_state_dict"], ckpt.state["netD_state_dict"]
+    g, d = mlp_config(g_state), mlp_config(d_state)
+    generator = LatentGenerator(d_noise=g["d_in"], d_z=g["d_out"], d_hidden=g["d_hidden"],
+                                n_hidden=g["n_hidden"], slope=0.01, tanh=True)
+    critic = LatentCritic(d_z=d["d_in"], d_hidden=d["d_hidden"], n_hidden=d["n_hidden"],
+                          slope=0.01)
+    generator.load_state_dict(state_dict_from_release(g_state))
+    critic.load_state_dict(state_dict_from_release(d_state))
+    module = LatentGANModule(generator, critic, ae_ckpt=ae_ckpt, ae_sha256=ae_sha256)
+    return module.float().eval()
+
+
+__all__ = ["LatentGANModule", "release_gan_module"]

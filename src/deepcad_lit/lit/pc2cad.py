@@ -92,7 +92,7 @@ class PointCloudEncoderModule(L.LightningModule):
             if not float(value) >= 0:
                 raise ValueError(f"{name}={value}: expected a weight >= 0 (0: off)")
         if ae is None:                    # an autoencoder: task=train's or the release's
-            from .checkpoints import AUTOENCODERS, expect
+            from .checkpoint_kinds import AUTOENCODERS, expect
             expect(ae_ckpt, AUTOENCODERS, "ae_ckpt")
         ref = AutoencoderRef.of(ae_ckpt)
         if ae_sha256 is not None and ae_sha256 != ref.sha256:
