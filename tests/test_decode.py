@@ -116,7 +116,8 @@ def test_valid_decode_never_does_worse_than_the_argmax(checkpoint, request, tmp_
     from deepcad_lit.data.datamodule import CADDataModule
     from deepcad_lit.data.results import load_predictions
     from deepcad_lit.lit import CADAutoencoder
-    from deepcad_lit.tasks.evaluate_ae import evaluate_predictions, table_line
+    from deepcad_lit.runs.tables import table_line
+    from deepcad_lit.tasks.evaluate_ae import evaluate_predictions
     from deepcad_lit.tasks.reconstruct import Decode, reconstruct
 
     root, _, ckpt = request.getfixturevalue(checkpoint)
@@ -165,7 +166,7 @@ def test_first_valid_keeps_the_first_candidate_that_builds(reference_dir):
     builds keeps it; one whose first two do not (a segment that does not start with SOL, a
     zero extent) gets its third; one with none that builds gets -1 and the last reason."""
     from deepcad_lit.cad import read_vec
-    from deepcad_lit.tasks.reconstruct import Decode, first_valid
+    from deepcad_lit.runs.reconstruction import Decode, first_valid
 
     good = M.pad_vector(read_vec(sorted((reference_dir / "cad_vec").glob("*.h5"))[0]))
     n = int(np.flatnonzero(good[:, 0] == M.EOS_IDX)[0])

@@ -163,7 +163,7 @@ def data_root(models, tmp_path_factory):
 def test_percent_is_the_tables_and_the_reports_format():
     """One formatter for every percentage of evaluate_ae's table and the main job's report."""
     from deepcad_lit.tasks import main
-    from deepcad_lit.tasks.evaluate_ae import percent, table_line
+    from deepcad_lit.runs.tables import percent, table_line
     assert main.percent is percent
     assert (percent(0.12345), percent(1.0), percent(0.0), percent(None)) == ("12.35", "100.00",
                                                                               "0.00", "-")

@@ -141,7 +141,7 @@ def test_export_model_on_real_vectors(deepcad_json_dir, tmp_path):
 
     from deepcad_lit.cad.artifacts import export_model
     from deepcad_lit.cad.workers import sample_clouds
-    from deepcad_lit.tasks.generate import write_generated
+    from deepcad_lit.runs.generation import write_generated
 
     vecs = convert_vectors(sorted(deepcad_json_dir.glob("*.json"))[:4])
     paths = {mid: str(write_generated(tmp_path / f"{mid}.h5", mid, v))
@@ -410,12 +410,14 @@ def test_truncation_reaches_the_sampler_of_every_task(decoded, small_data, tmp_p
     from test_train_cli import compose_run
 
     from deepcad_lit.cad.errors import UsageError
+    from deepcad_lit.runs import generation
     from deepcad_lit.tasks import evaluate_gen as E
     from deepcad_lit.tasks import generate as G
     from deepcad_lit.tasks import main, train_lgan
 
     stub = _Decoded(decoded)
-    monkeypatch.setattr(G, "load_generator", lambda *a, **k: (stub, stub))
+    for module in (G, generation):     # task=generate's, and the one the others load with
+        monkeypatch.setattr(module, "load_generator", lambda *a, **k: (stub, stub))
     quick = ["workers=1", "progress=false"]
     out = tmp_path / "gen"
     cfg = compose_run(["task=generate", "ckpt=unused.ckpt", f"out={out}", "n=4", "stl=false",

@@ -226,7 +226,7 @@ def test_the_gans_samples_with_truncation_none_are_the_samples_of_before():
     """sample(truncation=None) and task=generate's decode_batch give bitwise the draws they
     gave before the option (the generator on N(0, 1) noise of the same seeded stream); a
     truncation changes them and keeps the noise within its bound."""
-    from deepcad_lit.tasks.generate import decode_batch
+    from deepcad_lit.runs.generation import decode_batch
 
     gan = small_gan(d_z=3).eval()
     g = lambda: torch.Generator().manual_seed(11)     # noqa: E731

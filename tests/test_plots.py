@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from deepcad_lit.tasks import plots
+from deepcad_lit.runs import plots
 
 # The layout Lightning's CSVLogger writes: one row per log call, empty where not logged.
 HEADER = ("epoch,lr-Adam,step,train/acc_cmd,train/loss_epoch,train/loss_step,val/acc_cmd,"
@@ -78,7 +78,7 @@ def test_series_and_no_pyplot(tmp_path):
     with pytest.raises(ValueError, match="loss_d"):
         plots.plot_series({"loss_d": ([0, 1], [1.0])}, tmp_path / "bad.png")
     # Headless by construction: plotting imports neither pyplot nor a display backend.
-    code = ("import sys; from deepcad_lit.tasks import plots; "
+    code = ("import sys; from deepcad_lit.runs import plots; "
             f"plots.plot_series({{'a': ([0, 1], [1, 2])}}, {str(tmp_path / 'a.png')!r}); "
             "bad = [m for m in sys.modules if m == 'matplotlib.pyplot' or 'tkagg' in m.lower()]; "
             "print(bad); assert not bad")

@@ -1,5 +1,5 @@
 """``select=cd``: the checkpoint a training keeps, chosen by its validation CD
-(deepcad_lit.tasks.selection through task=train); the ranking, the options, a bad candidate,
+(deepcad_lit.runs.selection through task=train); the ranking, the options, a bad candidate,
 and toy trainings on procedural models (a few real steps, generated data)."""
 
 from __future__ import annotations
@@ -11,7 +11,8 @@ from pathlib import Path
 import pytest
 
 from deepcad_lit.cad import UsageError
-from deepcad_lit.tasks import selection, train
+from deepcad_lit.runs import selection
+from deepcad_lit.tasks import train
 from deepcad_lit.tasks.main import autoencoder_stage_cfg
 
 from test_train_cli import compose_run, make_procedural, tiny_run

@@ -14,7 +14,7 @@ from deepcad_lit.cad import parse_json
 from deepcad_lit.data import procedural as P
 from deepcad_lit.data.results import prediction_filename, read_prediction
 from deepcad_lit.tasks.evaluate_pc2cad import predict
-from deepcad_lit.tasks.reconstruct import write_predictions
+from deepcad_lit.runs.reconstruction import write_predictions
 
 N = 5
 

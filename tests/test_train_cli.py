@@ -22,6 +22,7 @@ from omegaconf import DictConfig, OmegaConf, open_dict
 from deepcad_lit.cad import UsageError
 from deepcad_lit.data.datamodule import CADDataModule
 from deepcad_lit.lit import CADAutoencoder
+from deepcad_lit.runs.records import METRICS_NAME
 from deepcad_lit.tasks import collect, train
 
 from test_lit_autoencoder import write_real_dataset
@@ -124,7 +125,7 @@ def test_experiment_trains_and_writes_its_metrics(experiment, data_root, tmp_pat
                        *small_recipe_run(data_root)], out)
     assert cfg.model.net._target_.startswith("deepcad_lit.models.release.")
     result = train.run(cfg)
-    written = json.loads((out / train.METRICS_NAME).read_text())
+    written = json.loads((out / METRICS_NAME).read_text())
     assert written == json.loads(json.dumps(result))
     assert written["method"] == METHODS[experiment]
     assert written["representation"] == cfg.data.representation
@@ -138,13 +139,13 @@ def test_experiment_trains_and_writes_its_metrics(experiment, data_root, tmp_pat
 
 def test_collect_builds_table_2(data_root, tmp_path_factory, tmp_path):
     runs = tmp_path_factory.getbasetemp() / "table2"
-    missing = [e for e in EXPERIMENTS if not (runs / e / train.METRICS_NAME).is_file()]
+    missing = [e for e in EXPERIMENTS if not (runs / e / METRICS_NAME).is_file()]
     for experiment in missing:                    # when run alone
         out = runs / experiment
         train.run(compose_run([f"+experiment={experiment}", "trainer=fdr",
                                *small_recipe_run(data_root)], out))
     # an evaluation of one run (task=evaluate_ae writes its own metrics.json) fills CD/invalid
-    evaluation = runs / "ours" / "evaluate" / train.METRICS_NAME
+    evaluation = runs / "ours" / "evaluate" / METRICS_NAME
     evaluation.parent.mkdir(exist_ok=True)
     evaluation.write_text(json.dumps({"method": "Ours", "acc_cmd": 0.5, "acc_param": 0.5,
                                       "cd_median_x1e3": 0.787, "invalid_ratio": 0.033}))
@@ -160,7 +161,7 @@ def test_collect_builds_table_2(data_root, tmp_path_factory, tmp_path):
     methods = names
     rows = {r["method"]: r for r in result["rows"]}
     for experiment, method in METHODS.items():
-        written = json.loads((runs / experiment / train.METRICS_NAME).read_text())
+        written = json.loads((runs / experiment / METRICS_NAME).read_text())
         assert rows[method]["acc_cmd"] == written["metrics"]["test/acc_cmd"]
         cells = [c.strip() for c in lines[2 + methods.index(method)].split("|")[1:-1]]
         assert cells[1] == f"{100 * written['metrics']['test/acc_cmd']:.2f}"
@@ -179,10 +180,10 @@ def test_collect_task_through_its_config(tmp_path):
     metrics file is skipped, a folder without any is an error."""
     runs = tmp_path / "runs"
     (runs / "0").mkdir(parents=True)
-    (runs / "0" / train.METRICS_NAME).write_text(json.dumps(
+    (runs / "0" / METRICS_NAME).write_text(json.dumps(
         {"method": "Ours", "metrics": {"val/acc_cmd": 0.9, "val/acc_param": 0.8}}))
     (runs / "1").mkdir()
-    (runs / "1" / train.METRICS_NAME).write_text("{not json")
+    (runs / "1" / METRICS_NAME).write_text("{not json")
     cfg = compose_run(["task=collect", f"runs={runs}"], tmp_path / "out")
     result = collect.run(cfg)
     assert [r["method"] for r in result["rows"]] == ["Ours"]
@@ -221,10 +222,10 @@ def test_collect_marks_failed_and_unfinished_runs(tmp_path):
     from deepcad_lit.run_status import write_failure
     runs = tmp_path / "runs"
     done = _job_folder(runs / "0", "equal_budget", "Ours")
-    (done / train.METRICS_NAME).write_text(json.dumps(
+    (done / METRICS_NAME).write_text(json.dumps(
         {"method": "Ours", "metrics": {"test/acc_cmd": 0.9, "test/acc_param": 0.8}}))
     (done / "evaluate_ae").mkdir()
-    (done / "evaluate_ae" / train.METRICS_NAME).write_text(json.dumps(
+    (done / "evaluate_ae" / METRICS_NAME).write_text(json.dumps(
         {"method": "Ours", "protocol": "release", "acc_cmd": 0.9, "acc_param": 0.8,
          "cd_median_x1e3": 50.0, "invalid_ratio": 0.25, "cd_median_all_x1e3": 80.5,
          "close_share": 0.125}))
@@ -233,7 +234,7 @@ def test_collect_marks_failed_and_unfinished_runs(tmp_path):
     _job_folder(runs / "2", "train", "Alt-Trans")         # killed: no result, no record
     _job_folder(runs / "5", "train")        # the same with no method: named as task=train
     half = _job_folder(runs / "3", "train", "Alt-ArcMid")
-    (half / train.METRICS_NAME).write_text(json.dumps(
+    (half / METRICS_NAME).write_text(json.dumps(
         {"method": "Alt-ArcMid", "metrics": {"test/acc_cmd": 0.7, "test/acc_param": 0.6}}))
     write_failure(half, KeyboardInterrupt(), "train", "Alt-ArcMid")
     _job_folder(runs / "collect", "collect")              # task=collect's own run folder
@@ -274,14 +275,14 @@ def test_joblib_sweep_through_the_cli_then_collect(data_root, tmp_path):
     assert proc.returncode != 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     assert "ordinal_sigma is for quantised parameters" in proc.stderr
     # (rglob: a run folder is named after its overrides, so a path value nests it deeper)
-    written = sorted(sweep.rglob(train.METRICS_NAME))
+    written = sorted(sweep.rglob(METRICS_NAME))
     assert len(written) == 2
     assert {json.loads(p.read_text())["method"] for p in written} == {"Ours", "Alt-Rel"}
     (failed,) = sweep.rglob("failed.json")
     record = json.loads(failed.read_text())
     assert (record["task"], record["method"], record["error"]) == ("train", "Alt-Regr",
                                                                    "ValueError")
-    assert not (failed.parent / train.METRICS_NAME).exists()
+    assert not (failed.parent / METRICS_NAME).exists()
     result = collect.collect(sweep)
     table = (sweep / "table.md").read_text().splitlines()
     assert table[0].endswith("| invalid % | median CD, all | close % |")
@@ -373,7 +374,7 @@ def check_distributed_run(run: Path, data_root: Path, batch_size: int) -> dict:
     """What a distributed ``task=train`` run must have written: ``metrics.json`` with the
     test's ACC equal to a single process's test of the same checkpoint, and a CSV log that
     reads back with every logged key and the test's row. Returns metrics.json."""
-    written = json.loads((run / train.METRICS_NAME).read_text())
+    written = json.loads((run / METRICS_NAME).read_text())
     metrics, best = written["metrics"], written["best_checkpoint"]
     assert best and Path(best).is_file() and Path(best).parent == run / "checkpoints"
     single = single_process_test(best, data_root, batch_size)

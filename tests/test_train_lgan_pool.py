@@ -22,7 +22,7 @@ from deepcad_lit.data import stream as S
 from deepcad_lit.data.convert import pack_vectors
 from deepcad_lit.data.latents import LatentDataModule, Latents, read_latents, write_latents
 from deepcad_lit.data.store import PACKED_NAME, PackedStore
-from deepcad_lit.tasks import encode as E
+from deepcad_lit.runs import latents as E
 from deepcad_lit.tasks import main, train_lgan
 
 from test_gan_budget import benchmark_module

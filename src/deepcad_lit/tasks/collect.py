@@ -38,9 +38,8 @@ from typing import Any
 from omegaconf import DictConfig
 
 from deepcad_lit.run_status import failure_record, read_failure
-
-from .evaluate_ae import TABLE_HEADER, TABLE_RULE, cd_cell, percent, table_line
-from .train import METRICS_NAME
+from deepcad_lit.runs.records import METRICS_NAME
+from deepcad_lit.runs.tables import TABLE_HEADER, TABLE_RULE, cd_cell, percent, table_line
 
 log = logging.getLogger(__name__)
 

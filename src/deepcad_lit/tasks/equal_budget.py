@@ -18,7 +18,7 @@ way the tables do -- one row that compares configurations at equal cost.
    train and test ACC says how much the model memorises.
 
 The training config is the one the main job's autoencoder stage builds
-(:func:`~deepcad_lit.tasks.main.autoencoder_stage_cfg`): with ``+experiment=main`` (the main
+(:func:`~deepcad_lit.runs.stages.autoencoder_stage_cfg`): with ``+experiment=main`` (the main
 job's recipe) and ``budget=5.4`` it trains exactly as ``python -m deepcad_lit`` does.
 ``threads=N`` sets torch's threads (the benchmark's ``--side-by-side`` runs: 1); by default
 (``auto``) the cores free at start (:func:`~deepcad_lit.machine.choose_threads`).
@@ -42,7 +42,6 @@ and the validations it read (null without a CSV log: not measured).
 
 from __future__ import annotations
 
-import copy
 import csv
 import logging
 import math
@@ -50,33 +49,19 @@ import time
 from pathlib import Path
 from typing import Any
 
-from omegaconf import DictConfig, OmegaConf, open_dict
+from omegaconf import DictConfig
 
 from deepcad_lit.machine import choose_threads
-
-from .main import CONF_DIR, autoencoder_stage_cfg, machine
-from .train import (BEST_HINT, command, one_process_only, recipe_command, user_overrides,
-                    write_json)
+from deepcad_lit.machine import describe as machine
+from deepcad_lit.runs.command import BEST_HINT, command, recipe_command, user_overrides
+from deepcad_lit.runs.processes import one_process_only
+from deepcad_lit.runs.records import write_json
+from deepcad_lit.runs.registry import task_entry
+from deepcad_lit.runs.stages import autoencoder_stage_cfg, evaluate_cfg
 
 log = logging.getLogger(__name__)
 
 RESULT_NAME = "equal_budget.json"
-
-
-def evaluate_cfg(cfg: DictConfig, out_dir: Path, ckpt: str) -> DictConfig:
-    """``cfg`` as ``task=evaluate_ae`` composes it (its settings read from
-    ``conf/task/evaluate_ae.yaml``), scoring ``ckpt`` into ``out_dir``."""
-    task = OmegaConf.load(CONF_DIR / "task" / "evaluate_ae.yaml")
-    for key in ("defaults", "task_name", "entry"):
-        task.pop(key, None)
-    sub = copy.deepcopy(cfg)
-    OmegaConf.set_struct(sub, False)
-    merged = OmegaConf.merge(sub, task, {"ckpt": ckpt, "method": cfg.get("method") or "Ours"})
-    with open_dict(merged):
-        merged.paths.output_dir = str(out_dir)
-        if cfg.get("eval_workers") is not None:
-            merged.workers = cfg.eval_workers
-    return merged
 
 
 def train_accuracy(ckpt: str, cfg: DictConfig, n: int) -> dict[str, float]:
@@ -260,8 +245,6 @@ def run_time_to_quality(run_dir: Path) -> dict[str, Any] | None:
 
 
 def run(cfg: DictConfig) -> dict[str, Any]:
-    from . import evaluate_ae, train
-
     if cfg.get("budget") is None:
         raise ValueError("task=equal_budget needs budget=MINUTES")
     data = [o for o in user_overrides() if o.lstrip("+~").startswith("data")]
@@ -276,12 +259,12 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     choose_threads(cfg.get("threads"))
     stage = autoencoder_stage_cfg(cfg, run_dir, float(cfg.budget), test=True)
     t0 = time.perf_counter()
-    trained = train.run(stage)
+    trained = task_entry("train")(stage)
     minutes = (time.perf_counter() - t0) / 60.0
     best = trained.get("best_checkpoint")
     if not best:
         raise RuntimeError(f"the training in {run_dir} left no best checkpoint")
-    report = evaluate_ae.run(evaluate_cfg(cfg, run_dir / "evaluate_ae", best))
+    report = task_entry("evaluate_ae")(evaluate_cfg(cfg, run_dir / "evaluate_ae", best))
     metrics_path = run_dir / "evaluate_ae" / "metrics.json"
     import json
     with open(metrics_path, encoding="utf-8") as f:
@@ -333,8 +316,6 @@ def monitor_best_row(cfg: DictConfig, run_dir: Path, selection: dict[str, Any] |
     gain is a paired figure that the machine's load does not touch. ``checkpoint``, and
     ``same_as_selected`` (then the selected row's figures, not scored twice); None where the
     selection names no candidate."""
-    from . import evaluate_ae
-
     first = [c for c in (selection or {}).get("candidates") or [] if c.get("rank_in") == 0]
     if not first:
         return None
@@ -344,7 +325,7 @@ def monitor_best_row(cfg: DictConfig, run_dir: Path, selection: dict[str, Any] |
                 "same_as_selected": True}
     log.info("select=cd chose %s; scoring the monitor's best %s on the test split beside it",
              selected, path)
-    report = evaluate_ae.run(evaluate_cfg(cfg, run_dir / "evaluate_ae_monitor", path))
+    report = task_entry("evaluate_ae")(evaluate_cfg(cfg, run_dir / "evaluate_ae_monitor", path))
     return {**_row(report), "checkpoint": path, "same_as_selected": False}
 
 

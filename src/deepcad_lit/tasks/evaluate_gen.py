@@ -55,8 +55,8 @@ from deepcad_lit.cad.sequence import generated_rows, strict_reason
 from deepcad_lit.cad.workers import CloudResult, sample_clouds, summarize, warm_up
 
 from deepcad_lit.data.results import find_gt_json, prediction_files, read_prediction
-
-from .evaluate_ae import default_gt_json, percent
+from deepcad_lit.runs.evaluation import default_gt_json
+from deepcad_lit.runs.tables import percent
 
 log = logging.getLogger(__name__)
 
@@ -353,7 +353,7 @@ def decode_gan(gan, ae, n: int, seed: int, batch: int = 256,
                truncation: float | None = None) -> dict[str, np.ndarray]:
     """``n`` vectors from the GAN: the same draws ``task=generate`` makes with this seed (and
     this ``truncation`` of the noise; None: N(0, 1))."""
-    from .generate import decode_batch, model_id
+    from deepcad_lit.runs.generation import decode_batch, model_id
     out = {}
     for b in range((n + batch - 1) // batch):
         for k, vec in enumerate(decode_batch(gan, ae, b, batch, seed, truncation)):
@@ -368,7 +368,7 @@ def truncations(value: Any) -> list[float | None]:
     ``[tau]`` for a number, a list's values in order (each checked, a repeat once)."""
     from omegaconf import ListConfig
 
-    from .generate import check_truncation
+    from deepcad_lit.runs.generation import check_truncation
     values = list(value) if isinstance(value, (list, tuple, ListConfig)) else [value]
     if not values:
         raise UsageError("truncation=[] names no noise to draw from",
@@ -404,7 +404,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         warm_up()                  # the workers' kernel imports while torch imports here
     out_dir = Path(cfg.paths.output_dir)
     seed = int(cfg.seed)
-    from .generate import check_protocol, noise_label
+    from deepcad_lit.runs.generation import check_protocol, noise_label
     protocol = check_protocol(str(cfg.get("protocol") or "release"))
     taus = truncations(cfg.get("truncation"))
     if not cfg.get("ckpt") and taus != [None]:
@@ -418,7 +418,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     ae = None
     unreadable: list[tuple[str, str]] = []
     if cfg.get("ckpt"):
-        from .generate import load_generator, write_generated
+        from deepcad_lit.runs.generation import load_generator, write_generated
         gan, ae = load_generator(cfg.ckpt, cfg.get("ae_ckpt"), cfg.get("device", "cpu"),
                                  task="evaluate_gen")
         for tau in taus:

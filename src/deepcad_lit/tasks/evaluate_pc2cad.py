@@ -36,11 +36,12 @@ from deepcad_lit.cad.atomic import write_text
 from deepcad_lit.cad.errors import UsageError
 from deepcad_lit.data.results import load_predictions
 
-from .evaluate_ae import (TABLE_HEADER, TABLE_RULE, config_protocols, default_gt_json,
-                          evaluate_predictions, table_line, write_report)
-from .reconstruct import write_predictions
-from .train import write_json
-from .train_pc2cad import build_datamodule
+from deepcad_lit.runs.evaluation import (config_protocols, default_gt_json, evaluate_predictions,
+                                         write_report)
+from deepcad_lit.runs.pc2cad import build_datamodule
+from deepcad_lit.runs.reconstruction import write_predictions
+from deepcad_lit.runs.records import write_json
+from deepcad_lit.runs.tables import TABLE_HEADER, TABLE_RULE, table_line
 
 log = logging.getLogger(__name__)
 
@@ -88,7 +89,7 @@ def table(rows: list[dict[str, Any]]) -> str:
 def run(cfg: DictConfig) -> dict[str, Any]:
     from deepcad_lit.cad.workers import warm_up
 
-    from .pc2cad import load_model
+    from deepcad_lit.runs.pc2cad import load_model
 
     if not cfg.get("ckpt"):
         raise ValueError("task=evaluate_pc2cad needs ckpt=PATH (a checkpoint of "

@@ -21,8 +21,7 @@ from omegaconf import DictConfig
 
 from deepcad_lit.cad.artifacts import export_model, framed_picture
 from deepcad_lit.cad.workers import sample_clouds, warm_up
-
-from .generate import write_generated
+from deepcad_lit.runs.generation import write_generated
 
 log = logging.getLogger(__name__)
 

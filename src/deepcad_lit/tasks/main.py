@@ -39,29 +39,18 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from omegaconf import DictConfig, OmegaConf, open_dict
+from omegaconf import DictConfig, OmegaConf
 
 from deepcad_lit.cad.atomic import write_text
 from deepcad_lit.machine import choose_threads
 from deepcad_lit.machine import describe as machine
-
-from .evaluate_ae import cd_cell, percent
+from deepcad_lit.runs.registry import CONF_DIR
+from deepcad_lit.runs.stages import autoencoder_stage_cfg, stage_cfg
+from deepcad_lit.runs.tables import cd_cell, percent
 
 log = logging.getLogger(__name__)
 
-# the config folder Hydra reads (``__main__``: config_path="../../conf"), wherever the job runs
-CONF_DIR = Path(__file__).resolve().parents[3] / "conf"
 PAPER_AE = {"acc_cmd": 99.36, "acc_param": 97.47, "cd_median_x1e3": 0.787, "invalid_pct": 3.30}
-
-
-def _stage_cfg(cfg: DictConfig, output_dir: Path, **values: Any) -> DictConfig:
-    """A copy of ``cfg`` writing into ``output_dir``, with dotted keys set."""
-    sub = copy.deepcopy(cfg)
-    with open_dict(sub):
-        sub.paths.output_dir = str(output_dir)
-        for key, value in values.items():
-            OmegaConf.update(sub, key, value, force_add=True)
-    return sub
 
 
 def _minutes(cfg: DictConfig, stage: str) -> float | None:
@@ -72,24 +61,11 @@ def _minutes(cfg: DictConfig, stage: str) -> float | None:
 
 # --- stages --------------------------------------------------------------------------------
 
-def autoencoder_stage_cfg(cfg: DictConfig, output_dir: Path, minutes: float | None,
-                          **values: Any) -> DictConfig:
-    """The config ``task=train`` runs for the autoencoder within ``minutes`` (None: its own
-    schedule): ``cfg`` with that budget and, where the recipe says ``schedule_to_budget``
-    (``conf/experiment/main.yaml``) and there is a budget, no ``model.scheduler``, so the
-    learning rate follows the budget (``callbacks.time_budget``). The main job's stage 1 and
-    ``task=equal_budget`` build theirs here."""
-    values = {"budget": minutes, **values}
-    if minutes is not None and cfg.get("schedule_to_budget"):
-        values["model.scheduler"] = None         # the schedule is sized to the budget
-    return _stage_cfg(cfg, output_dir, **values)
-
-
 def train_autoencoder(cfg: DictConfig, run_dir: Path) -> dict[str, Any]:
-    from . import train
+    from deepcad_lit.runs.registry import task_entry
     minutes = _minutes(cfg, "autoencoder")
     log.info("stage 1: the autoencoder%s", f" ({minutes:.1f} min)" if minutes else "")
-    return train.run(autoencoder_stage_cfg(cfg, run_dir, minutes))
+    return task_entry("train")(autoencoder_stage_cfg(cfg, run_dir, minutes))
 
 
 def reconstruct_and_score(cfg: DictConfig, run_dir: Path, ckpt: str) -> dict[str, Any]:
@@ -101,9 +77,9 @@ def reconstruct_and_score(cfg: DictConfig, run_dir: Path, ckpt: str) -> dict[str
     from deepcad_lit.cad.workers import CloudResult, sample_clouds
     from deepcad_lit.data.results import load_predictions, prediction_rows
 
-    from .evaluate_ae import default_gt_json, evaluate_predictions, write_report
-    from .generate import write_generated
-    from .reconstruct import load_model, reconstruct
+    from deepcad_lit.runs.evaluation import default_gt_json, evaluate_predictions, write_report
+    from deepcad_lit.runs.generation import write_generated
+    from deepcad_lit.runs.reconstruction import load_model, reconstruct
 
     log.info("stage 2: reconstruct and score the test split")
     model = load_model(ckpt)
@@ -204,7 +180,7 @@ def check_gan_latents(cfg: DictConfig) -> None:
     the main job's key."""
     from hydra.utils import instantiate
 
-    from .train_lgan import latent_sources
+    from deepcad_lit.runs.latents import latent_sources
 
     task = OmegaConf.load(CONF_DIR / "task" / "train_lgan.yaml")
     latents = cfg.get("gan_latents") or task.latents
@@ -217,13 +193,13 @@ def check_gan_latents(cfg: DictConfig) -> None:
 
 
 def train_and_generate(cfg: DictConfig, run_dir: Path, ae_ckpt: str) -> dict[str, Any]:
-    from . import train_lgan
-    from .generate import check_truncation, generate, load_generator
+    from deepcad_lit.runs.generation import check_truncation, generate, load_generator
+    from deepcad_lit.runs.registry import task_entry
 
     minutes = _minutes(cfg, "gan")
     log.info("stage 3: the latent GAN%s", f" ({minutes:.1f} min)" if minutes else "")
-    trained = train_lgan.run(_stage_cfg(gan_stage_cfg(cfg, ae_ckpt), run_dir / "gan",
-                                        budget=minutes))
+    trained = task_entry("train_lgan")(stage_cfg(gan_stage_cfg(cfg, ae_ckpt), run_dir / "gan",
+                                                 budget=minutes))
     gan, ae = load_generator(trained["checkpoint"])
     report = generate(gan, ae, run_dir / "generated", int(cfg.n_generate),
                       seed=int(cfg.seed or 0), workers=cfg.get("workers"), stl=True,
@@ -233,7 +209,7 @@ def train_and_generate(cfg: DictConfig, run_dir: Path, ae_ckpt: str) -> dict[str
 
 
 def plot_curves(run_dir: Path) -> dict[str, str]:
-    from .plots import plot_training_curves
+    from deepcad_lit.runs.plots import plot_training_curves
     out = {}
     csvs = sorted((run_dir / "csv").rglob("metrics.csv"))      # the autoencoder's CSV log
     png = plot_training_curves(csvs[-1], run_dir / "training_curves.png") if csvs else None
@@ -372,7 +348,8 @@ def refuse_distributed(cfg: DictConfig) -> None:
     """The distributed guard: a UsageError at once where the main job is asked for several
     processes, whose fix trains its autoencoder distributed by ``task=train`` (the same
     recipe and budget) and runs the rest of the job on one process from that checkpoint."""
-    from .train import BEST_HINT, command, one_process_only, recipe_command, user_overrides
+    from deepcad_lit.runs.command import BEST_HINT, command, recipe_command, user_overrides
+    from deepcad_lit.runs.processes import one_process_only
 
     rest = command(*user_overrides(drop=("trainer",)), "ckpt_path=RUN/checkpoints/BEST.ckpt",
                    "+train=false", torchrun=False)
@@ -386,7 +363,7 @@ def refuse_distributed(cfg: DictConfig) -> None:
 def run(cfg: DictConfig) -> dict[str, Any]:
     from deepcad_lit.cad.workers import warm_up
 
-    from .generate import check_truncation
+    from deepcad_lit.runs.generation import check_truncation
 
     refuse_distributed(cfg)
     if cfg.get("gan", True):           # a bad truncation or latents refused before training

@@ -66,6 +66,7 @@ from deepcad_lit.cad.atomic import atomic_path, write_text
 from deepcad_lit.cad.frame import DATASET, BoxFrame
 from deepcad_lit.data.pointclouds import FORMATS, PointCloudInputError, read_point_cloud
 from deepcad_lit.progress import progress_bar
+from deepcad_lit.runs.pc2cad import load_model
 
 log = logging.getLogger(__name__)
 
@@ -303,21 +304,6 @@ def report(items: list[Input], seconds: float) -> dict[str, Any]:
             "files": [{"input": str(it.path), "status": it.status, "reason": it.reason,
                        **it.outputs, **({"placed_box": it.boxes[2:].tolist()}
                                         if it.boxes is not None else {})} for it in items]}
-
-
-def load_model(ckpt: str | os.PathLike, ae_ckpt: str | None = None, device: str = "cpu",
-               task: str = "pc2cad"):
-    """The PointCloudEncoderModule of a checkpoint of task=train_pc2cad, in eval mode
-    (``ae_ckpt``: where its autoencoder is now, if it moved); loaded with
-    ``weights_only=True``. Any other file: a CheckpointError saying what it is."""
-    from deepcad_lit.lit.checkpoints import expect
-    from deepcad_lit.lit.pc2cad import PointCloudEncoderModule
-
-    found = expect(ckpt, ("pc2cad",), "ckpt", task)
-    kwargs = {"ae_ckpt": str(ae_ckpt)} if ae_ckpt else {}
-    model = PointCloudEncoderModule.load_from_checkpoint(str(found.path), map_location=device,
-                                                         weights_only=True, **kwargs)
-    return model.eval()
 
 
 def run(cfg: DictConfig) -> dict[str, Any]:

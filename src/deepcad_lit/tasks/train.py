@@ -9,7 +9,7 @@ that checkpoint without training). The final metrics go to ``<run dir>/metrics.j
 ``task=collect`` reads), written atomically: the method, representation, steps, the best
 checkpoint and every logged value (nan as null).
 
-Which checkpoint is tested (``select``, :mod:`deepcad_lit.tasks.selection`): ``acc_param``
+Which checkpoint is tested (``select``, :mod:`deepcad_lit.runs.selection`): ``acc_param``
 (the default), the checkpoint callback's best by its monitor (``val/acc_param``); ``cd``, the
 callback keeps its ``select_top_k`` (5) best by that monitor (``save_top_k``; ``last.ckpt``
 and resuming are unchanged), and after the fit, outside the time budget, each is scored on
@@ -25,25 +25,25 @@ candidate that could not be scored ranks last). ``task=equal_budget`` trains thr
 validation models of ``cad_json/0001`` (2 cores); keeping 5 checkpoints costs no steps (one of
 the main job's network is 16 MB and saves in ~25 ms). One process only.
 
-Resuming (:func:`resume_checkpoint`): ``ckpt_path=PATH``; ``ckpt_path=last``, the run
-folder's own ``checkpoints/last.ckpt``, else the newest ``last.ckpt`` of the task's earlier
-runs (``paths.log_dir/<task_name>/runs/*/checkpoints/``); or no ``ckpt_path`` in a run folder
-that has a ``last.ckpt`` already (the same ``hydra.run.dir`` again, a requeued job). The step
-counter, epoch, optimizer and schedule continue from the checkpoint, and the CSV log carries
-the earlier run's rows up to the checkpoint's step (:func:`carry_csv_history`), so the curves
+Resuming (:func:`~deepcad_lit.runs.training.resume_checkpoint`): ``ckpt_path=PATH``;
+``ckpt_path=last``, the run folder's own ``checkpoints/last.ckpt``, else the newest
+``last.ckpt`` of the task's earlier runs (``paths.log_dir/<task_name>/runs/*/checkpoints/``);
+or no ``ckpt_path`` in a run folder that has a ``last.ckpt`` already (the same
+``hydra.run.dir`` again, a requeued job). The step counter, epoch, optimizer and schedule
+continue from the checkpoint, and the CSV log carries the earlier run's rows up to the
+checkpoint's step (:func:`carry_csv_history`), so the curves
 are whole. A checkpoint of another network size or representation is refused with the fix
-(:func:`check_checkpoint_fits`), as is a data folder with no data (:func:`check_data`).
+(:func:`check_checkpoint_fits`), as is a data folder with no data
+(:func:`~deepcad_lit.runs.data_check.check_data`).
 """
 
 from __future__ import annotations
 
 import csv
-import json
 import logging
-import math
 import os
 import warnings
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -54,153 +54,23 @@ from lightning.pytorch.callbacks import LearningRateMonitor
 from lightning.pytorch.loggers import CSVLogger
 from omegaconf import DictConfig, OmegaConf
 
-from deepcad_lit.cad.atomic import write_text
 from deepcad_lit.cad.errors import UsageError
 from deepcad_lit.lit import precision
 from deepcad_lit.machine import choose_threads
-
-from .selection import keep_top_k, monitored_checkpoint, select_checkpoint, select_options
+from deepcad_lit.runs.command import command
+from deepcad_lit.runs.data_check import check_data
+from deepcad_lit.runs.processes import distributed_request
+from deepcad_lit.runs.selection import (keep_top_k, monitored_checkpoint, select_checkpoint,
+                                        select_options)
+from deepcad_lit.runs.training import (fit_and_test, instantiate_list, resume_checkpoint,
+                                       write_metrics)
 
 log = logging.getLogger(__name__)
 
-METRICS_NAME = "metrics.json"
-
-
-def instantiate_list(cfg: DictConfig | None) -> list[Any]:
-    """The objects of a group of ``_target_`` configs (callbacks, loggers); none for null."""
-    if not cfg:
-        return []
-    return [hydra.utils.instantiate(c) for c in cfg.values()
-            if isinstance(c, DictConfig) and "_target_" in c]
-
-
-def _scalar(value: Any) -> float | int | str | None:
-    if isinstance(value, torch.Tensor):
-        value = value.item()
-    if isinstance(value, float) and not math.isfinite(value):
-        return None                                   # JSON has no nan; "not measured"
-    return value
-
-
-def write_json(path: str | os.PathLike, data: dict) -> None:
-    """Write ``data`` to ``path`` atomically (temp file + os.replace)."""
-    write_text(path, json.dumps(data, indent=2, sort_keys=True))
-
-
-LAST = "last"                    # ckpt_path=last
 SHAPELESS = ("dropout",)         # network settings a checkpoint's weights do not depend on
-SPLIT_NAME = "train_val_test_split.json"
-SPLITS = ("train", "validation", "test")
-
-
-# --- the data ----------------------------------------------------------------------------
-
-def check_data(data: Mapping) -> None:
-    """A UsageError with the fix where the data config points at no data: ``root`` without
-    ``vectors.h5`` or ``cad_vec/`` (and nothing to make them from), or no split file.
-
-    Data made on first use (``generate``, or ``convert_from`` until its ``report.json``
-    exists) is checked for its source only."""
-    root = Path(str(data.get("root")))
-    if data.get("generate"):
-        return
-    source = data.get("convert_from")
-    converting = bool(source) and not (root / "report.json").is_file()
-    if converting and not Path(str(source)).exists():
-        raise UsageError(f"no data at {root}, and nothing to convert it from: its JSON "
-                         f"source {source} does not exist",
-                         "data.convert_from=DIR (a folder of JSON files), or data=deepcad "
-                         "data.root=DIR for vectors you have")
-    store = data.get("store")
-    if store and not Path(str(store)).exists():
-        raise UsageError(f"no vector store at data.store={store}",
-                         "data.store=PATH of a packed .h5 or a folder with cad_vec/, or "
-                         "data.store=null to read data.root")
-    if not converting and not store and not (root / "vectors.h5").is_file() \
-            and not (root / "cad_vec").is_dir():
-        what = "does not exist" if not root.exists() else "has no vectors.h5, no cad_vec/"
-        raise UsageError(
-            f"no data at {root} (the folder {what})",
-            "download the DeepCAD release's data.tar, unpack it and pass its data folder "
-            "(the one with cad_vec/ and train_val_test_split.json): data=deepcad "
-            f"data.root=DIR/data; or convert JSON into {root}: python -m deepcad_lit "
-            f"task=convert source=JSON_DIR out={root}")
-    override = data.get("split_override")
-    if isinstance(override, Mapping) and all(name in override for name in SPLITS):
-        return
-    split = Path(str(data.get("split_file") or root / SPLIT_NAME))
-    if not split.is_file() and not isinstance(override, str):
-        raise UsageError(f"no split file {split}",
-                         f"the release's train_val_test_split.json belongs in {root}, or "
-                         "name it: data.split_file=PATH")
 
 
 # --- resuming ----------------------------------------------------------------------------
-
-def _runs_dir(cfg: DictConfig) -> Path:
-    return Path(str(cfg.paths.log_dir)) / str(cfg.get("task_name") or "train") / "runs"
-
-
-def find_last_checkpoint(cfg: DictConfig) -> Path | None:
-    """This run folder's ``checkpoints/last.ckpt``, else the newest ``last.ckpt`` among the
-    task's earlier runs (``paths.log_dir/<task_name>/runs/*/checkpoints/``), else None."""
-    own = Path(cfg.paths.output_dir) / "checkpoints" / "last.ckpt"
-    if own.is_file():
-        return own
-    found = [p for p in _runs_dir(cfg).glob("*/checkpoints/last.ckpt") if p.is_file()]
-    return max(found, key=lambda p: p.stat().st_mtime) if found else None
-
-
-def resume_checkpoint(cfg: DictConfig) -> str | None:
-    """The checkpoint to resume (or, with ``train=false``, to test), logged; None for a
-    fresh start.
-
-    ``ckpt_path=PATH``: that file; ``ckpt_path=last``: :func:`find_last_checkpoint` (a
-    UsageError if there is none); no ``ckpt_path``: the run folder's own
-    ``checkpoints/last.ckpt`` if it exists (a rerun in the same ``hydra.run.dir``, or a SLURM
-    job requeued after a timeout)."""
-    value = cfg.get("ckpt_path")
-    own = Path(cfg.paths.output_dir) / "checkpoints" / "last.ckpt"
-    if value is None or str(value) == "":
-        if own.is_file():
-            path = readable_or_newest(own)
-            log.info("resuming from this run folder's own %s", path)
-            return str(path)
-        return None
-    if str(value) == LAST:
-        path = find_last_checkpoint(cfg)
-        if path is None:
-            raise UsageError(f"ckpt_path=last: no last.ckpt in this run folder nor in any "
-                             f"earlier run under {_runs_dir(cfg)}/*/checkpoints/",
-                             "train first (a run saves checkpoints/last.ckpt as it goes), "
-                             "or name the checkpoint: ckpt_path=PATH")
-        where = "this run folder" if path == own else f"the newest run, {path.parent.parent}"
-        path = readable_or_newest(path)
-        log.info("ckpt_path=last: resuming from %s (%s)", path, where)
-        return str(path)
-    path = Path(str(value))
-    if not path.is_file():
-        raise UsageError(f"ckpt_path {path} does not exist",
-                         "ckpt_path=last resumes the newest run of this task; or pass an "
-                         "existing .ckpt file")
-    log.info("resuming from %s", path)
-    return str(path)
-
-
-def readable_or_newest(last: Path) -> Path:
-    """``last`` if torch can read it, else the newest readable checkpoint beside it (Lightning
-    writes checkpoints in place: a run killed while writing leaves ``last.ckpt`` cut short);
-    ``last`` itself where none is readable (the error then names it)."""
-    candidates = [last] + sorted((p for p in last.parent.glob("*.ckpt") if p != last),
-                                 key=lambda p: p.stat().st_mtime, reverse=True)
-    for path in candidates:
-        try:
-            torch.load(path, map_location="cpu", weights_only=True)
-        except Exception:    # noqa: BLE001 -- cut short or foreign: try the next
-            log.warning("cannot read %s (cut short by a kill while it was written?)", path)
-            continue
-        return path
-    return last
 
 
 def read_checkpoint(path: str | os.PathLike) -> dict:
@@ -396,146 +266,7 @@ def run(cfg: DictConfig) -> dict:
     return write_metrics(trainer, model, output_dir, head, best, metrics, **record)
 
 
-def fit_and_test(cfg: DictConfig, trainer: L.Trainer, model: L.LightningModule,
-                 datamodule: L.LightningDataModule, ckpt: str | None,
-                 after_fit: Callable[[], None] | None = None,
-                 choose: Callable[[L.Trainer, str], str] | None = None
-                 ) -> tuple[dict[str, Any], str]:
-    """Fit (``cfg.train``, default true; resuming ``ckpt``), then ``after_fit()``; test the
-    best checkpoint by the ModelCheckpoint's monitor, or the one ``choose(trainer, that
-    best)`` returns (``select=cd``: :func:`~deepcad_lit.tasks.selection.select_checkpoint`,
-    after the fit, so outside its time budget) (``cfg.test``; with ``train=false``,
-    ``ckpt``). Returns (every value logged by the fit, the test's ``test/`` values, the
-    tested checkpoint's path or "")."""
-    metrics: dict[str, Any] = {}
-    if cfg.get("train", True):
-        trainer.fit(model=model, datamodule=datamodule, ckpt_path=ckpt)
-        metrics.update({k: _scalar(v) for k, v in trainer.callback_metrics.items()})
-        best = trainer.checkpoint_callback.best_model_path if trainer.checkpoint_callback else ""
-        if after_fit is not None:
-            after_fit()
-        if choose is not None and trainer.is_global_zero:
-            best = choose(trainer, best)
-    else:                                              # train=false: test ckpt_path
-        best = ckpt or ""
-    if cfg.get("test"):
-        if not best:
-            log.warning("no best checkpoint (no ModelCheckpoint, or fast_dev_run): "
-                        "testing the current weights")
-        trainer.test(model=model, datamodule=datamodule, ckpt_path=best or None)
-        metrics.update({k: _scalar(v) for k, v in trainer.callback_metrics.items()
-                        if k.startswith("test/")})
-    return metrics, best
-
-
-def write_metrics(trainer: L.Trainer, model: L.LightningModule, output_dir: Path,
-                  head: dict[str, Any], best: str, metrics: dict[str, Any],
-                  **after_best: Any) -> dict[str, Any]:
-    """The run's ``metrics.json`` (written by the main process, atomically): ``head``, the
-    best checkpoint, ``after_best``, the epochs and steps of the fit, the network's
-    parameters, ``metrics``. Returns it."""
-    result = {**head, "best_checkpoint": best or None, **after_best, **_progress(trainer, best),
-              "parameters": sum(p.numel() for p in model.net.parameters()), "metrics": metrics}
-    if trainer.is_global_zero:
-        write_json(output_dir / METRICS_NAME, result)
-        log.info("metrics: %s -> %s", metrics, output_dir / METRICS_NAME)
-    return result
-
-
-def _progress(trainer: L.Trainer, best: str) -> dict[str, int | None]:
-    """``epochs`` and ``global_step`` of the fit. Processes that ``ddp_spawn`` started send
-    back the weights and the metrics but not the loop counters; the main process then reads
-    them from the newest checkpoint (None without one)."""
-    if trainer.global_step > 0:
-        return {"epochs": trainer.current_epoch, "global_step": trainer.global_step}
-    ckpt = trainer.checkpoint_callback
-    candidates = [best]
-    if ckpt is not None and ckpt.dirpath:
-        candidates.append(os.path.join(ckpt.dirpath, "last.ckpt"))
-    existing = [p for p in candidates if p and os.path.isfile(p)]
-    if not existing:
-        return {"epochs": trainer.current_epoch, "global_step": trainer.global_step}
-    state = torch.load(max(existing, key=os.path.getmtime), map_location="cpu", weights_only=True)
-    return {"epochs": state.get("epoch", 0) + 1, "global_step": state.get("global_step")}
-
-
-# --- one process or several ------------------------------------------------------------
-
-def distributed_request(trainer: Mapping, environ: Mapping[str, str] = os.environ) -> str | None:
-    """How a run asks for more than one training process, in words (None: one process): a
-    launcher's ``WORLD_SIZE`` (torchrun, Lightning's own DDP launcher), a distributed
-    strategy (``trainer=ddp``, ``trainer=ddp_sim``), several devices or nodes."""
-    world = int(environ.get("WORLD_SIZE") or 1)
-    if world > 1:
-        return f"{world} processes (WORLD_SIZE={world}, e.g. torchrun)"
-    strategy = trainer.get("strategy", "auto")
-    if isinstance(strategy, Mapping):         # conf/trainer/ddp*.yaml: DDP by its class
-        target = str(strategy.get("_target_", ""))
-        method = strategy.get("start_method")
-        strategy = "ddp" + (f"_{method}" if method not in (None, "popen") else "") \
-            if target.endswith("DDPStrategy") else target.rsplit(".", 1)[-1]
-    strategy = str(strategy)
-    if any(name in strategy.lower() for name in ("ddp", "fsdp", "deepspeed")):
-        return f"trainer.strategy={strategy}"
-    devices = trainer.get("devices", 1)
-    if isinstance(devices, int) and devices > 1 or (
-            not isinstance(devices, (int, str)) and len(devices) > 1):
-        return f"trainer.devices={devices}"
-    if str(devices) in ("-1", "auto") and str(trainer.get("accelerator")) in ("gpu", "cuda"):
-        if torch.cuda.device_count() > 1:
-            return f"trainer.devices={devices} ({torch.cuda.device_count()} GPUs)"
-    if int(trainer.get("num_nodes", 1) or 1) > 1:
-        return f"trainer.num_nodes={trainer.get('num_nodes')}"
-    return None
-
-
-def user_overrides(drop: tuple[str, ...] = ()) -> list[str]:
-    """The overrides of this command (Hydra's record of it), less those whose key starts
-    with one of ``drop``; [] outside a Hydra run."""
-    try:
-        from hydra.core.hydra_config import HydraConfig
-        given = list(HydraConfig.get().overrides.task)
-    except (ImportError, ValueError):
-        return []
-    return [o for o in given if not o.lstrip("+~").startswith(drop)]
-
-
-def one_process_only(cfg: DictConfig, task: str, why: str, instead: str) -> None:
-    """A UsageError, before anything runs, where a task that trains on one process is asked
-    for several (:func:`distributed_request`): ``why`` it runs on one, and ``instead``, the
-    fix (what to run in its place). Only ``task=train`` trains distributed."""
-    found = distributed_request(cfg.get("trainer") or {})
-    if found is not None:
-        raise UsageError(f"task={task} runs on one process ({why}); this run asks for {found}",
-                         instead)
-
-
-def command(*overrides: str, torchrun: bool | None = None) -> str:
-    """``python -m deepcad_lit OVERRIDES`` as a user types it (quoted where the shell needs
-    it); ``torchrun`` (None: as this process was launched) its torchrun form."""
-    import shlex
-    if torchrun is None:
-        torchrun = "TORCHELASTIC_RUN_ID" in os.environ
-    if torchrun:
-        launcher = f"torchrun --nproc_per_node {os.environ.get('LOCAL_WORLD_SIZE', 'N')} -m"
-    else:
-        launcher = "python -m"
-    return " ".join([launcher, "deepcad_lit", *(shlex.quote(o) for o in overrides)])
-
-
-def recipe_command(minutes: float | None, schedule_to_budget: bool) -> str:
-    """``task=train`` with the main job's recipe (``+experiment=main``) and this command's
-    overrides, within ``minutes`` (the schedule sized to them where ``schedule_to_budget``, as
-    :func:`deepcad_lit.tasks.main.autoencoder_stage_cfg` does): the autoencoder of the main
-    job or of ``task=equal_budget``, trained distributed."""
-    budget = [] if minutes is None else [f"budget={minutes:g}"] + (
-        ["model.scheduler=null"] if schedule_to_budget else [])
-    return command("task=train", "+experiment=main", *budget,
-                   *user_overrides(drop=("task=", "budget")))
-
-
-BEST_HINT = "RUN: that run's folder, BEST: its metrics.json's best_checkpoint"
-
+# --- the config ---------------------------------------------------------------------------
 
 def _choice(cfg: DictConfig, group: str) -> str | None:
     """The option picked for a config group (``hydra:runtime.choices``), if known."""

@@ -76,52 +76,18 @@ import hydra
 import lightning as L
 from omegaconf import DictConfig, open_dict
 
-from deepcad_lit.cad.errors import UsageError
 from deepcad_lit.data.latents import LatentDataModule
 from deepcad_lit.lit import precision
 from deepcad_lit.machine import choose_threads
-
-from .encode import ensure_latents, ensure_pool_latents
-from .train import (_scalar, command, instantiate_list, one_process_only, resume_checkpoint,
-                    user_overrides, write_json)
+from deepcad_lit.runs.command import command, user_overrides
+from deepcad_lit.runs.latents import ensure_latents, ensure_pool_latents, latent_sources
+from deepcad_lit.runs.processes import one_process_only
+from deepcad_lit.runs.records import scalar, write_json
+from deepcad_lit.runs.training import instantiate_list, resume_checkpoint
 
 log = logging.getLogger(__name__)
 
 FINAL_NAME = "lgan.ckpt"
-#: what ``latents`` may be (module doc)
-LATENTS = ("train", "pool", "train+pool")
-
-
-def latent_sources(latents: str | None, pool_n, data=None, key: str = "latents",
-                   n_key: str = "latents_pool") -> tuple[bool, int | None]:
-    """(whether the split's latents are used, how many pool models' latents: None for none)
-    of ``latents`` / ``latents_pool`` (module doc); with ``data`` (a CADDataModule), also that
-    it has a training pool. A UsageError naming ``key`` (or ``n_key``) and the fix
-    otherwise; ``key`` / ``n_key``: the keys' names where the caller has them (the main job's
-    ``gan_latents``)."""
-    value = "train" if latents is None else str(latents).strip()
-    if value not in LATENTS:
-        raise UsageError(f"{key}={latents} is not a source of the GAN's latents",
-                         f"{key}=train (the training split's, the default), {key}=pool (the "
-                         f"first {n_key} models of the data's procedural pool) or "
-                         f"{key}=train+pool (both)")
-    if "pool" not in value:
-        return True, None
-    try:
-        n = None if isinstance(pool_n, bool) else int(pool_n)
-    except (TypeError, ValueError):
-        n = None
-    if n is None or n < 1:
-        raise UsageError(f"{n_key}={pool_n} is not a number of pool models",
-                         f"{n_key}=N with N >= 1 (16384: a quarter of data=procedural's pool)")
-    if data is not None and data.training_pool_path is None:
-        raise UsageError(f"{key}={value} trains the GAN on latents of the pool of procedural "
-                         f"models the data's training loop reads, but {data.root}'s reads "
-                         "its training split alone (no data.stream, no data.mix; point "
-                         "clouds turn both off)",
-                         f"{key}=train, or data=procedural (its stream's pool), or on real "
-                         "data data.mix.share=S (the mix's pool)")
-    return value != "pool", n
 
 
 def run(cfg: DictConfig) -> dict[str, Any]:
@@ -174,7 +140,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     final = output_dir / "checkpoints" / FINAL_NAME
     trainer.save_checkpoint(final, weights_only=False)   # whole: a resume can start from it
 
-    metrics = {k: _scalar(v) for k, v in trainer.callback_metrics.items()}
+    metrics = {k: scalar(v) for k, v in trainer.callback_metrics.items()}
     result = {"method": cfg.get("method") or "l-GAN", "checkpoint": str(final),
               "ae_ckpt": ref.path, "ae_sha256": ref.sha256,
               "iterations": int(model.iterations_done), "critic_steps": int(model.critic_steps),
@@ -202,7 +168,7 @@ def _plot(trainer: L.Trainer, output_dir: Path) -> Path | None:
         return None
     import csv as csv_module
 
-    from .plots import plot_series
+    from deepcad_lit.runs.plots import plot_series
 
     with open(csv, newline="", encoding="utf-8") as f:
         rows = list(csv_module.DictReader(f))

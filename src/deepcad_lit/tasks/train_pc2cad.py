@@ -30,29 +30,15 @@ from omegaconf import DictConfig, OmegaConf, open_dict
 
 from deepcad_lit.lit import precision
 from deepcad_lit.machine import choose_threads
-
-from .train import (command, fit_and_test, instantiate_list, one_process_only,
-                    resume_checkpoint, user_overrides, write_metrics)
+from deepcad_lit.runs.command import command, user_overrides
+from deepcad_lit.runs.pc2cad import build_datamodule, point_options
+from deepcad_lit.runs.processes import one_process_only
+from deepcad_lit.runs.training import (fit_and_test, instantiate_list, resume_checkpoint,
+                                       write_metrics)
 
 log = logging.getLogger(__name__)
 
 FINAL_NAME = "final.ckpt"
-
-
-def point_options(cfg: DictConfig) -> dict:
-    """The task's ``points`` options as a plain dict."""
-    points = cfg.get("points")
-    return dict(OmegaConf.to_container(points, resolve=True)) if points is not None else {}
-
-
-def build_datamodule(cfg: DictConfig, **overrides):
-    """The data config's CADDataModule with point clouds (``cfg.points``), the task's
-    ``batch_size``, and ``overrides``."""
-    kwargs: dict[str, Any] = {"points": point_options(cfg)}
-    if cfg.get("batch_size"):
-        kwargs["batch_size"] = int(cfg.batch_size)
-    kwargs.update(overrides)
-    return hydra.utils.instantiate(cfg.data, **kwargs)
 
 
 def _monitor(cfg: DictConfig) -> None:

@@ -154,7 +154,7 @@ def validation_cfg(cfg, out_dir: Path, ckpt: str, n: int | None):
     ``out_dir`` by the release's protocol alone, every result file written anew."""
     from omegaconf import open_dict
 
-    from .equal_budget import evaluate_cfg
+    from .stages import evaluate_cfg
 
     sub = evaluate_cfg(cfg, out_dir, ckpt)
     with open_dict(sub):
@@ -181,7 +181,7 @@ def score_candidate(cfg, ckpt: str, monitor_value: float | None, out_dir: Path,
 
     import torch
 
-    from . import evaluate_ae
+    from .registry import task_entry
 
     out: dict[str, Any] = {"path": str(ckpt), "epoch": None, "step": None,
                            "monitor": monitor, "monitor_value": monitor_value,
@@ -193,7 +193,7 @@ def score_candidate(cfg, ckpt: str, monitor_value: float | None, out_dir: Path,
         state = torch.load(ckpt, map_location="cpu", weights_only=True)
         out["epoch"], out["step"] = state.get("epoch"), state.get("global_step")
         del state
-        summary = evaluate_ae.run(validation_cfg(cfg, out_dir, ckpt, n))
+        summary = task_entry("evaluate_ae")(validation_cfg(cfg, out_dir, ckpt, n))
     except Exception as e:        # noqa: BLE001 -- a bad candidate ranks last, the run goes on
         out["failed"] = f"could not be scored ({_reason(e)})"
     else:
