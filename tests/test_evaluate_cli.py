@@ -163,7 +163,7 @@ def data_root(models, tmp_path_factory):
 def test_percent_is_the_tables_and_the_reports_format():
     """One formatter for every percentage of evaluate_ae's table and the main job's report."""
     from deepcad_lit.tasks import main
-    from deepcad_lit.tasks.evaluate_ae import percent, table_line
+    from deepcad_lit.runs.tables import percent, table_line
     assert main.percent is percent
     assert (percent(0.12345), percent(1.0), percent(0.0), percent(None)) == ("12.35", "100.00",
                                                                               "0.00", "-")
@@ -257,8 +257,7 @@ def test_evaluate_gen_builds_by_the_release_rules_and_counts_strict_beside(model
                                                                          cache_dir, tmp_path):
     """Generated shapes with a sketch after their last extrusion (what a decoder often
     makes): built by the release's rules they are the models themselves (COV 100 %, every one
-    valid), read strictly every one is invalid; both counts in metrics.json and the table
-    (issue 19, item 7)."""
+    valid), read strictly every one is invalid; both counts in metrics.json and the table."""
     from test_protocol import _dangling
 
     generated = tmp_path / "generated"

@@ -165,7 +165,7 @@ def test_export_model_on_real_vectors(deepcad_json_dir, tmp_path):
 
     from deepcad_lit.cad.artifacts import export_model
     from deepcad_lit.cad.workers import sample_clouds
-    from deepcad_lit.tasks.generate import write_generated
+    from deepcad_lit.runs.generation import write_generated
 
     vecs = convert_vectors(sorted(deepcad_json_dir.glob("*.json"))[:4])
     paths = {mid: str(write_generated(tmp_path / f"{mid}.h5", mid, v))
@@ -182,7 +182,7 @@ def test_export_model_on_real_vectors(deepcad_json_dir, tmp_path):
         assert Image.open(tmp_path / f"{mid}.png").size == (64, 64)
 
 
-# --- the protocol of generation (issue 19, item 7), no network needed ---------------------------
+# --- the protocol of generation, no network needed ---------------------------
 
 class _Decoded:
     """A stand-in for the latent GAN and its autoencoder: "decodes" draw i into the given
@@ -334,7 +334,7 @@ def test_generate_and_the_main_job_report_both_counts(decoded, tmp_path, monkeyp
            "valid (50.00 %)" in md
 
 
-# --- the truncation of the GAN's noise (issue 26, item 3) ------------------------------------
+# --- the truncation of the GAN's noise ------------------------------------
 
 @pytest.fixture(scope="module")
 def small_data(deepcad_json_dir, tmp_path_factory) -> Path:
@@ -434,12 +434,14 @@ def test_truncation_reaches_the_sampler_of_every_task(decoded, small_data, tmp_p
     from test_train_cli import compose_run
 
     from deepcad_lit.cad.errors import UsageError
+    from deepcad_lit.runs import generation
     from deepcad_lit.tasks import evaluate_gen as E
     from deepcad_lit.tasks import generate as G
     from deepcad_lit.tasks import main, train_lgan
 
     stub = _Decoded(decoded)
-    monkeypatch.setattr(G, "load_generator", lambda *a, **k: (stub, stub))
+    for module in (G, generation):     # task=generate's, and the one the others load with
+        monkeypatch.setattr(module, "load_generator", lambda *a, **k: (stub, stub))
     quick = ["workers=1", "progress=false"]
     out = tmp_path / "gen"
     cfg = compose_run(["task=generate", "ckpt=unused.ckpt", f"out={out}", "n=4", "stl=false",

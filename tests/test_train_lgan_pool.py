@@ -1,5 +1,5 @@
 """``task=train_lgan latents=train+pool``: the latent GAN learns from the train split's latents
-plus those of the first models of the data's stream pool (issue 26, item 2). A toy training on
+plus those of the first models of the data's stream pool. A toy training on
 the project's own procedural data with a pool of 40 models, one of them planted as a
 validation model: the data module holds train + K latents, the planted model is left out, the
 pool's cache is encoded once and reused (and re-encoded for another pool), on real data the
@@ -22,7 +22,7 @@ from deepcad_lit.data import stream as S
 from deepcad_lit.data.convert import pack_vectors
 from deepcad_lit.data.latents import LatentDataModule, Latents, read_latents, write_latents
 from deepcad_lit.data.store import PACKED_NAME, PackedStore
-from deepcad_lit.tasks import encode as E
+from deepcad_lit.runs import latents as E
 from deepcad_lit.tasks import main, train_lgan
 
 from test_gan_budget import benchmark_module

@@ -17,12 +17,12 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from . import h5io
+from .h5io import VECTOR_DATASETS
 
 if TYPE_CHECKING:
     from .render import Framing
 
 #: Datasets a vector file may hold its vector in, in order of preference.
-VECTOR_DATASETS = ("out_vec", "vec")
 
 
 def read_vector_file(path: str | os.PathLike) -> np.ndarray:

@@ -121,8 +121,8 @@ def read_model(source, name: str | None = None, *, scale: float | None = None,
             seq = load_cad_json(path)
             units = UNITS_MODEL
         elif path.endswith(".h5"):
-            from .artifacts import read_vector_file
-            seq = _decode(read_vector_file(path), name)
+            from .h5io import VECTOR_DATASETS, read_vector_file
+            seq = _decode(read_vector_file(path, VECTOR_DATASETS), name)
         else:
             raise CADFormatError("not a .json or .h5 file", path)
     else:
@@ -777,10 +777,10 @@ def write_script_job(payload: dict, n_points: int = 0, seed: int = 0) -> np.ndar
     protocol = payload.get("protocol")
     if protocol is not None and not (isinstance(source, (str, os.PathLike))
                                      and os.fspath(source).endswith(".json")):
-        from .artifacts import read_vector_file
+        from .h5io import VECTOR_DATASETS, read_vector_file
         from .sequence import generated_rows
         if isinstance(source, (str, os.PathLike)):
-            source = read_vector_file(source)
+            source = read_vector_file(source, VECTOR_DATASETS)
         source = generated_rows(np.asarray(source), protocol, name)
     text = model_code(source, name, stem=payload.get("stem"), scale=payload.get("scale"),
                       normalize=bool(payload.get("normalize")),

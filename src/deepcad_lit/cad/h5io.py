@@ -17,6 +17,10 @@ from . import macro as M
 from .atomic import atomic_path
 from .errors import CADFormatError
 
+#: The datasets a vector file may hold its vector in, in the order they are looked for: a
+#: decoded model's ``out_vec`` (task=generate's, the release's results), a data set's ``vec``.
+VECTOR_DATASETS = ("out_vec", "vec")
+
 
 def _column_name(col: int) -> str:
     return "command" if col == 0 else M.PARAM_NAMES[col - 1]
