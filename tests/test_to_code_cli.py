@@ -185,7 +185,7 @@ def test_the_folder_check_finds_an_edited_script_and_a_missing_one(procedural, t
 
     from conftest import load_benchmark
     from deepcad_lit.cad.artifacts import export_model
-    from deepcad_lit.tasks.generate import write_generated
+    from deepcad_lit.runs.generation import write_generated
 
     _, vecs = procedural
     for k in range(3):
