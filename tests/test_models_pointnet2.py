@@ -159,3 +159,100 @@ def test_the_supplement_configuration_by_default():
     assert net.config["centres"] == [512, 256, 128]
     assert net.config["radii"] == [0.1, 0.2, 0.4]
     assert net.out_dim == 256 and isinstance(net.head[-1], torch.nn.Tanh)
+
+
+# --- the compiled loops (numba) against the torch loops and the references -----------------
+
+def _clouds_with_ties(seed: int, b: int = 3, n: int = 300) -> np.ndarray:
+    """Random clouds, every other one snapped to a coarse grid (many equal distances)."""
+    rng = np.random.default_rng(seed)
+    clouds = rng.uniform(-0.75, 0.75, size=(b, n, 3))
+    clouds[::2] = np.round(clouds[::2] * 4) / 4
+    return clouds
+
+
+@pytest.fixture()
+def kernel():
+    k = P.native_kernel()
+    if k is None:
+        pytest.skip(f"no compiled loops here: {P.native_unavailable_reason}")
+    return k
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+@pytest.mark.parametrize("threads", [1, 2])
+def test_compiled_fps_equals_the_torch_loop_and_the_reference(kernel, dtype, threads):
+    before = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        for seed, start in ((0, 0), (1, 7), (2, 299)):
+            clouds = torch.as_tensor(_clouds_with_ties(seed).astype(dtype))
+            got = P.farthest_point_sample(clouds, 64, start=start)
+            with P.torch_loops():
+                want = P.farthest_point_sample(clouds, 64, start=start)
+            torch.testing.assert_close(got, want, rtol=0, atol=0)
+            assert got.dtype == torch.long and (got[:, 0] == start).all()
+        g = torch.as_tensor(np.stack(np.meshgrid(np.arange(4.0), np.arange(4.0), [0.0],
+                                                 indexing="ij"), -1).reshape(1, -1, 3)
+                            .astype(dtype))
+        np.testing.assert_array_equal(P.farthest_point_sample(g, 16)[0].numpy(),
+                                      fps_reference(g[0].numpy(), 16))
+    finally:
+        torch.set_num_threads(before)
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_compiled_ball_query_equals_the_torch_one(kernel, dtype, monkeypatch):
+    rng = np.random.default_rng(3)
+    pts = torch.as_tensor(_clouds_with_ties(4, b=4, n=200).astype(dtype))
+    on_cloud = P.gather_points(pts, P.farthest_point_sample(pts, 40))
+    off_cloud = torch.as_tensor(rng.uniform(-1.5, 1.5, size=(4, 10, 3)).astype(dtype))
+    centres = torch.cat([on_cloud, off_cloud], 1)        # some balls empty, some partly full
+    for radius, k in ((0.1, 8), (0.25, 16), (0.8, 300)):  # 300 > n: padded with the first
+        with P.torch_loops():
+            want = P.ball_query(pts, centres, radius, k)
+        for block in (1, 1 << 22):
+            monkeypatch.setattr(P, "BALL_QUERY_BLOCK", block)
+            torch.testing.assert_close(P.ball_query(pts, centres, radius, k), want,
+                                       rtol=0, atol=0)
+        np.testing.assert_array_equal(
+            want[1].numpy(), ball_reference(pts[1].numpy(), centres[1].numpy(), radius, k))
+
+
+def test_grouped_first_layer_gives_the_direct_forms_loss_and_gradients():
+    # float64: the two orders of the same arithmetic agree to rounding; float32 rounding
+    # moves a gradient as much as the thread count does (amax and BatchNorm amplify it)
+    torch.manual_seed(0)
+    net = PointNet2Encoder(out_dim=8, in_features=3, **SMALL).double().train()
+    x = torch.cat([torch.rand(4, 256, 3) * 1.5 - 0.75,
+                   torch.nn.functional.normalize(torch.randn(4, 256, 3), dim=-1)], -1).double()
+    target = torch.rand(4, 8).double() - 0.5
+
+    def loss_and_grads():
+        net.zero_grad()
+        loss = ((net(x) - target) ** 2).mean()
+        loss.backward()
+        return loss.detach(), [p.grad.clone() for p in net.parameters()]
+
+    with P.torch_loops():
+        want, want_grads = loss_and_grads()
+    got, grads = loss_and_grads()
+    torch.testing.assert_close(got, want, rtol=1e-12, atol=0)
+    for g, w in zip(grads, want_grads):
+        torch.testing.assert_close(g, w, rtol=1e-9, atol=1e-12)
+    net.eval()
+    with torch.no_grad(), P.torch_loops():
+        want = net(x)
+    with torch.no_grad():
+        torch.testing.assert_close(net(x), want, rtol=1e-12, atol=1e-12)
+
+
+def test_native_off_by_the_environment_gives_the_torch_loops(monkeypatch):
+    monkeypatch.setenv("DEEPCAD_LIT_NATIVE", "0")
+    monkeypatch.setattr(P, "_kernel", None)
+    monkeypatch.setattr(P, "_kernel_tried", False)
+    monkeypatch.setattr(P, "native_unavailable_reason", None)
+    assert P.native_kernel() is None and "DEEPCAD_LIT_NATIVE" in P.native_unavailable_reason
+    clouds = torch.as_tensor(_clouds_with_ties(5))
+    np.testing.assert_array_equal(P.farthest_point_sample(clouds, 10)[1].numpy(),
+                                  fps_reference(clouds[1].numpy(), 10))

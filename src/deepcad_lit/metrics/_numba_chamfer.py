@@ -24,41 +24,15 @@ compiled in each process (:data:`CACHING` is False). The functions release the G
 
 from __future__ import annotations
 
-import numba
 import numpy as np
-from llvmlite import ir
-from numba import types
-from numba.extending import intrinsic
 
-_OPTIONS = dict(nogil=True, fastmath={"contract"}, error_model="numpy", boundscheck=False)
-#: Whether the compiled code is cached on disk (False: compiled in every process).
-CACHING = True
+from deepcad_lit import _numba_support
+from deepcad_lit._numba_support import fmin as _fmin
 
 
 def _jit(fn):
-    """``numba.njit(cache=True)``, or without the cache where numba finds no writable cache
-    directory (it raises at decoration then)."""
-    global CACHING
-    try:
-        return numba.njit(cache=True, **_OPTIONS)(fn)
-    except RuntimeError:
-        CACHING = False
-        return numba.njit(cache=False, **_OPTIONS)(fn)
-
-
-@intrinsic
-def _fmin(typingctx, a, b):
-    """min(a, b) of two float32 as ``llvm.minnum`` with nnan/nsz (vectorisable reductions)."""
-    if a != types.float32 or b != types.float32:
-        return None
-
-    def codegen(context, builder, signature, args):
-        f32 = ir.FloatType()
-        fn = builder.module.declare_intrinsic("llvm.minnum", [f32],
-                                              ir.FunctionType(f32, [f32, f32]))
-        return builder.call(fn, args, fastmath=("nnan", "nsz"))
-
-    return types.float32(types.float32, types.float32), codegen
+    """:func:`deepcad_lit._numba_support.jit` with fused multiply-adds allowed."""
+    return _numba_support.jit(fn, fastmath={"contract"})
 
 
 @_jit
@@ -116,3 +90,7 @@ def cd_pairs(X, Y, out):
     colmin = np.empty(Y.shape[2], dtype=np.float32)
     for p in range(X.shape[0]):
         out[p] = pair_cd(X[p], Y[p], colmin)
+
+
+#: Whether the compiled code is cached on disk (False: compiled in every process).
+CACHING = _numba_support.CACHING

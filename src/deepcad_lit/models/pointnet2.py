@@ -28,7 +28,12 @@ Shapes: points (B, N, 3), features (B, N, C) or None; the encoder takes (B, N, 3
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import os
+import threading
+from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
+from contextlib import contextmanager
+from types import ModuleType
 
 import torch
 from torch import nn
@@ -36,6 +41,105 @@ from torch import nn
 # Elements of the largest (chunk, S, N) distance block the ball query makes at once: bounds
 # its memory (~16 MiB of float32) whatever the batch.
 BALL_QUERY_BLOCK = 1 << 22
+
+#: ``DEEPCAD_LIT_NATIVE=0`` in the environment: the torch loops everywhere (module doc).
+NATIVE_ENV = "DEEPCAD_LIT_NATIVE"
+
+_lock = threading.Lock()
+_kernel: ModuleType | None = None
+_kernel_tried = False
+#: Why the compiled loops are not in use (None while they are, or before the first try).
+native_unavailable_reason: str | None = None
+_torch_only = threading.local()
+
+
+def native_kernel() -> ModuleType | None:
+    """The compiled sampling and grouping loops (:mod:`._numba_pointnet2`), compiled or
+    loaded from numba's disk cache on first use and checked against the torch loops on a
+    small cloud with ties; None where numba cannot be imported, compile or pass the check,
+    or where ``DEEPCAD_LIT_NATIVE=0`` (:data:`native_unavailable_reason` says which)."""
+    global _kernel, _kernel_tried, native_unavailable_reason
+    if _kernel_tried:
+        return _kernel
+    with _lock:
+        if _kernel_tried:
+            return _kernel
+        try:
+            if os.environ.get(NATIVE_ENV, "1").strip().lower() in ("0", "false", "no"):
+                raise RuntimeError(f"disabled by {NATIVE_ENV}=0")
+            try:
+                from . import _numba_pointnet2 as kernel
+            except ImportError as e:
+                raise RuntimeError(f"numba cannot be imported ({e})") from e
+            _self_check(kernel)
+            _kernel = kernel
+        except Exception as e:          # any failure to build means: use the torch loops
+            native_unavailable_reason = str(e) or type(e).__name__
+            _kernel = None
+        _kernel_tried = True
+        return _kernel
+
+
+def _self_check(kernel: ModuleType) -> None:
+    """The compiled loops against the torch ones on a grid (ties everywhere) plus a few
+    random points, in float32 and float64: equal, or a RuntimeError."""
+    grid = torch.stack(torch.meshgrid(*[torch.arange(4.0)] * 3, indexing="ij"), -1)
+    cloud = torch.cat([grid.reshape(1, -1, 3) / 4,
+                       torch.rand(1, 36, 3, generator=torch.Generator().manual_seed(0))], 1)
+    for dtype in (torch.float32, torch.float64):
+        pts = cloud.to(dtype).expand(2, -1, -1).contiguous()
+        idx = _fps_torch(pts, 40, 3)
+        if not torch.equal(_fps_native(kernel, pts, 40, 3), idx):
+            raise RuntimeError(f"self-check failed: farthest point sampling ({dtype})")
+        centres = torch.cat([gather_points(pts, idx), torch.full((2, 1, 3), 9.0, dtype=dtype)],
+                            1)                                  # the last ball is empty
+        for radius, k in ((0.3, 8), (0.6, 120)):
+            if not torch.equal(_ball_query_native(kernel, pts, centres, radius, k),
+                               _ball_query_torch(pts, centres, radius, k)):
+                raise RuntimeError(f"self-check failed: ball query ({dtype}, r {radius})")
+
+
+@contextmanager
+def torch_loops():
+    """Within it (this thread), :func:`farthest_point_sample` and :func:`ball_query` run
+    their torch loops and the set abstraction levels their direct form (module doc), as
+    ``DEEPCAD_LIT_NATIVE=0`` makes them everywhere: the two paths side by side in one
+    process (``benchmarks/pc2cad.py``, the tests)."""
+    before = getattr(_torch_only, "on", False)
+    _torch_only.on = True
+    try:
+        yield
+    finally:
+        _torch_only.on = before
+
+
+def _kernel_for(points: torch.Tensor) -> ModuleType | None:
+    """The compiled loops where they apply to ``points``: a CPU tensor of float32 or float64,
+    outside :func:`torch_loops`; else None."""
+    if getattr(_torch_only, "on", False) or points.device.type != "cpu" or \
+            points.dtype not in (torch.float32, torch.float64):
+        return None
+    return native_kernel()
+
+
+_pool: ThreadPoolExecutor | None = None
+_pool_lock = threading.Lock()
+
+
+def _split(n: int, fn: Callable[[int, int], object]) -> None:
+    """``fn(lo, hi)`` over 0:n, in as many contiguous parts as torch has threads, run on a
+    thread pool (the compiled loops release the GIL); one call where there is one thread."""
+    global _pool
+    parts = min(n, torch.get_num_threads())
+    if parts <= 1:
+        fn(0, n)
+        return
+    with _pool_lock:
+        if _pool is None or _pool._max_workers < parts:
+            _pool = ThreadPoolExecutor(max_workers=parts, thread_name_prefix="pointnet2")
+    bounds = [n * i // parts for i in range(parts + 1)]
+    for future in [_pool.submit(fn, lo, hi) for lo, hi in zip(bounds[:-1], bounds[1:])]:
+        future.result()
 
 
 def farthest_point_sample(points: torch.Tensor, n: int, start: int = 0) -> torch.Tensor:
@@ -52,6 +156,26 @@ def farthest_point_sample(points: torch.Tensor, n: int, start: int = 0) -> torch
         raise ValueError(f"cannot sample {n} of {n_points} points")
     if not 0 <= start < n_points:
         raise ValueError(f"start={start} outside 0..{n_points - 1}")
+    kernel = _kernel_for(points)
+    if kernel is not None:
+        return _fps_native(kernel, points, n, start)
+    return _fps_torch(points, n, start)
+
+
+def _fps_native(kernel, points: torch.Tensor, n: int, start: int) -> torch.Tensor:
+    """:func:`farthest_point_sample` by the compiled loop, the batch split over torch's
+    threads."""
+    x, y, z = (c.contiguous().numpy() for c in points.detach().unbind(-1))
+    out = torch.empty((points.shape[0], n), dtype=torch.long)
+    dest = out.numpy()
+    _split(points.shape[0], lambda lo, hi: kernel.fps(x[lo:hi], y[lo:hi], z[lo:hi],
+                                                       dest[lo:hi], start))
+    return out
+
+
+def _fps_torch(points: torch.Tensor, n: int, start: int) -> torch.Tensor:
+    """:func:`farthest_point_sample` in torch: one pass of batched operations per index."""
+    b, n_points, _ = points.shape
     out = torch.empty((b, n), dtype=torch.long, device=points.device)
     rows = torch.arange(b, device=points.device)
     nearest = torch.full((b, n_points), float("inf"), dtype=points.dtype, device=points.device)
@@ -89,12 +213,18 @@ def ball_query(points: torch.Tensor, centres: torch.Tensor, radius: float, k: in
     if points.dim() != 3 or centres.dim() != 3 or points.shape[0] != centres.shape[0]:
         raise ValueError(f"points {tuple(points.shape)} and centres {tuple(centres.shape)}: "
                          "expected (B, N, 3) and (B, S, 3)")
+    kernel = _kernel_for(points)
+    if kernel is not None and centres.dtype == points.dtype and centres.device == points.device:
+        return _ball_query_native(kernel, points, centres, radius, k)
+    return _ball_query_torch(points, centres, radius, k)
+
+
+def _ball_tests(points: torch.Tensor, centres: torch.Tensor, radius: float):
+    """The blocks of the ball query's test ``lhs < rhs`` (module doc): (lo, hi, lhs (b', S,
+    N), rhs (b', S, 1)) for the clouds lo:hi, blocked by :data:`BALL_QUERY_BLOCK`."""
     b, n, _ = points.shape
     s = centres.shape[1]
-    k_eff = min(k, n)
-    out = torch.empty((b, s, k), dtype=torch.long, device=points.device)
     step = max(1, BALL_QUERY_BLOCK // max(1, s * n))
-    order = torch.arange(n, dtype=torch.int32, device=points.device)
     r2 = float(radius) ** 2
     p_sq = points.square().sum(-1)                                       # (B, N)
     c_sq = centres.square().sum(-1)                                      # (B, S)
@@ -102,19 +232,54 @@ def ball_query(points: torch.Tensor, centres: torch.Tensor, radius: float, k: in
         p, c = points[lo:lo + step], centres[lo:lo + step]
         # |p - c|^2 < r^2  <=>  |p|^2 - 2 c.p < r^2 - |c|^2: one fused matrix product
         lhs = torch.baddbmm(p_sq[lo:lo + step].unsqueeze(1), c, p.transpose(1, 2), alpha=-2)
-        inside = lhs < (r2 - c_sq[lo:lo + step]).unsqueeze(-1)          # (b', S, N)
+        yield lo, lo + p.shape[0], lhs, (r2 - c_sq[lo:lo + step]).unsqueeze(-1)
+
+
+def _nearest(points: torch.Tensor, centres: torch.Tensor) -> torch.Tensor:
+    """(b, N, 3), (b, S, 3) -> (b, S, 1): each centre's nearest point (the difference form)."""
+    d = ((centres.unsqueeze(2) - points.unsqueeze(1)) ** 2).sum(-1)
+    return d.argmin(-1, keepdim=True)
+
+
+def _ball_query_native(kernel, points: torch.Tensor, centres: torch.Tensor, radius: float,
+                       k: int) -> torch.Tensor:
+    """:func:`ball_query` choosing from torch's test values by the compiled loop (it stops
+    at the k-th point found), the clouds of a block split over torch's threads."""
+    out = torch.empty((points.shape[0], centres.shape[1], k), dtype=torch.long)
+    dest = out.numpy()
+    for lo, hi, lhs, rhs in _ball_tests(points, centres, radius):
+        lhs_np, rhs_np = lhs.numpy(), rhs.squeeze(-1).contiguous().numpy()
+        _split(hi - lo, lambda a, z: kernel.first_in_ball(lhs_np[a:z], rhs_np[a:z],
+                                                          dest[lo + a:lo + z]))
+        block = out[lo:hi]
+        empty = block[..., :1] < 0
+        if bool(empty.any()):                # no point in the ball: its nearest point
+            head = _nearest(points[lo:hi], centres[lo:hi])
+            block.copy_(torch.where(empty, head, block))
+    return out
+
+
+def _ball_query_torch(points: torch.Tensor, centres: torch.Tensor, radius: float, k: int
+                      ) -> torch.Tensor:
+    """:func:`ball_query` in torch: every point of a row ranked (``topk``)."""
+    b, n, _ = points.shape
+    k_eff = min(k, n)
+    out = torch.empty((b, centres.shape[1], k), dtype=torch.long, device=points.device)
+    order = torch.arange(n, dtype=torch.int32, device=points.device)
+    for lo, hi, lhs, rhs in _ball_tests(points, centres, radius):
+        inside = lhs < rhs                                               # (b', S, N)
         # index order among the points inside; n (past every index) for those outside
         ranked = torch.where(inside, order, n)
         first = ranked.topk(k_eff, dim=-1, largest=False, sorted=True).values
         head = first[..., :1]
         empty = head == n
         if bool(empty.any()):                # no point in the ball: its nearest point
-            d = ((c.unsqueeze(2) - p.unsqueeze(1)) ** 2).sum(-1)
-            head = torch.where(empty, d.argmin(-1, keepdim=True).to(head.dtype), head)
+            head = torch.where(empty, _nearest(points[lo:hi], centres[lo:hi]).to(head.dtype),
+                               head)
         first = torch.where(first < n, first, head)
         if k_eff < k:                        # fewer points than k: pad with the first one
             first = torch.cat([first, head.expand(-1, -1, k - k_eff)], dim=-1)
-        out[lo:lo + step] = first.long()
+        out[lo:hi] = first.long()
     return out
 
 
@@ -128,6 +293,23 @@ class SharedMLP(nn.Sequential):
             layers += [nn.Linear(c_in, c_out, bias=False), _ChannelsLastBatchNorm(c_out),
                        nn.ReLU(inplace=True)]
         super().__init__(*layers)
+
+    def forward(self, x: torch.Tensor, first_applied: bool = False) -> torch.Tensor:
+        """(..., C_in) -> (..., C_out); ``first_applied``: ``x`` is the first Linear's output
+        already (:class:`SetAbstraction` applies it before grouping). The rows go through
+        as one (rows, C) matrix, each ReLU in place on its BatchNorm's output (on a view of
+        it, the direct form, autograd copies the whole gradient back in the backward pass)."""
+        if getattr(_torch_only, "on", False):
+            if first_applied:
+                raise ValueError("first_applied needs the compiled path (not torch_loops)")
+            return super().forward(x)
+        shape = x.shape
+        h = x.reshape(-1, shape[-1])
+        for i in range(0, len(self), 3):
+            if i or not first_applied:
+                h = self[i](h)
+            h = torch.relu_(nn.BatchNorm1d.forward(self[i + 1], h))
+        return h.reshape(*shape[:-1], h.shape[-1])
 
 
 class _ChannelsLastBatchNorm(nn.BatchNorm1d):
@@ -160,10 +342,27 @@ class SetAbstraction(nn.Module):
             centre_idx = farthest_point_sample(xyz.detach(), self.n_centres)
         centres = gather_points(xyz, centre_idx)                          # (B, S, 3)
         neighbours = ball_query(xyz.detach(), centres.detach(), self.radius, self.k)
+        if not getattr(_torch_only, "on", False):
+            return centres, self._grouped_first_layer(xyz, features, centres, neighbours)
         local = (gather_points(xyz, neighbours) - centres.unsqueeze(2)) / self.radius
         if features is not None:
             local = torch.cat([local, gather_points(features, neighbours)], dim=-1)
         return centres, self.mlp(local).amax(dim=2)                       # (B, S, C')
+
+    def _grouped_first_layer(self, xyz: torch.Tensor, features: torch.Tensor | None,
+                             centres: torch.Tensor, neighbours: torch.Tensor) -> torch.Tensor:
+        """The level's MLP and max with its first Linear applied to the points before
+        they are grouped (module doc): ``W [(p - c) / r, f] = W_p p / r + W_f f - W_p c / r``,
+        so that the layer runs on the N points, not on the S x k grouped rows."""
+        weight = self.mlp[0].weight                                        # (C1, 3 + C)
+        w_xyz = weight[:, :3] / self.radius
+        per_point = xyz @ w_xyz.T                                          # (B, N, C1)
+        if features is not None:
+            per_point = torch.addmm(per_point.reshape(-1, weight.shape[0]),
+                                    features.reshape(-1, features.shape[-1]),
+                                    weight[:, 3:].T).reshape(per_point.shape)
+        h = gather_points(per_point, neighbours) - (centres @ w_xyz.T).unsqueeze(2)
+        return self.mlp(h, first_applied=True).amax(dim=2)
 
 
 class PointNet2Encoder(nn.Module):
