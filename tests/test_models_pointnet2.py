@@ -219,9 +219,11 @@ def test_compiled_ball_query_equals_the_torch_one(kernel, dtype, monkeypatch):
             want[1].numpy(), ball_reference(pts[1].numpy(), centres[1].numpy(), radius, k))
 
 
-def test_grouped_first_layer_gives_the_direct_forms_loss_and_gradients():
+def test_the_default_paths_give_the_direct_forms_loss_and_gradients():
+    # the first Linear before grouping, ReLU on the rows, max pooling by max (its gradient
+    # to the first of tied copies, amax's split among them: the same parameter gradients).
     # float64: the two orders of the same arithmetic agree to rounding; float32 rounding
-    # moves a gradient as much as the thread count does (amax and BatchNorm amplify it)
+    # moves a gradient as much as the thread count does (the max and BatchNorm amplify it)
     torch.manual_seed(0)
     net = PointNet2Encoder(out_dim=8, in_features=3, **SMALL).double().train()
     x = torch.cat([torch.rand(4, 256, 3) * 1.5 - 0.75,

@@ -5,8 +5,7 @@ Set abstraction levels at 512 / 256 / 128 centres with ball radii 0.1 / 0.2 / 0.
 a frame whose largest half-extent is 0.75: the box frame of :mod:`deepcad_lit.cad.frame`, or
 the DeepCAD normalised frame), then a global level (a shared MLP on every remaining centre,
 max-pooled), then an MLP to the autoencoder's latent size with tanh (the autoencoder's z is
-tanh-bounded too). Every operation is batched and device-agnostic (CPU and CUDA alike; no
-custom kernels).
+tanh-bounded too). Every operation is batched; on a GPU all of it is torch.
 
 The sampling and grouping, exactly:
 
@@ -23,6 +22,40 @@ The sampling and grouping, exactly:
 - grouping: the neighbours' coordinates relative to their centre, divided by the radius (so
   every level's MLP sees inputs of order 1), concatenated with their features.
 
+How it runs (the results above do not depend on it):
+
+- On CPU, float32 or float64, the sampling and the ball query's selection are loops compiled
+  by numba (:mod:`._numba_pointnet2`; a dependency already, so no C compiler is needed):
+  farthest point sampling with the torch loop's arithmetic, operation for operation, so the
+  same indices, ties included; the ball query from the same matrix product's test values as
+  the torch version, stopping at the k-th point found instead of ranking the whole row
+  (``topk``), so the same neighbours. Compiled on first use (~5 s) and cached on disk by
+  numba; checked against the torch loops on a cloud with ties when loaded; the batch is
+  split over torch's threads. Where numba cannot be imported or compile, or fails that
+  check, and with ``DEEPCAD_LIT_NATIVE=0`` in the environment (which also forces the
+  Chamfer distances' torch path), the torch loops run (:data:`native_unavailable_reason`
+  says why). On a 2-core AMD EPYC at batch 32 (the recipe's): 2,048 -> 512 points 116 ms
+  -> 17 ms, the ball query at 512 centres 132 ms -> 50 ms (most of what is left is the
+  matrix product), one thread (``benchmarks/pc2cad.py``).
+- Each level's first Linear is applied to the points before they are grouped:
+  ``W [(p - c) / r, f] = W_p p / r + W_f f - W_p c / r`` is computed for the N points and
+  the S centres and then gathered, instead of for the S x k grouped rows (8x fewer rows at
+  the recipe's levels). The same function; float32 rounding differs (the loss to ~1e-6;
+  the gradients as much as a change of the thread count moves them; in float64 to 1e-12).
+- Each ReLU runs in place on its BatchNorm's (rows, C) output; on a view of it autograd would
+  copy the whole gradient back in the backward pass.
+- Each max over a ball (and the global one) is ``max``, whose gradient goes to the first
+  maximal element, not ``amax``, whose gradient is split evenly among equal maxima through a
+  mask, its count and a division over the whole grouped tensor. The values are the same.
+  Where they tie, the tied elements are copies of one row (the ball query's padding repeats
+  a neighbour; a cloud topped up by repeated points has equal rows): equal rows have equal
+  derivatives all the way back, so however a gradient is split among them the parameters'
+  gradients (and the gradient the gather sums into a point) are the same. Two different
+  rows tied at one value is the one case where the two differ.
+- :func:`torch_loops` (a context manager) gives the direct form of everything -- the torch
+  loops, the grouped rows through the whole MLP -- in this thread: the code path before
+  these, which ``benchmarks/pc2cad.py`` times beside the one above and the tests compare.
+
 Shapes: points (B, N, 3), features (B, N, C) or None; the encoder takes (B, N, 3 + C_in).
 """
 
@@ -33,6 +66,7 @@ import threading
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
+from dataclasses import dataclass
 from types import ModuleType
 
 import torch
@@ -50,7 +84,7 @@ _kernel: ModuleType | None = None
 _kernel_tried = False
 #: Why the compiled loops are not in use (None while they are, or before the first try).
 native_unavailable_reason: str | None = None
-_torch_only = threading.local()
+_paths = threading.local()
 
 
 def native_kernel() -> ModuleType | None:
@@ -99,24 +133,57 @@ def _self_check(kernel: ModuleType) -> None:
                 raise RuntimeError(f"self-check failed: ball query ({dtype}, r {radius})")
 
 
+@dataclass(frozen=True)
+class Paths:
+    """How the encoder runs (module doc), each part on (the default) or in its direct form:
+    ``native_fps`` / ``native_ball``: the compiled sampling / ball query where they apply;
+    ``relu_on_rows``: each ReLU in place on its BatchNorm's (rows, C) output;
+    ``first_layer_before_grouping``: each level's first Linear on the points, then grouped
+    (needs ``relu_on_rows``); ``max_pool_first``: each max over a ball (and the global one)
+    by ``max``, not ``amax``."""
+
+    native_fps: bool = True
+    native_ball: bool = True
+    relu_on_rows: bool = True
+    first_layer_before_grouping: bool = True
+    max_pool_first: bool = True
+
+
+_DEFAULT_PATHS = Paths()
+#: every part in its direct form: the torch loops, the grouped rows through each whole MLP
+TORCH_LOOPS = Paths(False, False, False, False, False)
+
+
+def current_paths() -> Paths:
+    """The :class:`Paths` in force in this thread (:func:`using`; the default: all on)."""
+    return getattr(_paths, "now", _DEFAULT_PATHS)
+
+
 @contextmanager
-def torch_loops():
-    """Within it (this thread), :func:`farthest_point_sample` and :func:`ball_query` run
-    their torch loops and the set abstraction levels their direct form (module doc), as
-    ``DEEPCAD_LIT_NATIVE=0`` makes them everywhere: the two paths side by side in one
-    process (``benchmarks/pc2cad.py``, the tests)."""
-    before = getattr(_torch_only, "on", False)
-    _torch_only.on = True
+def using(paths: Paths):
+    """Run the encoder by ``paths`` within it, in this thread."""
+    if paths.first_layer_before_grouping and not paths.relu_on_rows:
+        raise ValueError("first_layer_before_grouping needs relu_on_rows")
+    before = current_paths()
+    _paths.now = paths
     try:
         yield
     finally:
-        _torch_only.on = before
+        _paths.now = before
 
 
-def _kernel_for(points: torch.Tensor) -> ModuleType | None:
-    """The compiled loops where they apply to ``points``: a CPU tensor of float32 or float64,
-    outside :func:`torch_loops`; else None."""
-    if getattr(_torch_only, "on", False) or points.device.type != "cpu" or \
+def torch_loops():
+    """``using(TORCH_LOOPS)``: :func:`farthest_point_sample` and :func:`ball_query` run their
+    torch loops and the set abstraction levels their direct form, in this thread, as
+    ``DEEPCAD_LIT_NATIVE=0`` makes the loops everywhere: the code path that
+    ``benchmarks/pc2cad.py`` times beside the default one and the tests compare with it."""
+    return using(TORCH_LOOPS)
+
+
+def _kernel_for(points: torch.Tensor, part: str) -> ModuleType | None:
+    """The compiled loops where they apply to ``points`` (a CPU tensor of float32 or float64)
+    and :func:`current_paths` has ``part`` on; else None."""
+    if not getattr(current_paths(), part) or points.device.type != "cpu" or \
             points.dtype not in (torch.float32, torch.float64):
         return None
     return native_kernel()
@@ -156,7 +223,7 @@ def farthest_point_sample(points: torch.Tensor, n: int, start: int = 0) -> torch
         raise ValueError(f"cannot sample {n} of {n_points} points")
     if not 0 <= start < n_points:
         raise ValueError(f"start={start} outside 0..{n_points - 1}")
-    kernel = _kernel_for(points)
+    kernel = _kernel_for(points, "native_fps")
     if kernel is not None:
         return _fps_native(kernel, points, n, start)
     return _fps_torch(points, n, start)
@@ -213,8 +280,10 @@ def ball_query(points: torch.Tensor, centres: torch.Tensor, radius: float, k: in
     if points.dim() != 3 or centres.dim() != 3 or points.shape[0] != centres.shape[0]:
         raise ValueError(f"points {tuple(points.shape)} and centres {tuple(centres.shape)}: "
                          "expected (B, N, 3) and (B, S, 3)")
-    kernel = _kernel_for(points)
-    if kernel is not None and centres.dtype == points.dtype and centres.device == points.device:
+    kernel = _kernel_for(points, "native_ball")
+    # under autocast the matrix product (hence the test) is in the lower precision: torch's
+    if kernel is not None and centres.dtype == points.dtype and \
+            centres.device == points.device and not torch.is_autocast_enabled("cpu"):
         return _ball_query_native(kernel, points, centres, radius, k)
     return _ball_query_torch(points, centres, radius, k)
 
@@ -299,10 +368,10 @@ class SharedMLP(nn.Sequential):
         already (:class:`SetAbstraction` applies it before grouping). The rows go through
         as one (rows, C) matrix, each ReLU in place on its BatchNorm's output (on a view of
         it, the direct form, autograd copies the whole gradient back in the backward pass)."""
-        if getattr(_torch_only, "on", False):
-            if first_applied:
-                raise ValueError("first_applied needs the compiled path (not torch_loops)")
-            return super().forward(x)
+        if not current_paths().relu_on_rows:
+            for layer in list(self)[1 if first_applied else 0:]:
+                x = layer(x)
+            return x
         shape = x.shape
         h = x.reshape(-1, shape[-1])
         for i in range(0, len(self), 3):
@@ -318,6 +387,17 @@ class _ChannelsLastBatchNorm(nn.BatchNorm1d):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         shape = x.shape
         return super().forward(x.reshape(-1, shape[-1])).reshape(shape)
+
+
+def _max_pool(x: torch.Tensor, dim: int) -> torch.Tensor:
+    """The maximum over ``dim``: ``max`` (its gradient to the first maximal element) where
+    :func:`current_paths` has ``max_pool_first`` on, else ``amax`` (its gradient split evenly
+    among equal maxima, in the backward pass a mask, its count and a division over the whole
+    grouped tensor). The same values; the same gradients of the parameters wherever the
+    tied elements are copies of one row (module doc)."""
+    if current_paths().max_pool_first:
+        return x.max(dim=dim).values
+    return x.amax(dim=dim)
 
 
 class SetAbstraction(nn.Module):
@@ -337,12 +417,12 @@ class SetAbstraction(nn.Module):
         level), features (B, S, C') ((B, C') for the global level)."""
         if self.n_centres is None:
             grouped = xyz if features is None else torch.cat([xyz, features], dim=-1)
-            return None, self.mlp(grouped).amax(dim=1)
+            return None, _max_pool(self.mlp(grouped), 1)
         with torch.no_grad():
             centre_idx = farthest_point_sample(xyz.detach(), self.n_centres)
         centres = gather_points(xyz, centre_idx)                          # (B, S, 3)
         neighbours = ball_query(xyz.detach(), centres.detach(), self.radius, self.k)
-        if not getattr(_torch_only, "on", False):
+        if current_paths().first_layer_before_grouping:
             return centres, self._grouped_first_layer(xyz, features, centres, neighbours)
         local = (gather_points(xyz, neighbours) - centres.unsqueeze(2)) / self.radius
         if features is not None:
@@ -362,7 +442,7 @@ class SetAbstraction(nn.Module):
                                     features.reshape(-1, features.shape[-1]),
                                     weight[:, 3:].T).reshape(per_point.shape)
         h = gather_points(per_point, neighbours) - (centres @ w_xyz.T).unsqueeze(2)
-        return self.mlp(h, first_applied=True).amax(dim=2)
+        return _max_pool(self.mlp(h, first_applied=True), 2)
 
 
 class PointNet2Encoder(nn.Module):
@@ -425,4 +505,5 @@ class PointNet2Encoder(nn.Module):
 
 
 __all__ = ["PointNet2Encoder", "SetAbstraction", "SharedMLP", "farthest_point_sample",
-           "ball_query", "gather_points", "BALL_QUERY_BLOCK"]
+           "ball_query", "gather_points", "BALL_QUERY_BLOCK", "Paths", "TORCH_LOOPS", "using",
+           "torch_loops", "current_paths", "native_kernel", "NATIVE_ENV"]
