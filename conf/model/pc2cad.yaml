@@ -3,6 +3,13 @@
 # tanh) regressing the frozen autoencoder's z with MSE; Adam 1e-4. The latent size comes from
 # the autoencoder (the network is a partial: the module gives it out_dim). The MLP widths and
 # the ball size k are ours (the supplement gives neither).
+# How it runs on CPU (deepcad_lit/models/pointnet2.py's doc): farthest point sampling and the
+# ball query are numba-compiled loops with the torch loops' results (the same indices and
+# neighbours; compiled once, cached on disk), each level's first Linear runs before grouping,
+# each max over a ball is max, not amax: the same network in fewer seconds a training step
+# (SPEEDUP; benchmarks/pc2cad.py --step-only --profile --levers, its figures in
+# benchmarks/results/pc2cad/encoder_step_speed.json). DEEPCAD_LIT_NATIVE=0 in the
+# environment forces the torch loops (as it does the Chamfer distances' torch path).
 _target_: deepcad_lit.lit.pc2cad.PointCloudEncoderModule
 ae_ckpt: ${ae_ckpt}
 use_normals: false      # xyz only (a scan has no normals); true needs net.in_features=3
