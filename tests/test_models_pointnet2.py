@@ -202,7 +202,9 @@ def test_compiled_fps_equals_the_torch_loop_and_the_reference(kernel, dtype, thr
 
 
 @pytest.mark.parametrize("dtype", [np.float32, np.float64])
-def test_compiled_ball_query_equals_the_torch_one(kernel, dtype, monkeypatch):
+@pytest.mark.parametrize("threads", [1, 2])
+def test_compiled_ball_query_equals_the_torch_one(kernel, dtype, threads, monkeypatch):
+    monkeypatch.setattr(torch, "get_num_threads", lambda: threads)    # the split, not torch's
     rng = np.random.default_rng(3)
     pts = torch.as_tensor(_clouds_with_ties(4, b=4, n=200).astype(dtype))
     on_cloud = P.gather_points(pts, P.farthest_point_sample(pts, 40))
