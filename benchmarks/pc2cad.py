@@ -415,8 +415,8 @@ LEVERS = (("torch loops (old)", P.TORCH_LOOPS),
           ("+ compiled FPS", P.Paths(True, False, False, False, False)),
           ("+ compiled ball query", P.Paths(True, True, False, False, False)),
           ("+ ReLU on the (rows, C) output", P.Paths(True, True, True, False, False)),
-          ("+ first Linear before grouping", P.Paths(True, True, True, True, False)),
-          ("+ max pooling by max, not amax (new)", P.Paths()))
+          ("+ first Linear before grouping (new)", P.Paths()),
+          ("new + max pooling by max, not amax", P.Paths(max_pool_first=True)))
 
 
 def lever_figures(module, batch, clip, steps: int) -> list[dict]:
@@ -444,8 +444,8 @@ def lever_figures(module, batch, clip, steps: int) -> list[dict]:
         rows.append({"lever": name, "ms_per_step": round(ms, 1)})
     compiled = copy.deepcopy(module)
     try:
-        for level in compiled.net.levels:
-            level.mlp = torch.compile(level.mlp, dynamic=False)
+        for level in compiled.net.levels:          # the method: the level indexes its MLP
+            level.mlp.forward = torch.compile(level.mlp.forward, dynamic=False)
         ms, first = run(compiled, contextlib.nullcontext, steps)
         rows.append({"lever": "new + torch.compile of each level's MLP",
                      "ms_per_step": round(ms, 1), "compile_seconds": round(first, 1)})

@@ -221,8 +221,9 @@ def test_compiled_ball_query_equals_the_torch_one(kernel, dtype, threads, monkey
             want[1].numpy(), ball_reference(pts[1].numpy(), centres[1].numpy(), radius, k))
 
 
-def test_the_default_paths_give_the_direct_forms_loss_and_gradients():
-    # the first Linear before grouping, ReLU on the rows, max pooling by max (its gradient
+@pytest.mark.parametrize("paths", [P.Paths(), P.Paths(max_pool_first=True)])
+def test_the_default_paths_give_the_direct_forms_loss_and_gradients(paths):
+    # the first Linear before grouping, ReLU on the rows; max pooling by max (its gradient
     # to the first of tied copies, amax's split among them: the same parameter gradients).
     # float64: the two orders of the same arithmetic agree to rounding; float32 rounding
     # moves a gradient as much as the thread count does (the max and BatchNorm amplify it)
@@ -240,14 +241,15 @@ def test_the_default_paths_give_the_direct_forms_loss_and_gradients():
 
     with P.torch_loops():
         want, want_grads = loss_and_grads()
-    got, grads = loss_and_grads()
+    with P.using(paths):
+        got, grads = loss_and_grads()
     torch.testing.assert_close(got, want, rtol=1e-12, atol=0)
     for g, w in zip(grads, want_grads):
         torch.testing.assert_close(g, w, rtol=1e-9, atol=1e-12)
     net.eval()
     with torch.no_grad(), P.torch_loops():
         want = net(x)
-    with torch.no_grad():
+    with torch.no_grad(), P.using(paths):
         torch.testing.assert_close(net(x), want, rtol=1e-12, atol=1e-12)
 
 

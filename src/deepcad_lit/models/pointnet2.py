@@ -44,9 +44,11 @@ How it runs (the results above do not depend on it):
   the gradients as much as a change of the thread count moves them; in float64 to 1e-12).
 - Each ReLU runs in place on its BatchNorm's (rows, C) output; on a view of it autograd would
   copy the whole gradient back in the backward pass.
-- Each max over a ball (and the global one) is ``max``, whose gradient goes to the first
-  maximal element, not ``amax``, whose gradient is split evenly among equal maxima through a
-  mask, its count and a division over the whole grouped tensor. The values are the same.
+- Not on by default (``Paths(max_pool_first=True)``): each max over a ball (and the global
+  one) by ``max``, whose gradient goes to the first maximal element, not ``amax``, whose
+  gradient is split evenly among equal maxima through a mask, its count and a division over
+  the whole grouped tensor. Its backward pass is cheaper and its forward dearer: no faster a
+  step on the 2-core AMD EPYC (``benchmarks/pc2cad.py --levers``). The values are the same.
   Where they tie, the tied elements are copies of one row (the ball query's padding repeats
   a neighbour; a cloud topped up by repeated points has equal rows): equal rows have equal
   derivatives all the way back, so however a gradient is split among them the parameters'
@@ -140,13 +142,13 @@ class Paths:
     ``relu_on_rows``: each ReLU in place on its BatchNorm's (rows, C) output;
     ``first_layer_before_grouping``: each level's first Linear on the points, then grouped
     (needs ``relu_on_rows``); ``max_pool_first``: each max over a ball (and the global one)
-    by ``max``, not ``amax``."""
+    by ``max``, not ``amax`` (off: measured no faster, module doc)."""
 
     native_fps: bool = True
     native_ball: bool = True
     relu_on_rows: bool = True
     first_layer_before_grouping: bool = True
-    max_pool_first: bool = True
+    max_pool_first: bool = False
 
 
 _DEFAULT_PATHS = Paths()
