@@ -6,8 +6,9 @@
 # How it runs on CPU (deepcad_lit/models/pointnet2.py's doc): farthest point sampling and the
 # ball query are numba-compiled loops with the torch loops' results (the same indices and
 # neighbours; compiled once, cached on disk), each level's first Linear runs before grouping,
-# each max over a ball is max, not amax: the same network in fewer seconds a training step
-# (SPEEDUP; benchmarks/pc2cad.py --step-only --profile --levers, its figures in
+# each ReLU in place on its BatchNorm's output: the same network, and the recipe's training
+# step (+experiment=pc2cad_scanlike, batch 32, data loading included) ~1.5x faster on a
+# 2-core AMD EPYC at 1 or 2 threads (benchmarks/pc2cad.py --step-only --profile --levers;
 # benchmarks/results/pc2cad/encoder_step_speed.json). DEEPCAD_LIT_NATIVE=0 in the
 # environment forces the torch loops (as it does the Chamfer distances' torch path).
 _target_: deepcad_lit.lit.pc2cad.PointCloudEncoderModule

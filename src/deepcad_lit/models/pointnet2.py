@@ -34,9 +34,9 @@ How it runs (the results above do not depend on it):
   split over torch's threads. Where numba cannot be imported or compile, or fails that
   check, and with ``DEEPCAD_LIT_NATIVE=0`` in the environment (which also forces the
   Chamfer distances' torch path), the torch loops run (:data:`native_unavailable_reason`
-  says why). On a 2-core AMD EPYC at batch 32 (the recipe's): 2,048 -> 512 points 116 ms
-  -> 17 ms, the ball query at 512 centres 132 ms -> 50 ms (most of what is left is the
-  matrix product), one thread (``benchmarks/pc2cad.py``).
+  says why). In the recipe's training step (batch 32, three levels, one thread of a 2-core
+  AMD EPYC): the sampling 166 -> 22 ms a step, the ball query 225 -> 75 ms (most of what
+  is left is the matrix product), benchmarks/results/pc2cad/encoder_step_speed.json.
 - Each level's first Linear is applied to the points before they are grouped:
   ``W [(p - c) / r, f] = W_p p / r + W_f f - W_p c / r`` is computed for the N points and
   the S centres and then gathered, instead of for the S x k grouped rows (8x fewer rows at
