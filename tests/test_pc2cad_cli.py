@@ -204,7 +204,14 @@ def test_pc2cad_on_a_scan_and_a_mesh_in_a_fresh_process(trained, inputs, tmp_pat
             vec = f["vec"][()]
             assert vec.shape[1] == 17 and f.attrs["valid"] and f["points"].shape == (2048, 3)
             assert f.attrs["frame"] == "bbox" and f.attrs["normalize"] == "bbox"
-            assert f.attrs["decode"] == "rules"                          # the task's default
+            assert f.attrs["decode"] == "fit"                            # the task's default
+            # the fit check: its candidates made and built, the winner's fit to the input (the
+            # autoencoder knows one model, so the winner is that model: a close fit)
+            assert f.attrs["fit_candidates"] >= f.attrs["fit_built"] >= 1
+            assert 0 <= f.attrs["fit_cd"] < 5e-3, f.attrs["fit_cd"]
+            entry = status[f"{name}.{'stl' if name == 'part' else 'ply'}"]
+            assert entry["fit_source"] == f.attrs["fit_source"]
+            assert entry["fit_cd"] == pytest.approx(f.attrs["fit_cd"])
             np.testing.assert_allclose(f.attrs["placed_box"], [b_lo, b_hi], rtol=1e-3,
                                        atol=1e-3 * size)
             np.testing.assert_allclose(np.abs(f["points"][()]).max(), 0.75, atol=1e-5)
@@ -247,10 +254,11 @@ def test_one_bad_file_is_one_clear_error(trained, inputs, tmp_path):
                                 "protocol=lenient"], tmp_path))
 
 
-def test_evaluate_pc2cad_scores_both_decodes_and_the_rules_rows_pass_the_rules(
+def test_evaluate_pc2cad_scores_every_decode_and_the_rules_rows_pass_the_rules(
         trained, proc, tmp_path):
-    """task=evaluate_pc2cad: the paper's rows (argmax) and the same rows decoded by the rules
-    decode beside them, labelled; every prediction of a rules row passes the command rules."""
+    """task=evaluate_pc2cad: the paper's rows (argmax), the same rows decoded by the rules
+    decode and by the fit check beside them, labelled; every prediction of a rules row passes
+    the command rules; every fit row's file records its fit, made from the input alone."""
     from deepcad_lit.data.results import load_predictions
     from deepcad_lit.models.validity import syntax_valid_probability
     from deepcad_lit.tasks import evaluate_pc2cad
@@ -262,10 +270,16 @@ def test_evaluate_pc2cad_scores_both_decodes_and_the_rules_rows_pass_the_rules(
     assert [(r["method"], r["decode"]) for r in result["rows"]
             if r.get("protocol", "release") == "release"] == [
         ("Ours", "argmax"), ("Autoencoder (same ids)", "argmax"),
-        ("Ours", "rules"), ("Autoencoder (same ids)", "rules")]
+        ("Ours", "rules"), ("Autoencoder (same ids)", "rules"), ("Ours", "fit")]
     table = (out / "table.md").read_text()
     assert "| Ours (release protocol) |" in table
     assert "| Ours (release protocol, rules decode) |" in table
+    assert "| Ours (release protocol, fit decode) |" in table
+    fits, _ = load_predictions(out / "predictions_ours_fit")
+    assert fits and all(p.decode == "fit" for p in fits)
+    for p in fits:
+        assert p.attrs["fit_candidates"] >= p.attrs["fit_built"] >= 1
+        assert np.isfinite(p.attrs["fit_cd"]) and p.attrs["fit_source"]
     preds, unreadable = load_predictions(out / "predictions_ours_rules")
     assert preds and not unreadable
     for p in preds:

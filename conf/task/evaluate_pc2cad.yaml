@@ -3,15 +3,21 @@
 # ACC_param, median CD x 10^3, invalid ratio, clean and noisy, the autoencoder's own
 # reconstruction of the same ids beside them, the paper's rows under them.
 #   python -m deepcad_lit task=evaluate_pc2cad ckpt=PATH [data=...] [noise=[0.0,0.02]]
+defaults:
+  - /fit@fit: default    # decode=fit: its candidates (conf/fit/default.yaml)
 task_name: evaluate_pc2cad
 entry: deepcad_lit.tasks.evaluate_pc2cad.run
 ckpt: ???           # a checkpoint of task=train_pc2cad
 ae_ckpt: null       # the autoencoder, if it is no longer where the checkpoint says
 noise: [0.0, 0.02]  # one row per input setting: 0 = Ours, 0.02 = Ours-noise (along the normal)
 ae_reference: true  # also score the autoencoder's own reconstruction of the same ids
-decode: [argmax, rules]  # a set of rows each: argmax (the paper's, the rows "Ours") | rules
-                    # (ours, rows "... (rules decode)": the most probable vector whose commands
-                    # pass the release's rules, lit/decoding.py decode_rules)
+decode: [argmax, rules, fit]  # a set of rows each: argmax (the paper's, the rows "Ours") |
+                    # rules (ours, rows "... (rules decode)": the most probable vector whose
+                    # commands pass the release's rules, lit/decoding.py decode_rules) | fit
+                    # (ours, rows "... (fit decode)": candidates built and checked against the
+                    # input cloud, the nearest kept; fit.*: conf/fit/default.yaml)
+index: null         # decode=fit's retrieval index; null: beside ckpt (made from the training
+                    # split where missing)
 device: cpu
 batch_size: 64
 gt_json: null       # unquantised JSON tree; null: the data config's source

@@ -3,6 +3,8 @@
 # vector), NAME.step (in the input's frame), NAME.png (input points beside the solid) and
 # report.json in out (default: the run dir).
 #   python -m deepcad_lit task=pc2cad input=FILE_OR_FOLDER ckpt=PATH [out=DIR]
+defaults:
+  - /fit@fit: default    # decode=fit: its candidates (conf/fit/default.yaml)
 task_name: pc2cad
 entry: deepcad_lit.tasks.pc2cad.run
 input: ???          # a file, or a folder of files
@@ -17,8 +19,11 @@ n_points: 2048      # points read from each file (subsampled / topped up; meshes
 seed: 0
 protocol: release   # the solid's rows, as task=generate reads a decoded latent: release (sketch
                     # rows after the last extrusion dropped) | strict (the rows as decoded)
-decode: rules       # rules (ours): the most probable vector whose commands pass the release's
-                    # rules (a row after an extrusion that is not SOL, ...) | argmax (the paper's)
+decode: fit         # fit (ours): candidates built and checked against the input, the nearest
+                    # in Chamfer distance kept (deepcad_lit/lit/fit.py) | rules (ours): the most
+                    # probable vector whose commands pass the release's rules | argmax (the paper's)
+                    # fit.*: conf/fit/default.yaml (fit.candidates, fit.time_limit, fit.sources)
+index: null         # the retrieval index; null: retrieval_index.h5 beside ckpt
 device: cpu
 batch_size: 32
 workers: null       # processes building the solids; null: all cores; 0: here (no isolation)

@@ -61,6 +61,8 @@ PRELOAD = ("deepcad_lit.cad.solid", "deepcad_lit.cad.points", "deepcad_lit.cad.j
 CACHE_FORMAT = 1
 # A worker that has not said it is ready after this long is a broken start, not a bad model.
 STARTUP_TIMEOUT_S = 300.0
+# The reason of a task that a run's time limit ended before it was done (run_jobs).
+TIME_LIMIT_REASON = "not built: the time limit ran out"
 
 
 @dataclass(frozen=True)
@@ -226,8 +228,10 @@ class CloudCache:
 
 
 def _cacheable(result: CloudResult) -> bool:
-    """Points, and the kernel's own verdicts; not timeouts or crashes (the machine's doing)."""
-    return result.valid or failure_class(result.reason or "") not in ("timeout", "worker crashed")
+    """Points, and the kernel's own verdicts; not timeouts, crashes or a run's time limit (the
+    machine's doing)."""
+    return result.valid or (result.reason != TIME_LIMIT_REASON and failure_class(
+        result.reason or "") not in ("timeout", "worker crashed"))
 
 
 # --- the pool ------------------------------------------------------------------------------
@@ -338,17 +342,26 @@ class _Worker:
 
 def run_jobs(payloads: Sequence[Any], job: CloudJob, n_points: int, seed: int,
              workers: int, timeout: float | None,
-             on_result: Callable[[int, CloudResult], None], context: str = "forkserver") -> None:
+             on_result: Callable[[int, CloudResult], None], context: str = "forkserver",
+             time_limit: float | None = None) -> None:
     """Run ``job(payload, n_points, seed)`` on every payload in ``workers`` processes.
 
     ``on_result(index, result)`` is called in this process as each task finishes (in finishing
     order). A task past ``timeout`` seconds (None: no limit) has its worker killed; a dead worker
     fails its task; either way a new worker replaces it and the run goes on.
+    ``time_limit``: seconds for the whole run from the moment its first worker is ready (the
+    pool's start-up is not counted; None: no limit); when they are up, the tasks not started
+    yet and those still running fail with :data:`TIME_LIMIT_REASON` (the tasks are given out
+    in order, so the first ones are the ones done).
     ``workers=0`` runs the jobs here, one after another, with no isolation and no time limit
-    (for debugging).
+    per task (for debugging); ``time_limit`` still ends the run between two tasks.
     """
     if workers == 0:
+        end = None if time_limit is None else time.monotonic() + float(time_limit)
         for index, payload in enumerate(payloads):
+            if end is not None and time.monotonic() > end:
+                on_result(index, CloudResult(None, TIME_LIMIT_REASON))
+                continue
             t0 = time.perf_counter()
             try:
                 pts, reason = np.asarray(job(payload, n_points, seed), dtype=np.float32), None
@@ -364,6 +377,7 @@ def run_jobs(payloads: Sequence[Any], job: CloudJob, n_points: int, seed: int,
     ctx = pool_context(context)
     pool = [_Worker(ctx, job, n_points, seed) for _ in range(min(workers, len(todo)))]
     failed_starts = 0
+    end = None                          # the time limit's end, once a worker is ready
 
     def retire(w: _Worker) -> None:
         """Kill ``w``; a fresh worker takes its place while there is work left."""
@@ -375,6 +389,14 @@ def run_jobs(payloads: Sequence[Any], job: CloudJob, n_points: int, seed: int,
 
     try:
         while todo or any(w.index is not None for w in pool):
+            if end is not None and time.monotonic() > end:
+                for w in pool:                      # the run's time is up
+                    if w.index is not None:
+                        on_result(w.index, CloudResult(None, TIME_LIMIT_REASON))
+                        w.index = None
+                while todo:
+                    on_result(todo.popleft()[0], CloudResult(None, TIME_LIMIT_REASON))
+                break
             for w in pool:
                 if w.ready and w.index is None and todo:
                     task = todo.popleft()
@@ -386,6 +408,8 @@ def run_jobs(payloads: Sequence[Any], job: CloudJob, n_points: int, seed: int,
             now = time.monotonic()
             deadlines = [w.since + (timeout if w.ready else STARTUP_TIMEOUT_S)
                          for w in pool if (w.index is not None and timeout) or not w.ready]
+            if end is not None:
+                deadlines.append(end)
             wait_s = max(0.0, min(deadlines) - now) if deadlines else None
             wait([w.conn for w in pool] + [w.process.sentinel for w in pool], wait_s)
             now = time.monotonic()
@@ -398,6 +422,8 @@ def run_jobs(payloads: Sequence[Any], job: CloudJob, n_points: int, seed: int,
                     msg = None                      # died mid-message: handled as a death
                 if msg == _READY:
                     w.ready, w.since, failed_starts = True, now, 0
+                    if end is None and time_limit is not None:
+                        end = now + float(time_limit)
                 elif msg is not None:
                     index, pts, reason, seconds = msg
                     w.index = None
@@ -433,7 +459,7 @@ def sample_clouds(items: Sequence[CloudItem] | Mapping[str, CloudItem], n_points
                   seed: int = 0, workers: int | None = None, timeout: float | None = 30.0,
                   cache_dir: str | os.PathLike | None = None, progress: bool = False,
                   job: CloudJob = build_and_sample, context: str = "forkserver",
-                  description: str = "solids + points"):
+                  description: str = "solids + points", time_limit: float | None = None):
     """Point clouds of many models, each built and sampled in a worker process.
 
     ``items``: a sequence of vectors / paths (results come back as a list in input order) or a
@@ -442,8 +468,9 @@ def sample_clouds(items: Sequence[CloudItem] | Mapping[str, CloudItem], n_points
     (None: all cores; 0: inline, no isolation). ``timeout``: seconds per model (None: no
     limit). ``cache_dir``: where to keep clouds between runs (None: no cache). ``progress``: a
     Rich progress bar. ``job``: what a worker does with one item (default
-    :func:`build_and_sample`; tests inject others). Returns :class:`CloudResult` s; never raises
-    for one bad model.
+    :func:`build_and_sample`; tests inject others). ``time_limit``: seconds for them all
+    (:func:`run_jobs`; items it leaves undone are not cached). Returns :class:`CloudResult` s;
+    never raises for one bad model.
     """
     keyed = isinstance(items, Mapping)
     ids = list(items.keys()) if keyed else None
@@ -484,7 +511,8 @@ def sample_clouds(items: Sequence[CloudItem] | Mapping[str, CloudItem], n_points
             update(advance=len(members), invalid=n_invalid)
 
         run_jobs([_payload(seq[groups[key][0]]) for key in todo], job, n_points, seed,
-                 default_workers() if workers is None else workers, timeout, done, context)
+                 default_workers() if workers is None else workers, timeout, done, context,
+                 time_limit)
     assert all(r is not None for r in results)
     return dict(zip(ids, results)) if keyed else results
 

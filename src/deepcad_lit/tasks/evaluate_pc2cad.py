@@ -6,8 +6,12 @@ For each input setting (``noise``: 0 is the clean row ``Ours``, 0.02 the noisy
 ``Ours-noise``, uniform in [-0.02, 0.02] along the normal, one fixed draw per model) and each
 decode (``decode``, default both: ``argmax``, the paper's, in the rows above; ``rules``, ours,
 the most probable vector that the release's command rules accept, in rows labelled
-``rules decode`` and recorded in each result file's ``decode``:
-:func:`deepcad_lit.lit.decoding.decode_rules`): the
+``rules decode``: :func:`deepcad_lit.lit.decoding.decode_rules`; ``fit``, ours, candidates
+built and checked against each model's input cloud alone, the nearest kept, rows labelled
+``fit decode``: :mod:`deepcad_lit.lit.fit`, its options the ``fit`` group, its retrieval index
+beside the checkpoint, made from the training split where missing; each recorded in the
+result file's ``decode``, and a fit's ``fit_cd`` / ``fit_source`` / ``fit_candidates`` /
+``fit_built`` beside it): the
 encoder maps every test model's cloud (the data's point-cloud cache, ``points``, put in the
 frame its checkpoint records unless ``points.frame`` says otherwise) to z, the
 autoencoder decodes it, and the predictions (``predictions_<row>/``, the release's result
@@ -30,6 +34,7 @@ import os
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
 from deepcad_lit.cad.atomic import write_text
@@ -40,7 +45,7 @@ from .evaluate_ae import (TABLE_HEADER, TABLE_RULE, config_protocols, default_gt
                           evaluate_predictions, table_line, write_report)
 from .reconstruct import write_predictions
 from .train import write_json
-from .train_pc2cad import build_datamodule
+from .train_pc2cad import build_datamodule, build_index_datamodule
 
 log = logging.getLogger(__name__)
 
@@ -58,12 +63,14 @@ def row_name(noise: float) -> str:
 
 
 def predict(model, datamodule, out: str | os.PathLike, use_ae: bool = False,
-            device: str = "cpu", progress: bool = True, decode: str = "argmax"
-            ) -> dict[str, Any]:
+            device: str = "cpu", progress: bool = True, decode: str = "argmax",
+            fit_options=None, index=None) -> dict[str, Any]:
     """Write one result file per test model: the point-cloud encoder's decoded prediction
     (or, ``use_ae``, the autoencoder's reconstruction from the vector), decoded by
-    ``decode`` (:data:`~deepcad_lit.lit.autoencoder.DECODES`), and the stored vector as
-    ground truth. Returns counts."""
+    ``decode`` (:data:`~deepcad_lit.lit.fit.PC2CAD_DECODES`; ``fit`` checks its candidates
+    against the model's input cloud alone, :func:`~deepcad_lit.lit.fit.fit_decode`, and
+    records the fit in the file), and the stored vector as ground truth. Returns counts."""
+    from deepcad_lit.lit.fit import fit_decode
 
     def decode_batch(batch: dict, keep: list[int], gts) -> tuple:
         if use_ae:
@@ -71,13 +78,36 @@ def predict(model, datamodule, out: str | os.PathLike, use_ae: bool = False,
                                 batch["args"][keep].to(device))
         else:
             z = model(batch["points"][keep].to(device))
-        return model.decode_vectors(z, decode).cpu().numpy(), [{"decode": decode}] * len(keep)
+        if decode == "fit" and not use_ae:
+            choices = fit_decode(model, batch["points"][keep].cpu(), fit_options, index, z=z)
+            return (np.stack([c.vec for c in choices]),
+                    [{"decode": decode, **c.attrs()} for c in choices])
+        ae_decode = "rules" if decode == "fit" else decode     # the autoencoder: no cloud
+        return (model.decode_vectors(z, ae_decode).cpu().numpy(),
+                [{"decode": ae_decode}] * len(keep))
 
     out = Path(out)
     datamodule.setup("test")
     written, _ = write_predictions(datamodule, out, decode_batch,
                                    "autoencoder" if use_ae else "point clouds", progress=progress)
     return {"written": written, "out": str(out)}
+
+
+def retrieval_index(cfg: DictConfig, model):
+    """The fit check's retrieval index: ``index=PATH``, or the one beside the checkpoint;
+    made there from the data's training split where it is missing (it belongs to the
+    autoencoder and the split, not to the encoder)."""
+    from deepcad_lit.data.retrieval import index_path, write_index
+    from deepcad_lit.lit.fit import build_index, load_index
+
+    path = Path(cfg.get("index") or index_path(cfg.ckpt))
+    sha = model.hparams["ae_sha256"]
+    if not path.exists():
+        datamodule = build_index_datamodule(cfg)
+        log.info("making the retrieval index of the training split -> %s", path)
+        write_index(path, build_index(model.ae, datamodule.dataloader("train", shuffle=False),
+                                      sha, progress=bool(cfg.get("progress", True))))
+    return load_index(path, sha)
 
 
 def table(rows: list[dict[str, Any]]) -> str:
@@ -102,10 +132,17 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     noises = [float(x) for x in (OmegaConf.to_container(cfg.noise)
                                  if OmegaConf.is_list(cfg.noise) else [cfg.noise])]
     decodes = config_decodes(cfg)
+    fit_options = index = None
+    if "fit" in decodes:
+        from deepcad_lit.lit.fit import FitOptions
+        fit_options = FitOptions.from_config(cfg.get("fit"), workers=cfg.get("workers"),
+                                             protocol=str(cfg.get("protocol") or "release"))
+        if "retrieval" in fit_options.sources and fit_options.retrieval:
+            index = retrieval_index(cfg, model)
     settings: list[tuple[str, float, bool, str]] = []
     for decode in decodes:
         settings += [(row_name(x), x, False, decode) for x in noises]
-        if cfg.get("ae_reference", True):
+        if cfg.get("ae_reference", True) and decode != "fit":   # fit: the rules row's
             settings.append(("Autoencoder (same ids)", 0.0, True, decode))
     protocols = config_protocols(cfg)
     # the clouds in the frame the encoder was trained on (its checkpoint says), unless told
@@ -129,7 +166,8 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         slug = _slug(name) + ("" if decode == "argmax" else f"_{decode}")
         folder = out_dir / f"predictions_{slug}"
         predict(model, datamodule, folder, use_ae=use_ae, device=device,
-                progress=bool(cfg.get("progress", True)), decode=decode)
+                progress=bool(cfg.get("progress", True)), decode=decode,
+                fit_options=fit_options, index=index)
         preds, unreadable = load_predictions(folder)
         report = evaluate_predictions(
             preds, gt_json=gt_json, n_points=int(cfg.n_points), seed=int(cfg.seed),
@@ -153,18 +191,19 @@ def run(cfg: DictConfig) -> dict[str, Any]:
 
 
 def config_decodes(cfg: DictConfig) -> list[str]:
-    """``decode``: one name or a list of :data:`~deepcad_lit.lit.autoencoder.DECODES`, each a
-    set of rows (the paper's argmax first where it is asked)."""
-    from deepcad_lit.lit.autoencoder import DECODES
+    """``decode``: one name or a list of :data:`~deepcad_lit.lit.fit.PC2CAD_DECODES`, each a
+    set of rows (the paper's argmax first where it is asked, then rules, then fit)."""
+    from deepcad_lit.lit.fit import PC2CAD_DECODES
 
+    order = ("argmax", "rules", "fit")
     value = cfg.get("decode") or "argmax"
     names = [str(x) for x in (OmegaConf.to_container(value) if OmegaConf.is_list(value)
                               else [value])]
-    bad = [n for n in names if n not in DECODES]
+    bad = [n for n in names if n not in PC2CAD_DECODES]
     if bad or not names:
-        raise UsageError(f"decode={names}: expected {' or '.join(DECODES)} (or a list of them)",
-                         "decode=[argmax,rules] (the default) or decode=argmax")
-    return sorted(dict.fromkeys(names), key=DECODES.index)
+        raise UsageError(f"decode={names}: expected {', '.join(order)} (or a list of them)",
+                         "decode=[argmax,rules,fit] (the default) or decode=argmax")
+    return sorted(dict.fromkeys(names), key=order.index)
 
 
 def _slug(name: str) -> str:

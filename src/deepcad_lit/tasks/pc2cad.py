@@ -18,7 +18,13 @@ box: its box centred on the scan's with the scan's largest extent
 its units. A checkpoint trained on dataset-frame clouds (one that records no frame) still
 runs the same way, with a warning: its encoder never saw a centred cloud, so its solids are
 often invalid or off; retrain it (task=train_pc2cad, points.frame=bbox, the default).
-The decode (``decode``): ``rules`` (default, ours) writes the most probable vector whose
+The decode (``decode``): ``fit`` (default, ours) makes candidate vectors -- the rules decode of
+z, the training models nearest to z in the autoencoder's latent space (the retrieval index
+beside the checkpoint, ``index=PATH`` elsewhere), z with noise, the decoder's next most
+probable vectors -- builds each in the workers, places it on the input as below, and keeps
+the one nearest the input cloud in Chamfer distance (:mod:`deepcad_lit.lit.fit`; its options
+are the ``fit`` group of ``conf/task/pc2cad.yaml``: ``fit.candidates``, ``fit.time_limit``
+seconds per input, ``fit.sources``...). ``rules`` writes the most probable vector whose
 commands pass the release's command rules (:func:`deepcad_lit.lit.decoding.decode_rules`: a
 row after an extrusion that is not SOL, a circle among other curves, an extrusion of nothing
 -- what most argmax predictions of a point cloud that build nothing break); ``argmax`` the
@@ -32,8 +38,11 @@ Outputs per input ``NAME.EXT`` in ``out`` (default: the run dir), each written a
 - ``NAME.h5``: ``vec`` (N, 17) int64, the CAD vector (normalised frame, up to its EOS;
   ``read_vec`` reads it), ``z`` (d_z,), ``points`` (n, 3) float32 the input as the encoder
   read it; attributes ``input``, ``center``, ``scale`` (the scan's frame), ``frame`` (the
-  checkpoint's), ``normalize``, ``ckpt``, ``valid``, ``reason``, ``decode``, and for a solid
-  ``solid_box`` (its (2, 3) box as decoded) and ``placed_box`` (as written);
+  checkpoint's), ``normalize``, ``ckpt``, ``valid``, ``reason``, ``decode``, for a solid
+  ``solid_box`` (its (2, 3) box as decoded) and ``placed_box`` (as written), and for
+  ``decode=fit`` ``fit_cd`` (the kept candidate's Chamfer distance to the input in the box
+  frame; NaN where none built), ``fit_source`` (which candidate won), ``fit_candidates`` and
+  ``fit_built`` (how many were made and built);
 - ``NAME.step``: the solid in the input's frame (absent where the vector makes no solid),
   built from the decoded rows by the release's rules (``protocol=release``, as
   ``task=generate``: sketch rows after the last extrusion dropped; ``protocol=strict``: the
@@ -85,6 +94,7 @@ class Input:
     boxes: np.ndarray | None = None             # (4, 3): the solid's box as decoded, placed
     z: np.ndarray | None = None
     vec: np.ndarray | None = None
+    fit: Any = None                             # decode=fit: the FitChoice (lit/fit.py)
     status: str = "pending"                     # done | invalid | bad | skipped
     reason: str = ""
     outputs: dict[str, str] = field(default_factory=dict)
@@ -123,13 +133,16 @@ def prepare_input(item: Input, n_points: int, seed: int, normalize: str) -> None
 
 
 def encode(model, items: list[Input], device: str = "cpu", batch_size: int = 32,
-           decode: str = "rules") -> None:
-    """z and the vector ``decode`` makes of it (``rules`` or ``argmax``,
-    :meth:`~deepcad_lit.lit.pc2cad.PointCloudEncoderModule.decode_vectors`) of every
-    prepared item (in batches)."""
+           decode: str = "fit", fit_options=None, index=None, progress: bool = False) -> None:
+    """z and the vector ``decode`` makes of it of every prepared item (in batches): ``fit``
+    the best fit among candidates, each built and checked against the item's points
+    (:func:`deepcad_lit.lit.fit.fit_decode`, with ``fit_options`` and the retrieval
+    ``index``), ``rules`` or ``argmax`` the decoder's own
+    (:meth:`~deepcad_lit.lit.pc2cad.PointCloudEncoderModule.decode_vectors`)."""
     import torch
 
     from deepcad_lit.data.results import cut_at_eos
+    from deepcad_lit.lit.fit import FitOptions, fit_decode
 
     for lo in range(0, len(items), batch_size):
         chunk = items[lo:lo + batch_size]
@@ -140,9 +153,15 @@ def encode(model, items: list[Input], device: str = "cpu", batch_size: int = 32,
         batch = torch.as_tensor(np.stack(clouds), dtype=torch.float32, device=device)
         with torch.no_grad():
             z = model(batch)
-            vecs = model.decode_vectors(z, decode).cpu().numpy()
-        for it, zi, v in zip(chunk, z.cpu().numpy(), vecs):
-            it.z, it.vec = zi, cut_at_eos(v).astype(np.int64)
+            if decode == "fit":
+                choices = fit_decode(model, batch.cpu(), fit_options or FitOptions(), index,
+                                     z=z, progress=progress)
+                vecs = np.stack([c.vec for c in choices])
+            else:
+                choices = [None] * len(chunk)
+                vecs = model.decode_vectors(z, decode).cpu().numpy()
+        for it, zi, v, choice in zip(chunk, z.cpu().numpy(), vecs, choices):
+            it.z, it.vec, it.fit = zi, cut_at_eos(v).astype(np.int64), choice
 
 
 def write_vector_file(path: Path, item: Input, ckpt: str, valid: bool, reason: str,
@@ -157,6 +176,8 @@ def write_vector_file(path: Path, item: Input, ckpt: str, valid: bool, reason: s
                         "scale": item.frame.scale, "frame": frame, "normalize": normalize,
                         "ckpt": str(ckpt), "valid": valid, "reason": reason,
                         "decode": decode})
+        if item.fit is not None:
+            f.attrs.update(item.fit.attrs())
         if valid and item.boxes is not None:
             f.attrs.update({"solid_box": item.boxes[:2], "placed_box": item.boxes[2:]})
 
@@ -241,7 +262,8 @@ def pc2cad(model, inputs: list[Path], out: str | os.PathLike, ckpt: str = "",
            n_points: int = 2048, seed: int = 0, normalize: str = "bbox", device: str = "cpu",
            workers: int | None = None, timeout: float | None = 60.0,
            overwrite: bool = False, progress: bool = True, batch_size: int = 32,
-           protocol: str = "release", decode: str = "rules") -> list[Input]:
+           protocol: str = "release", decode: str = "fit", fit_options=None,
+           index=None) -> list[Input]:
     """Run every input file through ``model`` (a PointCloudEncoderModule); write the outputs
     (module doc). A bad file is recorded (status ``bad``) and the others go on."""
     frame = getattr(model, "cloud_frame", DATASET)
@@ -254,7 +276,7 @@ def pc2cad(model, inputs: list[Path], out: str | os.PathLike, ckpt: str = "",
     out.mkdir(parents=True, exist_ok=True)
     items = [Input(p, name) for p, name in zip(inputs, output_names(inputs))]
     todo: list[Input] = []
-    with progress_bar("read + encode", len(items), enabled=progress) as update:
+    with progress_bar("read", len(items), enabled=progress) as update:
         for it in items:
             if not overwrite and _written_by(out / f"{it.name}.h5", decode):
                 it.status = "skipped"
@@ -270,7 +292,9 @@ def pc2cad(model, inputs: list[Path], out: str | os.PathLike, ckpt: str = "",
                     it.status, it.reason = "bad", e.reason
                     log.warning("skipping %s: %s", it.path, e.reason)
             update(advance=1)
-        encode(model, todo, device=device, batch_size=batch_size, decode=decode)
+    # a fit check draws its own bar (the candidates built), one at a time
+    encode(model, todo, device=device, batch_size=batch_size, decode=decode,
+           fit_options=fit_options, index=index, progress=progress)
     payloads = {}
     for it in todo:
         it.outputs = {k: str(out / f"{it.name}.{k}") for k in ("h5", "step", "png")}
@@ -302,7 +326,15 @@ def report(items: list[Input], seconds: float) -> dict[str, Any]:
             "seconds_per_file": seconds / max(1, len(items) - counts["skipped"]),
             "files": [{"input": str(it.path), "status": it.status, "reason": it.reason,
                        **it.outputs, **({"placed_box": it.boxes[2:].tolist()}
-                                        if it.boxes is not None else {})} for it in items]}
+                                        if it.boxes is not None else {}),
+                       **(_fit_record(it.fit) if it.fit is not None else {})}
+                      for it in items]}
+
+
+def _fit_record(choice) -> dict[str, Any]:
+    """What report.json says of a fit-checked decode: the fit, the winner, the counts."""
+    return {"fit_cd": choice.fit_cd, "fit_source": choice.source,
+            "fit_candidates": choice.made, "fit_built": choice.built}
 
 
 def load_model(ckpt: str | os.PathLike, ae_ckpt: str | None = None, device: str = "cpu",
@@ -332,12 +364,21 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         raise UsageError(f"protocol={cfg.protocol!r} is not a protocol of task=pc2cad",
                          "protocol=release (the release's rules, the default) or "
                          "protocol=strict")
-    from deepcad_lit.lit.autoencoder import DECODES
-    decode = str(cfg.get("decode") or "rules")
-    if decode not in DECODES:
+    from deepcad_lit.lit.fit import PC2CAD_DECODES, FitOptions
+    decode = str(cfg.get("decode") or "fit")
+    if decode not in PC2CAD_DECODES:
         raise UsageError(f"decode={decode!r} is not a decode of task=pc2cad",
+                         "decode=fit (candidates checked against the input, the default), "
                          "decode=rules (the most probable vector the release's command rules "
-                         "accept, the default) or decode=argmax (the paper's)")
+                         "accept) or decode=argmax (the paper's)")
+    fit_options = None
+    if decode == "fit":
+        try:
+            fit_options = FitOptions.from_config(
+                cfg.get("fit"), protocol=str(cfg.get("protocol") or "release"),
+                workers=cfg.get("workers"))
+        except (TypeError, ValueError) as e:
+            raise UsageError(f"fit options: {e}", "see conf/task/pc2cad.yaml's fit group")
     if cfg.get("workers") != 0:
         from deepcad_lit.cad.workers import warm_up
         warm_up()                  # the workers' kernel imports while torch imports here
@@ -348,6 +389,11 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     out = Path(cfg.get("out") or cfg.paths.output_dir)
     device = cfg.get("device") or "cpu"
     model = load_model(cfg.ckpt, cfg.get("ae_ckpt"), device)
+    index = None
+    if decode == "fit" and "retrieval" in fit_options.sources and fit_options.retrieval:
+        from deepcad_lit.data.retrieval import index_path
+        from deepcad_lit.lit.fit import load_index
+        index = load_index(cfg.get("index") or index_path(cfg.ckpt), model.hparams["ae_sha256"])
     t0 = time.perf_counter()
     items = pc2cad(model, inputs, out, ckpt=str(cfg.ckpt), n_points=int(cfg.n_points),
                    seed=int(cfg.seed), normalize=str(cfg.normalize), device=device,
@@ -355,7 +401,8 @@ def run(cfg: DictConfig) -> dict[str, Any]:
                    overwrite=bool(cfg.get("overwrite", False)),
                    progress=bool(cfg.get("progress", True)),
                    batch_size=int(cfg.get("batch_size", 32)),
-                   protocol=str(cfg.get("protocol") or "release"), decode=decode)
+                   protocol=str(cfg.get("protocol") or "release"), decode=decode,
+                   fit_options=fit_options, index=index)
     summary = {**report(items, time.perf_counter() - t0), "frame": model.cloud_frame,
                "normalize": str(cfg.normalize), "decode": decode}
     write_text(out / REPORT_NAME, json.dumps(summary, indent=1))

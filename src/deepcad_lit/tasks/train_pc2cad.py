@@ -55,6 +55,30 @@ def build_datamodule(cfg: DictConfig, **overrides):
     return hydra.utils.instantiate(cfg.data, **kwargs)
 
 
+def build_index_datamodule(cfg: DictConfig):
+    """The data config's CADDataModule as the retrieval index reads it: the vectors of its
+    splits as stored (no point clouds, no augmentation, no stream or mix)."""
+    return hydra.utils.instantiate(cfg.data, augment=False, stream=None, mix=None,
+                                   batch_size=256)
+
+
+def write_retrieval_index(cfg: DictConfig, model, checkpoint_dir: Path) -> Path:
+    """The fit check's retrieval index of the training split
+    (:class:`~deepcad_lit.data.retrieval.RetrievalIndex`), beside the checkpoints, where
+    ``task=pc2cad`` finds it."""
+    from deepcad_lit.data.retrieval import INDEX_NAME, write_index
+    from deepcad_lit.lit.fit import build_index
+
+    datamodule = build_index_datamodule(cfg)
+    datamodule.prepare_data()
+    datamodule.setup(None)
+    index = build_index(model.ae, datamodule.dataloader("train", shuffle=False),
+                        model.hparams["ae_sha256"], progress=bool(cfg.get("progress", True)))
+    path = write_index(checkpoint_dir / INDEX_NAME, index)
+    log.info("retrieval index of %d training models -> %s", len(index), path)
+    return path
+
+
 def _monitor(cfg: DictConfig) -> None:
     """Point the checkpoint and early-stopping callbacks at ``cfg.monitor`` (the callbacks
     group is written for the autoencoder's val/acc_param, which this module logs only every
@@ -134,8 +158,11 @@ def run(cfg: DictConfig) -> dict:
                               "without_cloud": datamodule.points_mix_no_cloud,
                               "held_out": datamodule.points_mix_excluded}
     final_checkpoint = str(final) if final is not None and final.is_file() else None
+    if final_checkpoint is not None and trainer.is_global_zero:
+        head["retrieval_index"] = str(write_retrieval_index(cfg, model, final.parent))
     return write_metrics(trainer, model, output_dir, head, best, metrics,
                          final_checkpoint=final_checkpoint)
 
 
-__all__ = ["run", "build_datamodule", "point_options"]
+__all__ = ["run", "build_datamodule", "build_index_datamodule", "write_retrieval_index",
+           "point_options"]
