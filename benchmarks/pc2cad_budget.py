@@ -30,7 +30,9 @@ queue, and a rerun keeps what is finished (a seed's training or evaluation with 
 Prints one row a seed (steps; clean / noisy / autoencoder ACC_cmd, ACC_param, median CD x
 10^3, invalid; the gap) and, with seeds, the min / median of each. The last line is one JSON
 object: ``clean`` and ``noisy`` (each ``acc_cmd``, ``acc_param``, ``median_cd``,
-``invalid_ratio``; fractions, CD unscaled), ``ae`` (the same for the autoencoder),
+``median_cd_all`` (the median over every model, an invalid one infinite), ``invalid_ratio``;
+fractions, CD unscaled), ``ae`` (the same for the autoencoder), ``train_fit`` (each seed's
+encoder on its own training clouds: latent MSE, ACC of argmax and rules),
 ``ae_acc_cmd``, ``gap_cmd`` (= ``ae_acc_cmd`` - clean ``acc_cmd``), ``gap_invalid`` (clean
 invalid - the autoencoder's), ``noisy_drop_cmd`` (clean - noisy ACC_cmd), ``steps``,
 ``minutes``, ``cpu``, ``threads``, ``ae_ckpt``, ``label``, ``overrides``; with seeds the
@@ -55,7 +57,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from equal_budget import _two_at_once, compose_config  # noqa: E402  (the same runner, config)
 
 ROWS = {"clean": "Ours", "noisy": "Ours-noise", "ae": "Autoencoder (same ids)"}
-FIGURES = ("acc_cmd", "acc_param", "median_cd", "invalid_ratio")
+FIGURES = ("acc_cmd", "acc_param", "median_cd", "median_cd_all", "invalid_ratio")
 TOP = ("ae_acc_cmd", "gap_cmd", "gap_invalid", "noisy_drop_cmd", "steps", "minutes")
 
 
@@ -78,10 +80,12 @@ def main() -> None:
                         help="leave out +experiment=pc2cad_cpu (a row, or the common "
                              "overrides, naming +experiment=... leaves it out anyway: "
                              "pc2cad_small_data and those over it include it)")
-    parser.add_argument("--decode", default="argmax", choices=("argmax", "rules"),
-                        help="the rows read from each evaluation (it scores both): argmax, "
-                             "the paper's (default), or rules (ours: the most probable vector "
-                             "that the release's command rules accept)")
+    parser.add_argument("--decode", default="argmax", choices=("argmax", "rules", "fit"),
+                        help="the rows read from each evaluation (it scores all three): "
+                             "argmax, the paper's (default), rules (ours: the most probable "
+                             "vector that the release's command rules accept) or fit (ours: "
+                             "candidates checked against the input cloud; the autoencoder's "
+                             "row is then its rules decode's)")
     parser.add_argument("--prepare", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("overrides", nargs="*", help="Hydra overrides of the training")
     ns = parser.parse_args()
@@ -267,15 +271,17 @@ def read_row(folder: Path, seed: int, decode: str = "argmax") -> dict[str, Any] 
         return None
     row: dict[str, Any] = {"seed": seed}
     for key, method in ROWS.items():
+        want = "rules" if key == "ae" and decode == "fit" else decode   # no cloud: no fit
         found = [r for r in ev["rows"] if r["method"] == method and
-                 r.get("decode", "argmax") == decode and
+                 r.get("decode", "argmax") == want and
                  r.get("protocol", "release") == "release"]
         if not found:
             return None
         r = found[0]
-        cd = r.get("cd_median_x1e3")
+        cd, cd_all = r.get("cd_median_x1e3"), r.get("cd_median_all_x1e3")
         row[key] = {"acc_cmd": r["acc_cmd"], "acc_param": r["acc_param"],
                     "median_cd": None if cd is None else cd / 1000.0,
+                    "median_cd_all": None if cd_all is None else cd_all / 1000.0,
                     "invalid_ratio": r["invalid_ratio"]}
     row["ae_acc_cmd"] = row["ae"]["acc_cmd"]
     row["gap_cmd"] = row["ae_acc_cmd"] - row["clean"]["acc_cmd"]
@@ -286,6 +292,7 @@ def read_row(folder: Path, seed: int, decode: str = "argmax") -> dict[str, Any] 
     row["best_checkpoint"] = train.get("best_checkpoint")
     row["minutes"] = _minutes(folder / "train")
     row["test_ids"] = ev.get("test_ids")
+    row["train_fit"] = ev.get("train_fit")
     return row
 
 

@@ -275,6 +275,10 @@ def test_evaluate_pc2cad_scores_every_decode_and_the_rules_rows_pass_the_rules(
     assert "| Ours (release protocol) |" in table
     assert "| Ours (release protocol, rules decode) |" in table
     assert "| Ours (release protocol, fit decode) |" in table
+    fit = result["train_fit"]                   # the encoder on its own training clouds
+    assert fit["models"] > 0 and fit["mse"] >= 0
+    assert all(0 <= fit[d]["acc_cmd"] <= 1 for d in ("argmax", "rules"))
+    assert "The training split's clouds" in table
     fits, _ = load_predictions(out / "predictions_ours_fit")
     assert fits and all(p.decode == "fit" for p in fits)
     for p in fits:

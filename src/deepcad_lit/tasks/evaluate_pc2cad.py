@@ -93,6 +93,39 @@ def predict(model, datamodule, out: str | os.PathLike, use_ae: bool = False,
     return {"written": written, "out": str(out)}
 
 
+def training_fit(cfg: DictConfig, model, frame: str, device: str = "cpu",
+                 decodes: tuple[str, ...] = ("argmax", "rules")) -> dict[str, Any]:
+    """How well the encoder fits the clouds it was trained on: its latent MSE to the
+    autoencoder's z and ACC_cmd / ACC_param (release protocol, no kernel) of each decode, on
+    the training split's clean clouds (the data's standard cache, one fixed draw a model, in
+    ``frame``), beside the test rows (an encoder that scores no better here than on the test
+    clouds underfits)."""
+    import torch
+
+    from deepcad_lit.metrics import CommandAccuracy, ParameterAccuracy
+
+    points = {**dict(OmegaConf.to_container(cfg.points, resolve=True)), "noise": 0.0,
+              "frame": frame}
+    datamodule = build_datamodule(cfg, points=points, max_val=0, augment=False)
+    datamodule.prepare_data()
+    datamodule.setup(None)
+    accs = {d: (CommandAccuracy(), ParameterAccuracy(int(cfg.get("eta", 3)))) for d in decodes}
+    se, n = 0.0, 0
+    with torch.no_grad():
+        for batch in datamodule.dataloader("train", shuffle=False):
+            z_hat = model(batch["points"].to(device))
+            z = model.ae.encode(batch["command"].to(device), batch["args"].to(device))
+            se += float(((z_hat - z) ** 2).mean(1).sum())
+            n += len(z)
+            for d, (cmd, param) in accs.items():
+                pred = model.decode_vectors(z_hat, d).cpu()
+                cmd.update(pred, batch["vec"])
+                param.update(pred, batch["vec"])
+    return {"models": n, "mse": se / max(1, n),
+            **{d: {"acc_cmd": float(c.compute()), "acc_param": float(p.compute())}
+               for d, (c, p) in accs.items()}}
+
+
 def retrieval_index(cfg: DictConfig, model):
     """The fit check's retrieval index: ``index=PATH``, or the one beside the checkpoint;
     made there from the data's training split where it is missing (it belongs to the
@@ -181,10 +214,18 @@ def run(cfg: DictConfig) -> dict[str, Any]:
             rows.append(summary)
             log.info("%s", table_line(name, summary))
     text = table(rows + PAPER_ROWS)
+    fit = None
+    if cfg.get("train_fit", True):
+        fit = training_fit(cfg, model, frame, device)
+        text += ("\n\nThe training split's clouds (clean, " + str(fit["models"]) + " models): "
+                 + ", ".join(f"{d} ACC_cmd {100 * fit[d]['acc_cmd']:.2f} ACC_param "
+                             f"{100 * fit[d]['acc_param']:.2f}" for d in ("argmax", "rules"))
+                 + f"; latent MSE {fit['mse']:.4f}")
+        log.info("training clouds: %s", text.rsplit(": ", 1)[-1])
     write_text(out_dir / "table.md", text + "\n")
     result = {"ckpt": str(cfg.ckpt), "frame": frame, "ae_ckpt": model.hparams["ae_ckpt"],
               "ae_sha256": model.hparams["ae_sha256"], "test_ids": len(ids or []),
-              "gt_json": gt_json, "rows": rows, "paper": PAPER_ROWS}
+              "gt_json": gt_json, "rows": rows, "paper": PAPER_ROWS, "train_fit": fit}
     write_json(out_dir / "metrics.json", result)
     print(text)
     return result
