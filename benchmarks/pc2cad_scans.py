@@ -27,7 +27,9 @@ pictures: ``out/NAME.png``, the input points beside the solid, both in the scan'
 The last line is one JSON object: ``inputs``, ``step_files``, ``step_read_back``, ``summary``
 (per kind of input, ``stl`` and ``ply``: STEP files read back, the medians of ``cd_x1e3`` and
 of ``cd_dataset_x1e3`` over the same models and their ratio, the median box errors), ``rows``,
-``frame`` (the checkpoint's) and ``cpu``.
+``frame`` (the checkpoint's) and ``cpu``; with ``--time-each``, ``seconds_per_input`` (each
+input through task=pc2cad's job alone, in process, the model loaded once) and
+``seconds_median``.
 """
 
 from __future__ import annotations
@@ -101,7 +103,8 @@ def write_inputs(models: list[tuple[str, Path]], folder: Path) -> list[dict]:
         for stem, kind, box in ((name, "stl", mesh.bounds),
                                 (f"{name}_scan", "ply", np.stack([pts.min(0), pts.max(0)]))):
             made.append({"id": mid, "name": stem, "kind": kind, "mesh": mesh, "scale": scale,
-                         "box": np.asarray(box, np.float64)})
+                         "box": np.asarray(box, np.float64),
+                         "path": folder / f"{stem}.{'stl' if kind == 'stl' else 'ply'}"})
     return made
 
 
@@ -128,6 +131,7 @@ def dataset_frame_reference(ckpt: str, models: list[tuple[str, Path]],
     from deepcad_lit.tasks.pc2cad import Input, encode, load_model
 
     model = load_model(ckpt)
+    fit_options, index = fit_setup(ckpt, model, decode, workers)
     items, truth = [], {}
     for mid, path in models:
         solid = build_solid(load_json(path).normalize(), str(path))
@@ -135,7 +139,7 @@ def dataset_frame_reference(ckpt: str, models: list[tuple[str, Path]],
         items.append(Input(Path(path), mid, points=cloud[:, :3].astype(np.float32),
                            normals=cloud[:, 3:]))
         truth[mid] = np.asarray(sample_points(solid, 2000, seed=0))
-    encode(model, items, decode=decode)
+    encode(model, items, decode=decode, fit_options=fit_options, index=index)
     out, vectors = {}, {}
     for it in items:
         try:
@@ -147,6 +151,39 @@ def dataset_frame_reference(ckpt: str, models: list[tuple[str, Path]],
                     **({"cd_dataset_x1e3": 1e3 * chamfer(r.points, truth[mid])}
                        if r.valid else {})}
     return out
+
+
+def fit_setup(ckpt: str, model, decode: str, workers: int | None):
+    """(FitOptions, retrieval index) as task=pc2cad makes them for ``decode=fit`` (the
+    defaults of conf/fit/default.yaml, the index beside the checkpoint); (None, None) else."""
+    if decode != "fit":
+        return None, None
+    import yaml
+
+    from deepcad_lit.data.retrieval import index_path
+    from deepcad_lit.lit.fit import FitOptions, load_index
+    defaults = yaml.safe_load((ROOT / "conf" / "fit" / "default.yaml").read_text())
+    return (FitOptions.from_config(defaults, workers=workers),
+            load_index(index_path(ckpt), model.hparams["ae_sha256"]))
+
+
+def time_each(ckpt: str, inputs: list[Path], out: Path, decode: str,
+              workers: int | None) -> list[float]:
+    """Seconds of task=pc2cad's job for each input on its own (read, encode, decode, build,
+    STEP, PNG; the model loaded once before, the kernel's workers warmed)."""
+    from deepcad_lit.cad.workers import warm_up
+    from deepcad_lit.tasks.pc2cad import load_model, pc2cad
+
+    warm_up()
+    model = load_model(ckpt)
+    fit_options, index = fit_setup(ckpt, model, decode, workers)
+    seconds = []
+    for path in inputs:
+        t0 = time.perf_counter()
+        pc2cad(model, [path], out, ckpt=ckpt, workers=workers, overwrite=True, progress=False,
+               decode=decode, fit_options=fit_options, index=index)
+        seconds.append(time.perf_counter() - t0)
+    return seconds
 
 
 def summarize(rows: list[dict]) -> dict:
@@ -194,9 +231,12 @@ def main() -> None:
     parser.add_argument("--out", default=None, help="default: logs/pc2cad_scans/<time>")
     parser.add_argument("--workers", type=int, default=None,
                         help="task=pc2cad's workers (default: all cores)")
-    parser.add_argument("--decode", default="rules", choices=("rules", "argmax"),
+    parser.add_argument("--decode", default="fit", choices=("fit", "rules", "argmax"),
                         help="task=pc2cad's decode, also for the dataset-frame reference "
-                             "(default: rules, the task's)")
+                             "(default: fit, the task's)")
+    parser.add_argument("--time-each", action="store_true",
+                        help="also time task=pc2cad's job on each input alone (in process, "
+                             "the model loaded once): seconds_per_input and their median")
     ns = parser.parse_args()
     import trimesh
     from build123d import import_step
@@ -254,6 +294,13 @@ def main() -> None:
               f"   picture {row['png']}"
               + (f"   ({row['status']}: {row['reason']})" if row.get("reason") else ""))
     summary = summarize(rows)
+    timing = {}
+    if ns.time_each:
+        seconds = time_each(str(ns.ckpt), [item["path"] for item in inputs], out / "timed",
+                            ns.decode, ns.workers)
+        timing = {"seconds_per_input": seconds, "seconds_median": float(np.median(seconds))}
+        print(f"task=pc2cad on one input at a time ({ns.decode} decode): median "
+              f"{timing['seconds_median']:.1f} s, max {max(seconds):.1f} s over {len(seconds)}")
     for kind, s in summary.items():
         print(f"{kind}: {s['step_read_back']} of {s['inputs']} read back; median CD x1e3 in "
               f"the scan's frame {s['cd_median_x1e3_same_models']}, from the dataset-frame "
@@ -262,7 +309,7 @@ def main() -> None:
     result = {"inputs": len(inputs), "step_files": sum(r["step"] for r in rows),
               "step_read_back": sum(bool(r.get("read_back")) for r in rows),
               "summary": summary, "frame": report_frame(out), "rows": rows, "cpu": cpu_name(),
-              "ckpt": str(ns.ckpt), "decode": ns.decode, "exit_code": code}
+              "ckpt": str(ns.ckpt), "decode": ns.decode, "exit_code": code, **timing}
     print(json.dumps(result))
     sys.exit(code)
 
