@@ -30,53 +30,15 @@ from omegaconf import DictConfig, OmegaConf, open_dict
 
 from deepcad_lit.lit import precision
 from deepcad_lit.machine import choose_threads
-
-from .train import (command, fit_and_test, instantiate_list, one_process_only,
-                    resume_checkpoint, user_overrides, write_metrics)
+from deepcad_lit.runs.command import command, user_overrides
+from deepcad_lit.runs.pc2cad import build_datamodule, point_options, write_retrieval_index
+from deepcad_lit.runs.processes import one_process_only
+from deepcad_lit.runs.training import (fit_and_test, instantiate_list, resume_checkpoint,
+                                       write_metrics)
 
 log = logging.getLogger(__name__)
 
 FINAL_NAME = "final.ckpt"
-
-
-def point_options(cfg: DictConfig) -> dict:
-    """The task's ``points`` options as a plain dict."""
-    points = cfg.get("points")
-    return dict(OmegaConf.to_container(points, resolve=True)) if points is not None else {}
-
-
-def build_datamodule(cfg: DictConfig, **overrides):
-    """The data config's CADDataModule with point clouds (``cfg.points``), the task's
-    ``batch_size``, and ``overrides``."""
-    kwargs: dict[str, Any] = {"points": point_options(cfg)}
-    if cfg.get("batch_size"):
-        kwargs["batch_size"] = int(cfg.batch_size)
-    kwargs.update(overrides)
-    return hydra.utils.instantiate(cfg.data, **kwargs)
-
-
-def build_index_datamodule(cfg: DictConfig):
-    """The data config's CADDataModule as the retrieval index reads it: the vectors of its
-    splits as stored (no point clouds, no augmentation, no stream or mix)."""
-    return hydra.utils.instantiate(cfg.data, augment=False, stream=None, mix=None,
-                                   batch_size=256)
-
-
-def write_retrieval_index(cfg: DictConfig, model, checkpoint_dir: Path) -> Path:
-    """The fit check's retrieval index of the training split
-    (:class:`~deepcad_lit.data.retrieval.RetrievalIndex`), beside the checkpoints, where
-    ``task=pc2cad`` finds it."""
-    from deepcad_lit.data.retrieval import INDEX_NAME, write_index
-    from deepcad_lit.lit.fit import build_index
-
-    datamodule = build_index_datamodule(cfg)
-    datamodule.prepare_data()
-    datamodule.setup(None)
-    index = build_index(model.ae, datamodule.dataloader("train", shuffle=False),
-                        model.hparams["ae_sha256"], progress=bool(cfg.get("progress", True)))
-    path = write_index(checkpoint_dir / INDEX_NAME, index)
-    log.info("retrieval index of %d training models -> %s", len(index), path)
-    return path
 
 
 def _monitor(cfg: DictConfig) -> None:
@@ -164,5 +126,4 @@ def run(cfg: DictConfig) -> dict:
                          final_checkpoint=final_checkpoint)
 
 
-__all__ = ["run", "build_datamodule", "build_index_datamodule", "write_retrieval_index",
-           "point_options"]
+__all__ = ["run", "build_datamodule", "point_options"]
