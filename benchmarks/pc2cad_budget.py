@@ -31,7 +31,8 @@ Prints one row a seed (steps; clean / noisy / autoencoder ACC_cmd, ACC_param, me
 10^3, invalid; the gap) and, with seeds, the min / median of each. The last line is one JSON
 object: ``clean`` and ``noisy`` (each ``acc_cmd``, ``acc_param``, ``median_cd``,
 ``median_cd_all`` (the median over every model, an invalid one infinite), ``invalid_ratio``;
-fractions, CD unscaled), ``ae`` (the same for the autoencoder), ``train_fit`` (each seed's
+and ``placed_median_cd``, ``placed_median_cd_all``, ``placed_invalid_ratio``: the solid as
+task=pc2cad writes it, placed on the input cloud's box; fractions, CD unscaled), ``ae`` (the same for the autoencoder), ``train_fit`` (each seed's
 encoder on its own training clouds: latent MSE, ACC of argmax and rules),
 ``ae_acc_cmd``, ``gap_cmd`` (= ``ae_acc_cmd`` - clean ``acc_cmd``), ``gap_invalid`` (clean
 invalid - the autoencoder's), ``noisy_drop_cmd`` (clean - noisy ACC_cmd), ``steps``,
@@ -57,7 +58,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from equal_budget import _two_at_once, compose_config  # noqa: E402  (the same runner, config)
 
 ROWS = {"clean": "Ours", "noisy": "Ours-noise", "ae": "Autoencoder (same ids)"}
-FIGURES = ("acc_cmd", "acc_param", "median_cd", "median_cd_all", "invalid_ratio")
+FIGURES = ("acc_cmd", "acc_param", "median_cd", "median_cd_all", "invalid_ratio",
+           "placed_median_cd", "placed_median_cd_all", "placed_invalid_ratio")
 TOP = ("ae_acc_cmd", "gap_cmd", "gap_invalid", "noisy_drop_cmd", "steps", "minutes")
 
 
@@ -283,6 +285,14 @@ def read_row(folder: Path, seed: int, decode: str = "argmax") -> dict[str, Any] 
                     "median_cd": None if cd is None else cd / 1000.0,
                     "median_cd_all": None if cd_all is None else cd_all / 1000.0,
                     "invalid_ratio": r["invalid_ratio"]}
+        # the solid as task=pc2cad writes it, placed on the input's box (where evaluated)
+        placed = [p for p in ev["rows"] if p["method"] == method and p.get("decode",
+                  "argmax") == want and p.get("protocol") == "placed"]
+        for fig, src in (("placed_median_cd", "cd_median_x1e3"),
+                         ("placed_median_cd_all", "cd_median_all_x1e3"),
+                         ("placed_invalid_ratio", "invalid_ratio")):
+            value = placed[0].get(src) if placed else None
+            row[key][fig] = value / 1000.0 if value is not None and "cd" in fig else value
     row["ae_acc_cmd"] = row["ae"]["acc_cmd"]
     row["gap_cmd"] = row["ae_acc_cmd"] - row["clean"]["acc_cmd"]
     row["gap_invalid"] = row["clean"]["invalid_ratio"] - row["ae"]["invalid_ratio"]

@@ -14,7 +14,9 @@ ground truth (release protocol, format.md section 5, on the evaluation's own dra
 
 Prints a table, a row per (row, input setting): min / median over the checkpoints of
 ACC_cmd, ACC_param, median CD x 10^3 (valid models), the median over every model (an invalid
-one infinite), invalid %, and the evaluation's wall minutes; with the CPU's name. The last
+one infinite), invalid % (the release protocol), and the same three of the solid as
+``task=pc2cad`` writes it, placed on the input cloud's box (``placed_*``); with the CPU's
+name. The last
 line is one JSON object: ``rows`` ([{label, overrides, noise, runs: [per checkpoint], median,
 min}]), ``ckpts``, ``data``, ``cpu``.
 """
@@ -32,6 +34,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 FIGURES = ("acc_cmd", "acc_param", "cd_median_x1e3", "cd_median_all_x1e3", "invalid_ratio")
+PLACED = ("cd_median_x1e3", "cd_median_all_x1e3", "invalid_ratio", "close_share")
 DEFAULT_ROWS = [
     "rules alone: fit.sources=[rules]",
     "retrieval alone: fit.sources=[retrieval]",
@@ -56,10 +59,15 @@ def read_rows(run: Path) -> dict[float, dict] | None:
         ev = json.loads((run / "metrics.json").read_text())
     except (OSError, ValueError):
         return None
-    out = {}
+    out: dict[float, dict] = {}
     for r in ev["rows"]:
-        if r.get("decode") == "fit" and r.get("protocol", "release") == "release":
-            out[float(r.get("noise", 0.0))] = {k: r.get(k) for k in FIGURES}
+        if r.get("decode") != "fit":
+            continue
+        row = out.setdefault(float(r.get("noise", 0.0)), {})
+        if r.get("protocol", "release") == "release":
+            row.update({k: r.get(k) for k in FIGURES})
+        elif r.get("protocol") == "placed":        # the solid as task=pc2cad writes it
+            row.update({f"placed_{k}": r.get(k) for k in PLACED})
     return out or None
 
 
@@ -101,16 +109,17 @@ def main() -> None:
             runs = [dict(p[x], ckpt=ns.ckpt[k], minutes=minutes.get((label, k)))
                     for k, p in enumerate(per) if p and x in p]
             med, low = {}, {}
-            for fig in FIGURES:
-                values = [r[fig] for r in runs if r[fig] is not None]
+            for fig in (*FIGURES, *(f"placed_{k}" for k in PLACED)):
+                values = [r[fig] for r in runs if r.get(fig) is not None]
                 med[fig] = statistics.median(values) if values else None
                 low[fig] = min(values) if values else None
             results.append({"label": label, "overrides": overrides, "noise": x, "runs": runs,
                             "median": med, "min": low})
     print(f"\nmachine: {cpu}; data {ns.data}; {len(ns.ckpt)} checkpoints; the fit decode; "
           "min / median over the checkpoints")
-    print("| row | noise | ACC_cmd | ACC_param | median CD | median CD (all) | invalid |")
-    print("|---|---|---|---|---|---|---|")
+    print("| row | noise | ACC_cmd | ACC_param | median CD | median CD (all) | invalid | "
+          "placed: median CD | median CD (all) | invalid |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
 
     def cell(r, fig, scale=1.0, fmt="{:.2f}"):
         lo, md = r["min"][fig], r["median"][fig]
@@ -121,8 +130,11 @@ def main() -> None:
     for r in results:
         print(f"| {r['label']} | {r['noise']:g} | {cell(r, 'acc_cmd', 100)} | "
               f"{cell(r, 'acc_param', 100)} | {cell(r, 'cd_median_x1e3')} | "
-              f"{cell(r, 'cd_median_all_x1e3')} | {cell(r, 'invalid_ratio', 100)} |")
-    print("(%; CD x 10^3; release protocol)")
+              f"{cell(r, 'cd_median_all_x1e3')} | {cell(r, 'invalid_ratio', 100)} | "
+              f"{cell(r, 'placed_cd_median_x1e3')} | {cell(r, 'placed_cd_median_all_x1e3')} | "
+              f"{cell(r, 'placed_invalid_ratio', 100)} |")
+    print("(%; CD x 10^3; release protocol, then the solid task=pc2cad writes, placed on the "
+          "input's box)")
     print(json.dumps({"rows": results, "ckpts": ns.ckpt, "data": ns.data, "cpu": cpu}))
 
 

@@ -275,6 +275,14 @@ def test_evaluate_pc2cad_scores_every_decode_and_the_rules_rows_pass_the_rules(
     assert "| Ours (release protocol) |" in table
     assert "| Ours (release protocol, rules decode) |" in table
     assert "| Ours (release protocol, fit decode) |" in table
+    # each row's solid as task=pc2cad writes it, placed on the input's box, scored beside
+    placed = [r for r in result["rows"] if r.get("protocol") == "placed"]
+    assert [(r["method"], r["decode"]) for r in placed] == [
+        ("Ours", "argmax"), ("Autoencoder (same ids)", "argmax"),
+        ("Ours", "rules"), ("Autoencoder (same ids)", "rules"), ("Ours", "fit")]
+    assert "| Ours (placed on the input, fit decode) |" in table
+    for r in placed:
+        assert 0 <= r["invalid_ratio"] <= 1 and r["models"] > 0
     fit = result["train_fit"]                   # the encoder on its own training clouds
     assert fit["models"] > 0 and fit["mse"] >= 0
     assert all(0 <= fit[d]["acc_cmd"] <= 1 for d in ("argmax", "rules"))
@@ -437,3 +445,29 @@ def test_the_scans_benchmark_scores_the_fit_and_the_dataset_frame_reference(trai
     assert summary["stl"]["step_read_back"] == 1 and summary["stl"]["cd_ratio"] == 2.0
     assert summary["stl"]["extent_error_median"] == pytest.approx(0.1)
     assert summary["ply"]["cd_ratio"] is None and summary["ply"]["cd_median_x1e3"] == 3.0
+
+
+def test_the_placed_figures_use_the_frame_the_encoder_read(trained, proc, tmp_path):
+    """runs.pc2cad.input_frames: the box frame of each test cloud drawn in the dataset frame
+    (noise included) is the one that maps it onto the box-frame cloud the encoder reads: the
+    same draw, framed last."""
+    from omegaconf import OmegaConf
+
+    from deepcad_lit.runs.pc2cad import build_datamodule, input_frames
+    cfg = compose_run(["task=evaluate_pc2cad", f"ckpt={trained['pc']}", *_data(proc),
+                       "points.progress=false"], tmp_path)
+    points = dict(OmegaConf.to_container(cfg.points, resolve=True))
+
+    def dm(frame):
+        return build_datamodule(cfg, points={**points, "noise": 0.02, "frame": frame},
+                                max_train=0, max_val=0)
+    frames = input_frames(dm("dataset"))
+    boxed = dm("bbox")
+    boxed.setup("test")
+    raw = dm("dataset")
+    raw.setup("test")
+    for a, b in zip(boxed.test_dataloader(), raw.test_dataloader()):
+        for mid, framed, cloud in zip(a["id"], a["points"].numpy(), b["points"].numpy()):
+            np.testing.assert_allclose(frames[mid].to_frame(cloud[:, :3]), framed[:, :3],
+                                       atol=1e-5)
+    assert frames

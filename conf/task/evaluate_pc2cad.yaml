@@ -11,6 +11,9 @@ ckpt: ???           # a checkpoint of task=train_pc2cad
 ae_ckpt: null       # the autoencoder, if it is no longer where the checkpoint says
 noise: [0.0, 0.02]  # one row per input setting: 0 = Ours, 0.02 = Ours-noise (along the normal)
 ae_reference: true  # also score the autoencoder's own reconstruction of the same ids
+placed: true        # also each row's solid as task=pc2cad writes it: its rows read by `protocol`
+                    # (no cut at the ground truth's length), placed on the input cloud's box,
+                    # its CD to the same ground truth (rows "... (placed on the input, ...)")
 train_fit: true     # also the encoder on its own training clouds: latent MSE, ACC of argmax
                     # and rules (no kernel), beside the test rows (metrics.json train_fit)
 decode: [argmax, rules, fit]  # a set of rows each: argmax (the paper's, the rows "Ours") |

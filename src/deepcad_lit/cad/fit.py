@@ -42,7 +42,25 @@ def framed_samples_strict(vec: Any, n_points: int = 2000, seed: int = 0) -> np.n
     return framed_samples(vec, n_points, seed, "strict")
 
 
+def placed_samples(payload: Any, n_points: int = 2000, seed: int = 0) -> np.ndarray:
+    """A :data:`~deepcad_lit.cad.workers.CloudJob`: the solid ``task=pc2cad`` writes for a
+    vector and an input, sampled. ``payload``: ``vec`` (N, 17), ``center`` / ``scale`` (the
+    input's :class:`~deepcad_lit.cad.frame.BoxFrame`), ``protocol``. Its rows read by
+    ``protocol``, built, placed on the input's box
+    (:func:`~deepcad_lit.cad.frame.place_solid`), ``n_points`` points drawn with ``seed``, in
+    the input's own units, (n_points, 3) float32."""
+    from .frame import place_solid
+    from .points import sample_points
+    from .sequence import generated_rows
+    from .solid import build_solid
+
+    solid = build_solid(generated_rows(np.asarray(payload["vec"]),
+                                       payload.get("protocol", "release")))
+    frame = BoxFrame(np.asarray(payload["center"], np.float64), float(payload["scale"]))
+    return np.asarray(sample_points(place_solid(solid, frame), n_points, seed), np.float32)
+
+
 #: The job of each protocol of ``task=pc2cad`` (picklable: top-level functions).
 JOBS = {"release": framed_samples, "strict": framed_samples_strict}
 
-__all__ = ["framed_samples", "framed_samples_strict", "JOBS"]
+__all__ = ["framed_samples", "framed_samples_strict", "placed_samples", "JOBS"]

@@ -49,7 +49,10 @@ from ..cad.sequence import release_rows
 #: The scoring protocols; the first is the tables' (the release's).
 PROTOCOLS: tuple[str, ...] = ("release", "strict")
 #: How tables and reports name them.
-PROTOCOL_LABELS = {"release": "release protocol", "strict": "strict"}
+PROTOCOL_LABELS = {"release": "release protocol", "strict": "strict",
+                   # not a protocol of result files: task=evaluate_pc2cad's figures of the
+                   # solid task=pc2cad writes, placed on the input cloud's box
+                   "placed": "placed on the input"}
 #: ``out_rows`` of a file that holds all the decoder's rows.
 RAW_ROWS = "raw"
 

@@ -43,7 +43,8 @@ from deepcad_lit.data.results import load_predictions
 
 from deepcad_lit.runs.evaluation import (config_protocols, default_gt_json, evaluate_predictions,
                                          write_report)
-from deepcad_lit.runs.pc2cad import build_datamodule, build_index_datamodule
+from deepcad_lit.runs.pc2cad import (build_datamodule, build_index_datamodule, input_frames,
+                                     placed_scores)
 from deepcad_lit.runs.reconstruction import write_predictions
 from deepcad_lit.runs.records import write_json
 from deepcad_lit.runs.tables import TABLE_HEADER, TABLE_RULE, table_line
@@ -186,6 +187,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
                     frame, model.cloud_frame)
     rows = []
     ids: list[str] | None = None
+    frames: dict[float, dict] = {}             # the inputs' box frames, per noise setting
     for name, noise, use_ae, decode in settings:
         # only the test split is scored: no clouds are sampled for the others
         datamodule = build_datamodule(cfg, points={**dict(OmegaConf.to_container(
@@ -214,6 +216,23 @@ def run(cfg: DictConfig) -> dict[str, Any]:
                        **report["protocols"][protocol]["summary"], "decode": decode}
             rows.append(summary)
             log.info("%s", table_line(name, summary))
+        if cfg.get("placed", True):         # what task=pc2cad writes: placed on the input
+            if noise not in frames:
+                frames[noise] = input_frames(build_datamodule(cfg, points={**dict(
+                    OmegaConf.to_container(cfg.points, resolve=True)), "noise": noise,
+                    "frame": "dataset"}, max_train=0, max_val=0))
+            placed = placed_scores(
+                preds, frames[noise], gt_json, n_points=int(cfg.n_points), seed=int(cfg.seed),
+                workers=cfg.get("workers"), timeout=cfg.get("timeout"),
+                cache_dir=cfg.get("cache_dir"), protocol=str(cfg.get("protocol") or "release"))
+            write_json(out_dir / slug / "placed.json", placed)
+            per_model = placed.pop("per_model")
+            summary = {"method": name, "noise": noise, "protocol": "placed",
+                       "acc_cmd": rows[-len(protocols)]["acc_cmd"],
+                       "acc_param": rows[-len(protocols)]["acc_param"], **placed,
+                       "decode": decode}
+            rows.append(summary)
+            log.info("%s (%d models)", table_line(name, summary), len(per_model))
     text = table(rows + PAPER_ROWS)
     fit = None
     if cfg.get("train_fit", True):
