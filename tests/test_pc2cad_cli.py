@@ -204,7 +204,14 @@ def test_pc2cad_on_a_scan_and_a_mesh_in_a_fresh_process(trained, inputs, tmp_pat
             vec = f["vec"][()]
             assert vec.shape[1] == 17 and f.attrs["valid"] and f["points"].shape == (2048, 3)
             assert f.attrs["frame"] == "bbox" and f.attrs["normalize"] == "bbox"
-            assert f.attrs["decode"] == "rules"                          # the task's default
+            assert f.attrs["decode"] == "fit"                            # the task's default
+            # the fit check: its candidates made and built, the winner's fit to the input (the
+            # autoencoder knows one model, so the winner is that model: a close fit)
+            assert f.attrs["fit_candidates"] >= f.attrs["fit_built"] >= 1
+            assert 0 <= f.attrs["fit_cd"] < 5e-3, f.attrs["fit_cd"]
+            entry = status[f"{name}.{'stl' if name == 'part' else 'ply'}"]
+            assert entry["fit_source"] == f.attrs["fit_source"]
+            assert entry["fit_cd"] == pytest.approx(f.attrs["fit_cd"])
             np.testing.assert_allclose(f.attrs["placed_box"], [b_lo, b_hi], rtol=1e-3,
                                        atol=1e-3 * size)
             np.testing.assert_allclose(np.abs(f["points"][()]).max(), 0.75, atol=1e-5)
@@ -247,10 +254,11 @@ def test_one_bad_file_is_one_clear_error(trained, inputs, tmp_path):
                                 "protocol=lenient"], tmp_path))
 
 
-def test_evaluate_pc2cad_scores_both_decodes_and_the_rules_rows_pass_the_rules(
+def test_evaluate_pc2cad_scores_every_decode_and_the_rules_rows_pass_the_rules(
         trained, proc, tmp_path):
-    """task=evaluate_pc2cad: the paper's rows (argmax) and the same rows decoded by the rules
-    decode beside them, labelled; every prediction of a rules row passes the command rules."""
+    """task=evaluate_pc2cad: the paper's rows (argmax), the same rows decoded by the rules
+    decode and by the fit check beside them, labelled; every prediction of a rules row passes
+    the command rules; every fit row's file records its fit, made from the input alone."""
     from deepcad_lit.data.results import load_predictions
     from deepcad_lit.models.validity import syntax_valid_probability
     from deepcad_lit.tasks import evaluate_pc2cad
@@ -262,10 +270,28 @@ def test_evaluate_pc2cad_scores_both_decodes_and_the_rules_rows_pass_the_rules(
     assert [(r["method"], r["decode"]) for r in result["rows"]
             if r.get("protocol", "release") == "release"] == [
         ("Ours", "argmax"), ("Autoencoder (same ids)", "argmax"),
-        ("Ours", "rules"), ("Autoencoder (same ids)", "rules")]
+        ("Ours", "rules"), ("Autoencoder (same ids)", "rules"), ("Ours", "fit")]
     table = (out / "table.md").read_text()
     assert "| Ours (release protocol) |" in table
     assert "| Ours (release protocol, rules decode) |" in table
+    assert "| Ours (release protocol, fit decode) |" in table
+    # each row's solid as task=pc2cad writes it, placed on the input's box, scored beside
+    placed = [r for r in result["rows"] if r.get("protocol") == "placed"]
+    assert [(r["method"], r["decode"]) for r in placed] == [
+        ("Ours", "argmax"), ("Autoencoder (same ids)", "argmax"),
+        ("Ours", "rules"), ("Autoencoder (same ids)", "rules"), ("Ours", "fit")]
+    assert "| Ours (placed on the input, fit decode) |" in table
+    for r in placed:
+        assert 0 <= r["invalid_ratio"] <= 1 and r["models"] > 0
+    fit = result["train_fit"]                   # the encoder on its own training clouds
+    assert fit["models"] > 0 and fit["mse"] >= 0
+    assert all(0 <= fit[d]["acc_cmd"] <= 1 for d in ("argmax", "rules"))
+    assert "The training split's clouds" in table
+    fits, _ = load_predictions(out / "predictions_ours_fit")
+    assert fits and all(p.decode == "fit" for p in fits)
+    for p in fits:
+        assert p.attrs["fit_candidates"] >= p.attrs["fit_built"] >= 1
+        assert np.isfinite(p.attrs["fit_cd"]) and p.attrs["fit_source"]
     preds, unreadable = load_predictions(out / "predictions_ours_rules")
     assert preds and not unreadable
     for p in preds:
@@ -425,3 +451,29 @@ def test_the_scans_benchmark_scores_the_fit_and_the_dataset_frame_reference(trai
     assert summary["stl"]["step_read_back"] == 1 and summary["stl"]["cd_ratio"] == 2.0
     assert summary["stl"]["extent_error_median"] == pytest.approx(0.1)
     assert summary["ply"]["cd_ratio"] is None and summary["ply"]["cd_median_x1e3"] == 3.0
+
+
+def test_the_placed_figures_use_the_frame_the_encoder_read(trained, proc, tmp_path):
+    """runs.pc2cad.input_frames: the box frame of each test cloud drawn in the dataset frame
+    (noise included) is the one that maps it onto the box-frame cloud the encoder reads: the
+    same draw, framed last."""
+    from omegaconf import OmegaConf
+
+    from deepcad_lit.runs.pc2cad import build_datamodule, input_frames
+    cfg = compose_run(["task=evaluate_pc2cad", f"ckpt={trained['pc']}", *_data(proc),
+                       "points.progress=false"], tmp_path)
+    points = dict(OmegaConf.to_container(cfg.points, resolve=True))
+
+    def dm(frame):
+        return build_datamodule(cfg, points={**points, "noise": 0.02, "frame": frame},
+                                max_train=0, max_val=0)
+    frames = input_frames(dm("dataset"))
+    boxed = dm("bbox")
+    boxed.setup("test")
+    raw = dm("dataset")
+    raw.setup("test")
+    for a, b in zip(boxed.test_dataloader(), raw.test_dataloader()):
+        for mid, framed, cloud in zip(a["id"], a["points"].numpy(), b["points"].numpy()):
+            np.testing.assert_allclose(frames[mid].to_frame(cloud[:, :3]), framed[:, :3],
+                                       atol=1e-5)
+    assert frames

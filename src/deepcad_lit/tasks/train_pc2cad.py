@@ -31,7 +31,7 @@ from omegaconf import DictConfig, OmegaConf, open_dict
 from deepcad_lit.lit import precision
 from deepcad_lit.machine import choose_threads
 from deepcad_lit.runs.command import command, user_overrides
-from deepcad_lit.runs.pc2cad import build_datamodule, point_options
+from deepcad_lit.runs.pc2cad import build_datamodule, point_options, write_retrieval_index
 from deepcad_lit.runs.processes import one_process_only
 from deepcad_lit.runs.training import (fit_and_test, instantiate_list, resume_checkpoint,
                                        write_metrics)
@@ -120,6 +120,8 @@ def run(cfg: DictConfig) -> dict:
                               "without_cloud": datamodule.points_mix_no_cloud,
                               "held_out": datamodule.points_mix_excluded}
     final_checkpoint = str(final) if final is not None and final.is_file() else None
+    if final_checkpoint is not None and trainer.is_global_zero:
+        head["retrieval_index"] = str(write_retrieval_index(cfg, model, final.parent))
     return write_metrics(trainer, model, output_dir, head, best, metrics,
                          final_checkpoint=final_checkpoint)
 
