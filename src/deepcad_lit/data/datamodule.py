@@ -656,8 +656,9 @@ class CADDataModule(L.LightningDataModule):
             present = [i for i in ids if i in store]
             self.dropped[name] = len(ids) - len(present)
             if self.dropped[name]:
-                log.info("%s: %d of %d ids are not in %s; dropped", name,
-                         self.dropped[name], len(ids), store.path)
+                log.info("%s: %d of the split file's %d ids are not in %s (a store of part "
+                         "of the data, such as one folder: expected); using the %d it holds",
+                         name, self.dropped[name], len(ids), store.path, len(present))
             limit = self.max_items[name]
             if limit is not None and len(present) > limit:
                 rng = np.random.default_rng([self.seed, SPLITS.index(name)])
