@@ -40,8 +40,8 @@ class Line:
         return Line((self.start + offset) * scale, (self.end + offset) * scale)
 
     def bbox(self) -> np.ndarray:
-        pts = np.stack([self.start, self.end])
-        return np.stack([pts.min(0), pts.max(0)])
+        pts = np.array([self.start, self.end])
+        return np.array([pts.min(0), pts.max(0)])
 
     def signed_area_term(self) -> float:
         """This curve's share of the loop's signed area (shoelace / Green's theorem)."""
@@ -87,8 +87,8 @@ class Arc:
             pts.append(self.center + self.radius * np.array([math.cos(k * math.pi / 2),
                                                              math.sin(k * math.pi / 2)]))
             k += 1
-        pts = np.stack(pts)
-        return np.stack([pts.min(0), pts.max(0)])
+        pts = np.array(pts)
+        return np.array([pts.min(0), pts.max(0)])
 
     def signed_area_term(self) -> float:
         # Chord term plus the circular segment between chord and arc (positive when ccw).
@@ -141,7 +141,7 @@ class Circle:
         return Circle((self.center + offset) * scale, self.radius * scale)
 
     def bbox(self) -> np.ndarray:
-        return np.stack([self.center - self.radius, self.center + self.radius])
+        return np.array([self.center - self.radius, self.center + self.radius])
 
     def signed_area_term(self) -> float:
         return math.pi * self.radius ** 2
@@ -159,8 +159,8 @@ class Loop:
         return self.curves[0].start
 
     def bbox(self) -> np.ndarray:
-        boxes = np.stack([c.bbox() for c in self.curves])
-        return np.stack([boxes[:, 0].min(0), boxes[:, 1].max(0)])
+        boxes = np.array([c.bbox() for c in self.curves])
+        return np.array([boxes[:, 0].min(0), boxes[:, 1].max(0)])
 
     def signed_area(self) -> float:
         return float(sum(c.signed_area_term() for c in self.curves))
@@ -185,8 +185,8 @@ class Profile:
         return self.loops[0].start
 
     def bbox(self) -> np.ndarray:
-        boxes = np.stack([lp.bbox() for lp in self.loops])
-        return np.stack([boxes[:, 0].min(0), boxes[:, 1].max(0)])
+        boxes = np.array([lp.bbox() for lp in self.loops])
+        return np.array([boxes[:, 0].min(0), boxes[:, 1].max(0)])
 
     def bbox_size(self) -> float:
         """The largest distance of the bounding box from the start point (Chebyshev)."""
@@ -218,7 +218,7 @@ def chain_loop(curves: list[Curve]) -> list[Curve]:
         return list(curves)
     if any(isinstance(c, Circle) for c in curves):
         raise CADFormatError("a circle shares a loop with other curves")
-    scale = max(float(np.max(np.abs(np.stack([c.start for c in curves] + [c.end for c in curves])))), 1e-12)
+    scale = max(float(np.max(np.abs(np.array([c.start for c in curves] + [c.end for c in curves])))), 1e-12)
     tol = CHAIN_ATOL + CHAIN_RTOL * scale
     remaining = list(curves[1:])
     first = curves[0]

@@ -63,6 +63,24 @@ def _field(path: list, kinds: list) -> str:
     return text + (f" ({kinds[-1]})" if kinds else "")
 
 
+def _any_non_finite(data: Any) -> bool:
+    """Whether any number in ``data`` is one :func:`_non_finite` names (the quick scan,
+    without the path that the message needs)."""
+    todo = [data]
+    while todo:
+        value = todo.pop()
+        if isinstance(value, dict):
+            todo.extend(value.values())
+        elif isinstance(value, list):
+            todo.extend(value)
+        elif isinstance(value, float):
+            if not math.isfinite(value):
+                return True
+        elif isinstance(value, int) and _non_finite(value) is not None:
+            return True
+    return False
+
+
 def check_finite_numbers(data: Any, name: str | None = None) -> None:
     """A CADFormatError for the first number of a parsed JSON document (DeepCAD or Fusion
     360) that is NaN or infinite, naming the file (``name``), the entity (its type, name and
@@ -84,9 +102,9 @@ def check_finite_numbers(data: Any, name: str | None = None) -> None:
                 raise CADFormatError(f"non-finite number {bad} in {where}, field "
                                      f"{_field(path, kinds)}", name)
 
-    if not isinstance(data, dict):
+    if not isinstance(data, dict) or not _any_non_finite(data):
         return
-    for key, value in data.items():
+    for key, value in data.items():          # there is one: find the first, with its path
         if key == "entities" and isinstance(value, dict):
             for entity_id, entity in value.items():
                 walk(entity, [], [], _entity_label(str(entity_id), entity))

@@ -274,6 +274,8 @@ def ensure_pool(folder: str | os.PathLike, n: int, seed: int = 0, checked: bool 
         if progress is not None:
             progress(sum(x["stop"] - x["start"] for x in reports), n)
 
+    if progress is not None:
+        progress(0, n)                  # the bar knows its length before the first shard
     if workers <= 1:
         for job in jobs:
             done(_shard_job(job))

@@ -144,6 +144,8 @@ def generate_dataset(out: str | os.PathLike, n: int, seed: int = 0, workers: int
         if progress is not None:
             progress(len(results), n)
 
+    if progress is not None:
+        progress(0, n)
     todo = list(range(n))
     if workers <= 1 or n <= chunk:
         for i in todo:

@@ -84,9 +84,12 @@ class Prism:
 
     def world_box(self) -> np.ndarray:
         box2 = self.region.bbox()
-        corners = [self.frame.world(u, v, h) for u in box2[:, 0] for v in box2[:, 1] for h in (self.lo, self.hi)]
-        c = np.stack(corners)
-        return np.stack([c.min(0), c.max(0)])
+        f = self.frame
+        # the eight corners at once, each as Frame.world computes it
+        u, v, h = (np.array(a, float)[:, None] for a in zip(*[
+            (u, v, h) for u in box2[:, 0] for v in box2[:, 1] for h in (self.lo, self.hi)]))
+        c = f.origin + u * f.x + v * f.y + h * f.n
+        return np.array([c.min(0), c.max(0)])
 
 
 class _Part:
@@ -115,8 +118,8 @@ class _Part:
             self.prisms.append(prism)
 
     def analytic_box(self) -> np.ndarray:
-        boxes = np.stack([p.world_box() for p in self.prisms])
-        return np.stack([boxes[:, 0].min(0), boxes[:, 1].max(0)])
+        boxes = np.array([p.world_box() for p in self.prisms])
+        return np.array([boxes[:, 0].min(0), boxes[:, 1].max(0)])
 
     # --- faces of a prism ---------------------------------------------------------------
     def cap(self, p: Prism, side: str) -> tuple[Frame, np.ndarray, float]:

@@ -174,8 +174,7 @@ def _with_holes(rng: np.random.Generator, shape: _Shape, g: _Grid, max_loops: in
     pattern = _pick(rng, patterns)
     holes: list[tuple[np.ndarray, float]] = []
     if pattern == "center":
-        c = max(shape.centers, key=clear)
-        room = clear(c)
+        c, room = clear.best(shape.centers)
         if room > 0:
             holes.append((c, g(room * rng.uniform(0.2, 0.65))))
     elif pattern == "sites":

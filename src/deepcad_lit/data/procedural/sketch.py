@@ -28,7 +28,9 @@ class Frame:
 
     @property
     def n(self) -> np.ndarray:
-        return np.cross(self.x, self.y)
+        # np.cross's products and differences, on floats (a tenth of its cost on 3-vectors)
+        (x0, x1, x2), (y0, y1, y2) = self.x.tolist(), self.y.tolist()
+        return np.array([x1 * y2 - x2 * y1, x2 * y0 - x0 * y2, x0 * y1 - x1 * y0])
 
     def world(self, u: float, v: float, h: float = 0.0) -> np.ndarray:
         return self.origin + u * self.x + v * self.y + h * self.n
@@ -110,23 +112,26 @@ def _loop_points(loop: list[Curve]) -> np.ndarray:
     return np.concatenate([_sample_curve(c) for c in loop])
 
 
-def _inside(p: np.ndarray, poly: np.ndarray) -> bool:
-    """Point in polygon (crossing number)."""
+def _inside(points: np.ndarray, poly: np.ndarray) -> np.ndarray:
+    """Which of ``points`` (k, 2) lie in the polygon ``poly`` (crossing number), as (k,) bools."""
     x, y = poly[:, 0], poly[:, 1]
     x2, y2 = np.roll(x, -1), np.roll(y, -1)
-    cross = (y > p[1]) != (y2 > p[1])
+    px, py = points[:, :1], points[:, 1:]
+    cross = (y > py) != (y2 > py)
     with np.errstate(divide="ignore", invalid="ignore"):
-        xi = x + (p[1] - y) * (x2 - x) / (y2 - y)
-    return bool(np.count_nonzero(cross & (p[0] < xi)) % 2)
+        xi = x + (py - y) * (x2 - x) / (y2 - y)
+    return np.count_nonzero(cross & (px < xi), axis=1) % 2 == 1
 
 
-def _seg_distance(p: np.ndarray, poly: np.ndarray) -> float:
-    """Distance from ``p`` to the closed polyline ``poly``."""
+def _seg_distance(points: np.ndarray, poly: np.ndarray) -> np.ndarray:
+    """Distances from ``points`` (k, 2) to the closed polyline ``poly``, as (k,)."""
     a, b = poly, np.roll(poly, -1, axis=0)
     ab = b - a
-    t = np.clip(np.einsum("ij,ij->i", p - a, ab) / np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-300), 0, 1)
-    d = a + t[:, None] * ab - p
-    return float(np.sqrt(np.min(np.einsum("ij,ij->i", d, d))))
+    ab2 = np.maximum(ab[:, 0] * ab[:, 0] + ab[:, 1] * ab[:, 1], 1e-300)
+    dx, dy = points[:, :1] - a[:, 0], points[:, 1:] - a[:, 1]
+    t = np.clip((dx * ab[:, 0] + dy * ab[:, 1]) / ab2, 0, 1)
+    ex, ey = a[:, 0] + t * ab[:, 0] - points[:, :1], a[:, 1] + t * ab[:, 1] - points[:, 1:]
+    return np.sqrt(np.min(ex * ex + ey * ey, axis=1))
 
 
 @dataclass
@@ -161,8 +166,8 @@ class Region:
         return Region(loops, safe, rect)
 
     def bbox(self) -> np.ndarray:
-        boxes = np.stack([c.bbox() for c in self.loops[0]])
-        return np.stack([boxes[:, 0].min(0), boxes[:, 1].max(0)])
+        boxes = np.array([c.bbox() for c in self.loops[0]])
+        return np.array([boxes[:, 0].min(0), boxes[:, 1].max(0)])
 
 
 class _Clearance:
@@ -172,11 +177,28 @@ class _Clearance:
         self.outer = _loop_points(outer)
         self.holes = [_loop_points(h) for h in holes]
 
+    def many(self, points: Sequence[np.ndarray]) -> np.ndarray:
+        """:meth:`__call__` of each of ``points``, at once."""
+        pts = np.asarray(points, float).reshape(-1, 2)
+        inside = _inside(pts, self.outer)
+        for h in self.holes:
+            inside &= ~_inside(pts, h)
+        room = np.full(len(pts), -1.0)
+        if inside.any():
+            at = pts[inside]
+            room[inside] = np.min([_seg_distance(at, lp) for lp in [self.outer, *self.holes]],
+                                  axis=0)
+        return room
+
     def __call__(self, p: np.ndarray) -> float:
         """Distance to the nearest boundary if ``p`` is in the material, else -1."""
-        if not _inside(p, self.outer) or any(_inside(p, h) for h in self.holes):
-            return -1.0
-        return min([_seg_distance(p, self.outer)] + [_seg_distance(p, h) for h in self.holes])
+        return float(self.many([p])[0])
+
+    def best(self, points: Sequence[np.ndarray]) -> tuple[np.ndarray, float]:
+        """The first of ``points`` with the most room, and its room (``max(points, key=self)``)."""
+        room = self.many(points)
+        k = int(np.argmax(room))
+        return points[k], float(room[k])
 
 
 # --- outer loops -------------------------------------------------------------------------
@@ -193,7 +215,7 @@ def _corner_loop(verts: Sequence[Sequence[float]], corners: Sequence[tuple[str, 
     P = [np.asarray(v, float) for v in verts]
     corners = list(corners) if corners is not None else [("sharp", 0.0)] * len(P)
     # rounding to the grid can merge neighbours: keep one of each run of equal vertices
-    scale = max(float(np.max(np.abs(np.stack(P)))), 1e-300)
+    scale = max(float(np.max(np.abs(np.array(P)))), 1e-300)
     keep = [i for i in range(len(P)) if np.hypot(*(P[i] - P[i - 1])) > 1e-9 * scale]
     P, corners = [P[i] for i in keep], [corners[i] for i in keep]
     n = len(P)
@@ -284,22 +306,23 @@ class _Degenerate(Exception):
 
 # --- regions from loops -----------------------------------------------------------------------
 
+#: the eight directions around a natural centre where :func:`_finish_region` looks for room
+_AROUND = [np.array([math.cos(a), math.sin(a)])
+           for a in (k * math.pi / 4 + math.pi / 8 for k in range(8))]
+
+
 def _finish_region(loops: list[list[Curve]], centers: Sequence[np.ndarray],
                    rect=None) -> Region | None:
     """The region of ``loops`` with its safe disk (the best natural centre's clearance)."""
     clear = _Clearance(loops[0], loops[1:])
-    outer_only = _Clearance(loops[0])
     cands = [np.asarray(c, float) for c in centers]
     if len(loops) > 1:
         # holes may sit on the natural centres: look around them too
-        for c in list(cands):
-            room = outer_only(c)
+        rooms = _Clearance(loops[0]).many(cands).tolist()
+        for c, room in zip(list(cands), rooms):
             for frac in (0.35, 0.6, 0.8):
-                for k in range(8):
-                    a = k * math.pi / 4 + math.pi / 8
-                    cands.append(c + frac * room * np.array([math.cos(a), math.sin(a)]))
-    best = max(cands, key=clear)
-    room = clear(best)
+                cands += [c + frac * room * d for d in _AROUND]
+    best, room = clear.best(cands)
     if room <= 0:
         return None
     return Region(loops, (np.asarray(best, float), 0.9 * room), rect)
