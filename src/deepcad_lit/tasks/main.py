@@ -141,6 +141,7 @@ def reconstruct_and_score(cfg: DictConfig, run_dir: Path, ckpt: str) -> dict[str
     return {"summary": s, "strict": report["protocols"]["strict"]["summary"],
             "eval_dir": str(eval_dir), "predictions": str(predictions),
             "reconstructions": str(folder), "gallery": str(gallery),
+            "gallery_invalid": gallery_reasons(chosen, results),
             "step_files": sum(Path(v).with_suffix(".step").is_file() for v in paths.values()
                               if "_rec" in v)}
 
@@ -151,15 +152,27 @@ def _tile(path: str, result) -> tuple[np.ndarray | str, Any]:
     return framed_picture(path, None if result.valid else result.reason or "invalid")
 
 
+def gallery_reasons(chosen, results) -> dict[str, str]:
+    """{id: why its reconstruction has no solid} of the gallery's models that have none (a
+    ground truth without one said too), whole: the gallery's captions and report.md."""
+    out = {}
+    for p in chosen:
+        rec, gt = results[("rec", p.id)], results[("gt", p.id)]
+        why = [] if rec.valid else [rec.reason or "invalid"]
+        why += [] if gt.valid else [f"ground truth: {gt.reason or 'invalid'}"]
+        if why:
+            out[p.id] = "; ".join(why)
+    return out
+
+
 def _pair_gallery(out: Path, chosen, paths, results) -> Path:
     """Each ground truth beside its reconstruction, each pair at one scale (the caption says
     where the two are too different in size for it)."""
     from deepcad_lit.cad.render import pair_gallery, save_png
     left = [_tile(paths[("gt", p.id)], results[("gt", p.id)]) for p in chosen]
     right = [_tile(paths[("rec", p.id)], results[("rec", p.id)]) for p in chosen]
-    captions = [f"{p.id}: " + ("valid" if results[("rec", p.id)].valid
-                               else (results[("rec", p.id)].reason or "invalid")[:60])
-                for p in chosen]
+    why = gallery_reasons(chosen, results)       # wrapped to the pair; whole in report.md
+    captions = [f"{p.id}: {why.get(p.id, 'valid')}" for p in chosen]
     title = ("test models: ground truth beside reconstruction, each pair at one scale "
              "unless its caption says otherwise")
     return save_png(pair_gallery([t for t, _ in left], [t for t, _ in right], captions,
@@ -289,6 +302,9 @@ def write_markdown(run_dir: Path, cfg: DictConfig, result: dict[str, Any]) -> Pa
                   f"STEP files: `{_rel(rec['reconstructions'], run_dir)}/` "
                   f"({rec['step_files']} reconstructions built). Invalid by reason: "
                   f"{rec['summary']['invalid_by_reason'] or 'none'}.", ""]
+        if rec.get("gallery_invalid"):
+            lines += ["The gallery's models without a solid, and why:", "",
+                      *[f"- `{mid}`: {why}" for mid, why in rec["gallery_invalid"].items()], ""]
     if gen:
         g = gen["generate"]
         strict = g.get("strict")              # the strict count beside the release protocol's

@@ -51,7 +51,8 @@ from .mesh import (AMBIENT, DIFFUSE, EDGE_COLOR, EDGE_DEPTH_BIAS_PX, EDGE_WIDTH,
                    render_mesh, render_mesh_framed)
 from .png import FRAME_KEY, load_png, save_png
 from .solids import SMOOTH_EDGE_DEG, edge_polylines, render_solid, render_solid_framed
-from .text import CAPTION_LINES, PLACEHOLDER_COLOR, TEXT_COLOR, caption, placeholder
+from .text import (CAPTION_LINES, PAIR_CAPTION_LINES, PLACEHOLDER_COLOR, TEXT_COLOR, caption,
+                   placeholder)
 
 __all__ = [
     "VIEW_FROM", "UP", "LIGHT_FROM", "PART_COLOR", "EDGE_COLOR", "FRAME_CUBE", "camera_basis",

@@ -12,7 +12,8 @@ from PIL import Image
 
 from .camera import Framing
 from .canvas import BACKGROUND
-from .text import _as_rgb, _font_px, _text_strip, caption, placeholder
+from .text import (CAPTION_LINES, PAIR_CAPTION_LINES, _as_rgb, _font_px, _text_strip, caption,
+                   placeholder)
 
 # At one scale (at_one_scale), a shape keeps at least this share of the width it has in its
 # own picture; a smaller one is drawn at its own scale instead (and its caption says so).
@@ -96,12 +97,14 @@ def scale_note(left: Framing | None, right: Framing | None, zoom: Sequence[float
 
 def gallery(images: Sequence[Any], captions: Sequence[str] | None = None,
             cols: int | None = None, title: str | None = None, gap: int = 6,
-            frames: Sequence[Framing | None] | None = None) -> np.ndarray:
+            frames: Sequence[Framing | None] | None = None,
+            caption_lines: int = CAPTION_LINES) -> np.ndarray:
     """A grid of pictures, row by row: (H, W, 3) uint8 on white.
 
     ``images``: (H, W, 3) arrays (tiles of different sizes are padded to the largest); a str
     item becomes a :func:`placeholder` with that text (a failure reason), None a blank one.
-    ``captions``: one text per image, under it (wrapped, cut to two lines). ``cols``: tiles
+    ``captions``: one text per image, under it (wrapped to the tile's width, cut to
+    ``caption_lines`` lines, :data:`CAPTION_LINES`). ``cols``: tiles
     per row (default: about square). ``title``: a line over the grid. ``frames``: each
     picture's :class:`Framing` (or None): the pictures are then shown at one scale
     (:func:`at_one_scale`), and the caption of one too small for it starts with the line
@@ -120,7 +123,7 @@ def gallery(images: Sequence[Any], captions: Sequence[str] | None = None,
                 not isinstance(i, str)), 256)
     tiles = [_as_rgb(i, ref) for i in items]
     if captions is not None:
-        tiles = [caption(t, c) for t, c in zip(tiles, captions)]
+        tiles = [caption(t, c, caption_lines) for t, c in zip(tiles, captions)]
     if not tiles:
         tiles = [placeholder("no pictures", ref)]
     cols = int(cols) if cols else max(1, math.ceil(math.sqrt(len(tiles))))
@@ -149,8 +152,9 @@ def pair_gallery(left: Sequence[Any], right: Sequence[Any], captions: Sequence[s
                  left_frames: Sequence[Framing | None] | None = None,
                  right_frames: Sequence[Framing | None] | None = None) -> np.ndarray:
     """A grid of pairs, each ``left[i]`` beside ``right[i]`` (e.g. ground truth beside its
-    reconstruction) under their two labels, with ``captions[i]`` under the pair: (H, W, 3)
-    uint8. Items as in :func:`gallery` (a str: a placeholder with the failure reason).
+    reconstruction) under their two labels, with ``captions[i]`` under the pair, wrapped to
+    its width and cut to :data:`PAIR_CAPTION_LINES` lines: (H, W, 3) uint8. Items as in
+    :func:`gallery` (a str: a placeholder with the failure reason).
     ``cols``: pairs per row (default: about square).
 
     ``left_frames`` / ``right_frames``: each picture's :class:`Framing` (or None). Each pair
@@ -187,4 +191,5 @@ def pair_gallery(left: Sequence[Any], right: Sequence[Any], captions: Sequence[s
         pairs.append(np.concatenate([head, body], axis=0))
     if cols is None and pairs:
         cols = max(1, math.ceil(math.sqrt(len(pairs) / 2)))
-    return gallery(pairs, captions, cols=cols, title=title, gap=10)
+    return gallery(pairs, captions, cols=cols, title=title, gap=10,
+                   caption_lines=PAIR_CAPTION_LINES)

@@ -10,8 +10,10 @@ from PIL import Image, ImageDraw, ImageFont
 
 from .canvas import BACKGROUND, _check_size
 
-# Captions: at most this many lines under a tile, then "...".
+# Captions: at most this many lines under a tile, then "..."; under a pair of tiles (ground
+# truth beside reconstruction: an id, a failure reason, now and then a scale note), more.
 CAPTION_LINES = 2
+PAIR_CAPTION_LINES = 4
 PLACEHOLDER_COLOR = (232, 232, 232)
 TEXT_COLOR = (40, 40, 40)
 
@@ -33,7 +35,9 @@ def _text_width(font, text: str) -> float:
 
 def _wrap(text: str, font, width: float, max_lines: int | None) -> list[str]:
     """``text`` broken into lines no wider than ``width`` pixels (words first, then within
-    long words such as paths); past ``max_lines`` the last line ends in an ellipsis."""
+    long words such as paths); past ``max_lines`` the last line ends in an ellipsis, after
+    its last whole word that leaves room for it (a line of one word: after its letters that
+    do)."""
     lines: list[str] = []
     for para in str(text).splitlines() or [""]:
         cur = ""
@@ -56,7 +60,7 @@ def _wrap(text: str, font, width: float, max_lines: int | None) -> list[str]:
     if max_lines is not None and len(lines) > max_lines:
         last = lines[max_lines - 1]
         while last and _text_width(font, last + "\u2026") > width:
-            last = last[:-1]
+            last = last.rsplit(" ", 1)[0] if " " in last.strip() else last[:-1]
         lines = lines[:max_lines - 1] + [last + "\u2026"]
     return lines
 
@@ -116,9 +120,9 @@ def _text_strip(text: str, width: int, font_px: int | None = None,
     return np.asarray(img)
 
 
-def caption(image: np.ndarray, text: str) -> np.ndarray:
+def caption(image: np.ndarray, text: str, max_lines: int = CAPTION_LINES) -> np.ndarray:
     """``image`` (H, W, 3) with ``text`` under it, centred, wrapped to its width and cut to
-    :data:`CAPTION_LINES` lines: (H + strip, W, 3) uint8."""
+    ``max_lines`` lines (:data:`CAPTION_LINES`): (H + strip, W, 3) uint8."""
     img = _as_rgb(image, 256)
     font_px = _font_px(min(img.shape[0], img.shape[1]))      # a pair's caption: a tile's font
-    return np.concatenate([img, _text_strip(text, img.shape[1], font_px)], axis=0)
+    return np.concatenate([img, _text_strip(text, img.shape[1], font_px, max_lines)], axis=0)
