@@ -1,6 +1,8 @@
-"""The generator's faster helpers make the same models, bit for bit, as the scalar code they
+"""The generator's faster helpers make the same models, bit for bit, as the code they
 replaced: the clearance of a profile (point in polygon, distance to its boundary) for many
-points at once, a frame's normal without ``np.cross``, a prism's eight corners at once.
+points at once, a frame's normal without ``np.cross``, a prism's eight corners at once, a
+weighted pick without ``rng.choice``, a line's box and a level's quantisation without numpy's
+reductions.
 
 The scalar versions are kept here as the reference; a pool and a run of drawn documents are
 made once with them patched in and once with the package's own, for the same seed, and
@@ -9,19 +11,40 @@ compared (the vectors' bytes and ids, the documents' JSON, the draws and their r
 from __future__ import annotations
 
 import hashlib
+import itertools
 import json
+import math
 
 import numpy as np
 import pytest
 
+from deepcad_lit.cad import sequence
+from deepcad_lit.cad.curves import Circle, Line
 from deepcad_lit.data import stream as S
-from deepcad_lit.data.procedural import model_rng, profiles, sample_model, sketch
+from deepcad_lit.data.procedural import (base, model, model_rng, profiles, sample_model, sketch,
+                                         subtractive)
 from deepcad_lit.data.procedural.part import Prism
-from deepcad_lit.data.procedural.sketch import Frame, _Clearance, _loop_points
+from deepcad_lit.data.procedural.sketch import Frame, _Clearance, _pick
 from deepcad_lit.data.store import PackedStore
 
 
-# --- the reference: the scalar code, one point at a time ------------------------------------
+# --- the reference: the code as it was, one point at a time ---------------------------------
+
+def _ref_sample_curve(c, n: int = 24) -> np.ndarray:
+    t = np.arange(n) / n
+    if isinstance(c, Line):
+        return c.start + t[:, None] * (c.end - c.start)
+    if isinstance(c, Circle):
+        a = 2 * np.pi * t
+        return c.center + c.radius * np.stack([np.cos(a), np.sin(a)], 1)
+    a0 = math.atan2(c.start[1] - c.center[1], c.start[0] - c.center[0])
+    a = a0 + (1 if c.ccw else -1) * c.sweep * t
+    return c.center + c.radius * np.stack([np.cos(a), np.sin(a)], 1)
+
+
+def _ref_loop_points(loop) -> np.ndarray:
+    return np.concatenate([_ref_sample_curve(c) for c in loop])
+
 
 def _ref_inside(p: np.ndarray, poly: np.ndarray) -> bool:
     x, y = poly[:, 0], poly[:, 1]
@@ -43,14 +66,18 @@ def _ref_seg_distance(p: np.ndarray, poly: np.ndarray) -> float:
 
 class _RefClearance:
     def __init__(self, outer, holes=()):
-        self.outer = _loop_points(outer)
-        self.holes = [_loop_points(h) for h in holes]
+        self.curves = outer
+        self.outer = _ref_loop_points(outer)
+        self.holes = [_ref_loop_points(h) for h in holes]
 
     def __call__(self, p) -> float:
         if not _ref_inside(p, self.outer) or any(_ref_inside(p, h) for h in self.holes):
             return -1.0
         return min([_ref_seg_distance(p, self.outer)]
                    + [_ref_seg_distance(p, h) for h in self.holes])
+
+    def outer_only(self):                     # as it was: the outer loop sampled again
+        return _RefClearance(self.curves)
 
     def many(self, points) -> np.ndarray:
         return np.array([self(np.asarray(p, float)) for p in points])
@@ -68,13 +95,32 @@ def _ref_world_box(self: Prism) -> np.ndarray:
     return np.stack([c.min(0), c.max(0)])
 
 
+def _ref_pick(rng: np.random.Generator, probs: dict) -> str:
+    keys = list(probs)
+    p = np.array([probs[k] for k in keys], float)
+    return keys[int(rng.choice(len(keys), p=p / p.sum()))]
+
+
+def _ref_line_bbox(self: Line) -> np.ndarray:
+    pts = np.stack([self.start, self.end])
+    return np.stack([pts.min(0), pts.max(0)])
+
+
+def _ref_q(u) -> np.ndarray:
+    return np.clip(np.round(np.asarray(u) * sequence.N), 0, sequence.N - 1).astype(np.int64)
+
+
 @pytest.fixture
 def reference(monkeypatch):
-    """The scalar helpers in place of the package's."""
+    """The helpers as they were in place of the package's."""
     monkeypatch.setattr(sketch, "_Clearance", _RefClearance)
     monkeypatch.setattr(profiles, "_Clearance", _RefClearance)
     monkeypatch.setattr(Frame, "n", property(lambda self: np.cross(self.x, self.y)))
     monkeypatch.setattr(Prism, "world_box", _ref_world_box)
+    for module in (sketch, base, model, profiles, subtractive):
+        monkeypatch.setattr(module, "_pick", _ref_pick)
+    monkeypatch.setattr(Line, "bbox", _ref_line_bbox)
+    monkeypatch.setattr(sequence, "_q", _ref_q)
 
 
 # --- the helpers against the reference ------------------------------------------------------
@@ -106,6 +152,30 @@ def test_clearance_of_many_points_is_the_scalar_one_bit_for_bit():
             best, room = new.best(points)
             ref_best, ref_room = ref.best(points)
             assert best is ref_best and room == ref_room
+
+
+def test_pick_is_rng_choice():
+    probs = {"a": 0.5, "b": 0.1, "c": 0.25, "d": 0.15, "e": 0.3}
+    r1, r2 = np.random.default_rng(5), np.random.default_rng(5)
+    got = [_pick(r1, probs) for _ in range(2000)]
+    assert got == [_ref_pick(r2, probs) for _ in range(2000)] and len(set(got)) == 5
+    assert r1.bit_generator.state == r2.bit_generator.state      # one draw each, as before
+
+
+def test_line_box_and_levels_are_numpys():
+    specials = [-0.0, 0.0, 1.0, -1.0, np.nan, np.inf]
+    for a, b, c, d in itertools.product(specials, repeat=4):
+        line = Line(np.array([a, b]), np.array([c, d]))
+        assert line.bbox().tobytes() == _ref_line_bbox(line).tobytes()
+    rng = np.random.default_rng(2)
+    values = [*rng.uniform(-0.2, 1.2, 20000), *(np.arange(-40, 300) / 256), *(np.arange(
+        -40, 600) / 512), -0.0, 1e300, -1e300, np.inf, -np.inf]
+    for v in values:
+        for u in (float(v), np.float64(v)):
+            got, want = sequence._q(u), _ref_q(u)
+            assert got == want and type(got) is type(want)
+    arr = rng.uniform(0, 1, (5, 3))
+    assert sequence._q(arr).tobytes() == _ref_q(arr).tobytes()
 
 
 def test_frame_normal_is_np_cross():

@@ -40,8 +40,7 @@ class Line:
         return Line((self.start + offset) * scale, (self.end + offset) * scale)
 
     def bbox(self) -> np.ndarray:
-        pts = np.array([self.start, self.end])
-        return np.array([pts.min(0), pts.max(0)])
+        return np.array([np.minimum(self.start, self.end), np.maximum(self.start, self.end)])
 
     def signed_area_term(self) -> float:
         """This curve's share of the loop's signed area (shoelace / Green's theorem)."""

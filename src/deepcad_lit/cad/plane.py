@@ -104,17 +104,19 @@ class SketchPlane:
     def angles(self, encoding: Encoding = "faithful") -> tuple[float, float, float]:
         return plane_angles(self.normal, self.x_axis, encoding)
 
-    def encoded_axes(self, encoding: Encoding) -> tuple[np.ndarray, np.ndarray]:
+    def encoded_axes(self, encoding: Encoding, angles: tuple[float, float, float] | None = None
+                     ) -> tuple[np.ndarray, np.ndarray]:
         """The (x, y) axes that the encoding itself uses to place a profile's start point.
 
         ``faithful`` uses the plane's own axes. The release takes x from its (theta, phi,
         gamma), so with the flawed phi, and y from its own polar round trip of the plane's y
         axis; both are reproduced here, since the published sketch positions carry them.
+        ``angles``: this plane's ``angles(encoding)``, where the caller has them already.
         """
         check_encoding(encoding)
         if encoding == "faithful":
             return self.x_axis, self.y_axis
-        _, x_axis, _ = axes_from_angles(*self.angles("release"))
+        _, x_axis, _ = axes_from_angles(*(angles or self.angles("release")))
         y_axis = direction_from_polar(*polar_angles(self.y_axis, "release"))
         return x_axis, y_axis
 

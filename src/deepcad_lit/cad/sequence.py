@@ -112,6 +112,8 @@ N = M.ARGS_DIM
 
 def _q(u: np.ndarray | float) -> np.ndarray:
     """u in [0, 1] -> level in [0, 255]."""
+    if type(u) in (float, np.float64) and math.isfinite(x := float(u) * N):
+        return np.int64(min(max(round(x), 0), N - 1))        # a number: the same, on floats
     return np.clip(np.round(np.asarray(u) * N), 0, N - 1).astype(np.int64)
 
 
@@ -182,9 +184,9 @@ def _encode_extrude(ext: Extrude, scale: float, encoding: Encoding, name: str | 
             else:
                 rows.append(_row(M.ARC_IDX, x=end[0], y=end[1],
                                  alpha=quantize_sweep(curve.sweep), f=int(curve.ccw)))
-    x_axis, y_axis = ext.plane.encoded_axes(encoding)
-    sketch_pos = start[0] * x_axis + start[1] * y_axis + ext.plane.origin
     theta, phi, gamma = ext.plane.angles(encoding)
+    x_axis, y_axis = ext.plane.encoded_axes(encoding, (theta, phi, gamma))
+    sketch_pos = start[0] * x_axis + start[1] * y_axis + ext.plane.origin
     p = quantize_unit(sketch_pos * scale)
     rows.append(_row(
         M.EXT_IDX,

@@ -95,16 +95,20 @@ def _map_loop(loop: list[Curve], fn, mirror: bool = False) -> list[Curve]:
     return [_map_curve(c, f, mirror) for c in loop]
 
 
-def _sample_curve(c: Curve, n: int = 24) -> np.ndarray:
-    """(n, 2) points along ``c`` (end excluded, so loops do not repeat points)."""
-    t = np.arange(n) / n
+#: points a curve is sampled at for clearance tests, and their parameters along it
+N_SAMPLES = 24
+_T = np.arange(N_SAMPLES) / N_SAMPLES
+_UNIT_CIRCLE = np.stack([np.cos(2 * np.pi * _T), np.sin(2 * np.pi * _T)], 1)
+
+
+def _sample_curve(c: Curve) -> np.ndarray:
+    """(N_SAMPLES, 2) points along ``c`` (end excluded, so loops do not repeat points)."""
     if isinstance(c, Line):
-        return c.start + t[:, None] * (c.end - c.start)
+        return c.start + _T[:, None] * (c.end - c.start)
     if isinstance(c, Circle):
-        a = 2 * np.pi * t
-        return c.center + c.radius * np.stack([np.cos(a), np.sin(a)], 1)
+        return c.center + c.radius * _UNIT_CIRCLE
     a0 = math.atan2(c.start[1] - c.center[1], c.start[0] - c.center[0])
-    a = a0 + (1 if c.ccw else -1) * c.sweep * t
+    a = a0 + (1 if c.ccw else -1) * c.sweep * _T
     return c.center + c.radius * np.stack([np.cos(a), np.sin(a)], 1)
 
 
@@ -112,26 +116,29 @@ def _loop_points(loop: list[Curve]) -> np.ndarray:
     return np.concatenate([_sample_curve(c) for c in loop])
 
 
-def _inside(points: np.ndarray, poly: np.ndarray) -> np.ndarray:
-    """Which of ``points`` (k, 2) lie in the polygon ``poly`` (crossing number), as (k,) bools."""
-    x, y = poly[:, 0], poly[:, 1]
-    x2, y2 = np.roll(x, -1), np.roll(y, -1)
-    px, py = points[:, :1], points[:, 1:]
-    cross = (y > py) != (y2 > py)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        xi = x + (py - y) * (x2 - x) / (y2 - y)
-    return np.count_nonzero(cross & (px < xi), axis=1) % 2 == 1
+class _Polygon:
+    """A loop's sampled points as a closed polygon, its edges ready for many points at once."""
 
+    def __init__(self, points: np.ndarray):
+        self.x, self.y = points[:, 0], points[:, 1]
+        after = np.concatenate([points[1:], points[:1]])          # each point's next one
+        self.y2 = after[:, 1]
+        self.dx, self.dy = after[:, 0] - self.x, self.y2 - self.y    # the edges
+        self.dd = np.maximum(self.dx * self.dx + self.dy * self.dy, 1e-300)
 
-def _seg_distance(points: np.ndarray, poly: np.ndarray) -> np.ndarray:
-    """Distances from ``points`` (k, 2) to the closed polyline ``poly``, as (k,)."""
-    a, b = poly, np.roll(poly, -1, axis=0)
-    ab = b - a
-    ab2 = np.maximum(ab[:, 0] * ab[:, 0] + ab[:, 1] * ab[:, 1], 1e-300)
-    dx, dy = points[:, :1] - a[:, 0], points[:, 1:] - a[:, 1]
-    t = np.clip((dx * ab[:, 0] + dy * ab[:, 1]) / ab2, 0, 1)
-    ex, ey = a[:, 0] + t * ab[:, 0] - points[:, :1], a[:, 1] + t * ab[:, 1] - points[:, 1:]
-    return np.sqrt(np.min(ex * ex + ey * ey, axis=1))
+    def inside(self, px: np.ndarray, py: np.ndarray) -> np.ndarray:
+        """Which points (``px``, ``py``: (k, 1) each) lie in it (crossing number): (k,) bools."""
+        cross = (self.y > py) != (self.y2 > py)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            xi = self.x + (py - self.y) * self.dx / self.dy
+        return np.count_nonzero(cross & (px < xi), axis=1) % 2 == 1
+
+    def distance(self, px: np.ndarray, py: np.ndarray) -> np.ndarray:
+        """Distances of the points to its boundary: (k,)."""
+        dx, dy = px - self.x, py - self.y
+        t = np.clip((dx * self.dx + dy * self.dy) / self.dd, 0, 1)
+        ex, ey = self.x + t * self.dx - px, self.y + t * self.dy - py
+        return np.sqrt(np.min(ex * ex + ey * ey, axis=1))
 
 
 @dataclass
@@ -174,19 +181,26 @@ class _Clearance:
     """Distances from points to a profile's boundary (sampled), and inside-material tests."""
 
     def __init__(self, outer: list[Curve], holes: Sequence[list[Curve]] = ()):
-        self.outer = _loop_points(outer)
-        self.holes = [_loop_points(h) for h in holes]
+        self.outer = _Polygon(_loop_points(outer))
+        self.holes = [_Polygon(_loop_points(h)) for h in holes]
+
+    def outer_only(self) -> "_Clearance":
+        """The same outer loop without the holes."""
+        out = _Clearance.__new__(_Clearance)
+        out.outer, out.holes = self.outer, []
+        return out
 
     def many(self, points: Sequence[np.ndarray]) -> np.ndarray:
         """:meth:`__call__` of each of ``points``, at once."""
         pts = np.asarray(points, float).reshape(-1, 2)
-        inside = _inside(pts, self.outer)
+        px, py = pts[:, :1], pts[:, 1:]
+        inside = self.outer.inside(px, py)
         for h in self.holes:
-            inside &= ~_inside(pts, h)
+            inside &= ~h.inside(px, py)
         room = np.full(len(pts), -1.0)
         if inside.any():
-            at = pts[inside]
-            room[inside] = np.min([_seg_distance(at, lp) for lp in [self.outer, *self.holes]],
+            px, py = px[inside], py[inside]
+            room[inside] = np.min([lp.distance(px, py) for lp in [self.outer, *self.holes]],
                                   axis=0)
         return room
 
@@ -294,10 +308,21 @@ class _Grid:
         return max(minimum, round(v / self.step)) * self.step
 
 
+#: the keys and cumulative shares of each table of weights :func:`_pick` has drawn from
+_PICK_CDF: dict[tuple, tuple[list[str], np.ndarray]] = {}
+
+
 def _pick(rng: np.random.Generator, probs: dict[str, float]) -> str:
-    keys = list(probs)
-    p = np.array([probs[k] for k in keys], float)
-    return keys[int(rng.choice(len(keys), p=p / p.sum()))]
+    """A key of ``probs`` drawn with its weight: ``rng.choice(len(probs), p=shares)``'s draw
+    (one uniform, searched in the cumulative shares), the shares summed once a table."""
+    table = _PICK_CDF.get(key := tuple(probs.items()))
+    if table is None:
+        keys = list(probs)
+        p = np.array([probs[k] for k in keys], float)
+        cdf = (p / p.sum()).cumsum()
+        cdf /= cdf[-1]
+        table = _PICK_CDF[key] = (keys, cdf)
+    return table[0][int(table[1].searchsorted(rng.random(), side="right"))]
 
 
 class _Degenerate(Exception):
@@ -318,7 +343,7 @@ def _finish_region(loops: list[list[Curve]], centers: Sequence[np.ndarray],
     cands = [np.asarray(c, float) for c in centers]
     if len(loops) > 1:
         # holes may sit on the natural centres: look around them too
-        rooms = _Clearance(loops[0]).many(cands).tolist()
+        rooms = clear.outer_only().many(cands).tolist()
         for c, room in zip(list(cands), rooms):
             for frac in (0.35, 0.6, 0.8):
                 cands += [c + frac * room * d for d in _AROUND]
