@@ -7,7 +7,8 @@ defaults:
 
 root: ${paths.data_dir}/procedural
 generate:
-  n: 2000            # ~0.1 s of CPU a model (each is checked by building its solid)
+  n: 2000            # ~20 ms of a core a model (each checked by building its solid): ~20 s
+                     # for 2,000 on 2 cores (benchmarks/first_use.py)
   seed: 0            # the data set's own seed, not the training seed
   workers: null      # all cores
 batch_size: 512
@@ -15,7 +16,7 @@ num_workers: 0
 # The training split is a stream: the training loop reads models of a pool far larger than
 # one budget sees (the main job's 5.4 minutes read ~250k samples; the fixed split would cycle
 # its 1,800 models ~140 times and be memorised), made on first use into root/stream/ (vectors
-# only: ~4 ms of a core a model, ~2 minutes for 65,536 on 2 cores, outside the budget) and
+# only: 65,536 in ~1.5 minutes on 2 cores, benchmarks/first_use.py; outside the budget) and
 # kept for later runs; each epoch is as long as the training split, the training seed decides
 # its models; validation and test stay the fixed splits. Measured (issue 23, the main job's
 # stage, one seed each, Intel Xeon): the 128-wide network made 2,210 steps on the fixed split,

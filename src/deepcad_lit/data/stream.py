@@ -20,7 +20,10 @@ Why a pool, made ahead of time (``benchmarks/procedural.py --rates-only --checke
   models/s on 2 worker processes) and 105 s checked (156/s), 1.5 MiB on disk either way
   (gzip). The default pool, 65,536 vectors only, took 119 s (551 models/s; 4.9 MiB) and
   opens, the held-out vectors left out, in 1.4 s; checked it would take ~7 minutes. Once
-  per machine.
+  per machine. Those figures are the generator at 5cb175c; since, the same models come 2.8x
+  faster (``benchmarks/first_use.py --old 5cb175c``, AMD EPYC, 2 cores: the default pool in
+  89 s against 249 s, the same ids and vectors; ``benchmarks/results/main_job/
+  first_use_speed.json``).
 - Unchecked vectors are fit to train on: of 5,000 draws, 0.12% fail the check
   (disconnected: 5, BRepCheck invalid: 1), and 2.3% are normalised by a box larger than
   their solid's (the analytic union of the additive extrusions' boxes: a cut through the
