@@ -28,7 +28,9 @@ class Frame:
 
     @property
     def n(self) -> np.ndarray:
-        return np.cross(self.x, self.y)
+        # np.cross's products and differences, on floats (a tenth of its cost on 3-vectors)
+        (x0, x1, x2), (y0, y1, y2) = self.x.tolist(), self.y.tolist()
+        return np.array([x1 * y2 - x2 * y1, x2 * y0 - x0 * y2, x0 * y1 - x1 * y0])
 
     def world(self, u: float, v: float, h: float = 0.0) -> np.ndarray:
         return self.origin + u * self.x + v * self.y + h * self.n
@@ -93,16 +95,20 @@ def _map_loop(loop: list[Curve], fn, mirror: bool = False) -> list[Curve]:
     return [_map_curve(c, f, mirror) for c in loop]
 
 
-def _sample_curve(c: Curve, n: int = 24) -> np.ndarray:
-    """(n, 2) points along ``c`` (end excluded, so loops do not repeat points)."""
-    t = np.arange(n) / n
+#: points a curve is sampled at for clearance tests, and their parameters along it
+N_SAMPLES = 24
+_T = np.arange(N_SAMPLES) / N_SAMPLES
+_UNIT_CIRCLE = np.stack([np.cos(2 * np.pi * _T), np.sin(2 * np.pi * _T)], 1)
+
+
+def _sample_curve(c: Curve) -> np.ndarray:
+    """(N_SAMPLES, 2) points along ``c`` (end excluded, so loops do not repeat points)."""
     if isinstance(c, Line):
-        return c.start + t[:, None] * (c.end - c.start)
+        return c.start + _T[:, None] * (c.end - c.start)
     if isinstance(c, Circle):
-        a = 2 * np.pi * t
-        return c.center + c.radius * np.stack([np.cos(a), np.sin(a)], 1)
+        return c.center + c.radius * _UNIT_CIRCLE
     a0 = math.atan2(c.start[1] - c.center[1], c.start[0] - c.center[0])
-    a = a0 + (1 if c.ccw else -1) * c.sweep * t
+    a = a0 + (1 if c.ccw else -1) * c.sweep * _T
     return c.center + c.radius * np.stack([np.cos(a), np.sin(a)], 1)
 
 
@@ -110,23 +116,29 @@ def _loop_points(loop: list[Curve]) -> np.ndarray:
     return np.concatenate([_sample_curve(c) for c in loop])
 
 
-def _inside(p: np.ndarray, poly: np.ndarray) -> bool:
-    """Point in polygon (crossing number)."""
-    x, y = poly[:, 0], poly[:, 1]
-    x2, y2 = np.roll(x, -1), np.roll(y, -1)
-    cross = (y > p[1]) != (y2 > p[1])
-    with np.errstate(divide="ignore", invalid="ignore"):
-        xi = x + (p[1] - y) * (x2 - x) / (y2 - y)
-    return bool(np.count_nonzero(cross & (p[0] < xi)) % 2)
+class _Polygon:
+    """A loop's sampled points as a closed polygon, its edges ready for many points at once."""
 
+    def __init__(self, points: np.ndarray):
+        self.x, self.y = points[:, 0], points[:, 1]
+        after = np.concatenate([points[1:], points[:1]])          # each point's next one
+        self.y2 = after[:, 1]
+        self.dx, self.dy = after[:, 0] - self.x, self.y2 - self.y    # the edges
+        self.dd = np.maximum(self.dx * self.dx + self.dy * self.dy, 1e-300)
 
-def _seg_distance(p: np.ndarray, poly: np.ndarray) -> float:
-    """Distance from ``p`` to the closed polyline ``poly``."""
-    a, b = poly, np.roll(poly, -1, axis=0)
-    ab = b - a
-    t = np.clip(np.einsum("ij,ij->i", p - a, ab) / np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-300), 0, 1)
-    d = a + t[:, None] * ab - p
-    return float(np.sqrt(np.min(np.einsum("ij,ij->i", d, d))))
+    def inside(self, px: np.ndarray, py: np.ndarray) -> np.ndarray:
+        """Which points (``px``, ``py``: (k, 1) each) lie in it (crossing number): (k,) bools."""
+        cross = (self.y > py) != (self.y2 > py)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            xi = self.x + (py - self.y) * self.dx / self.dy
+        return np.count_nonzero(cross & (px < xi), axis=1) % 2 == 1
+
+    def distance(self, px: np.ndarray, py: np.ndarray) -> np.ndarray:
+        """Distances of the points to its boundary: (k,)."""
+        dx, dy = px - self.x, py - self.y
+        t = np.clip((dx * self.dx + dy * self.dy) / self.dd, 0, 1)
+        ex, ey = self.x + t * self.dx - px, self.y + t * self.dy - py
+        return np.sqrt(np.min(ex * ex + ey * ey, axis=1))
 
 
 @dataclass
@@ -161,22 +173,46 @@ class Region:
         return Region(loops, safe, rect)
 
     def bbox(self) -> np.ndarray:
-        boxes = np.stack([c.bbox() for c in self.loops[0]])
-        return np.stack([boxes[:, 0].min(0), boxes[:, 1].max(0)])
+        boxes = np.array([c.bbox() for c in self.loops[0]])
+        return np.array([boxes[:, 0].min(0), boxes[:, 1].max(0)])
 
 
 class _Clearance:
     """Distances from points to a profile's boundary (sampled), and inside-material tests."""
 
     def __init__(self, outer: list[Curve], holes: Sequence[list[Curve]] = ()):
-        self.outer = _loop_points(outer)
-        self.holes = [_loop_points(h) for h in holes]
+        self.outer = _Polygon(_loop_points(outer))
+        self.holes = [_Polygon(_loop_points(h)) for h in holes]
+
+    def outer_only(self) -> "_Clearance":
+        """The same outer loop without the holes."""
+        out = _Clearance.__new__(_Clearance)
+        out.outer, out.holes = self.outer, []
+        return out
+
+    def many(self, points: Sequence[np.ndarray]) -> np.ndarray:
+        """:meth:`__call__` of each of ``points``, at once."""
+        pts = np.asarray(points, float).reshape(-1, 2)
+        px, py = pts[:, :1], pts[:, 1:]
+        inside = self.outer.inside(px, py)
+        for h in self.holes:
+            inside &= ~h.inside(px, py)
+        room = np.full(len(pts), -1.0)
+        if inside.any():
+            px, py = px[inside], py[inside]
+            room[inside] = np.min([lp.distance(px, py) for lp in [self.outer, *self.holes]],
+                                  axis=0)
+        return room
 
     def __call__(self, p: np.ndarray) -> float:
         """Distance to the nearest boundary if ``p`` is in the material, else -1."""
-        if not _inside(p, self.outer) or any(_inside(p, h) for h in self.holes):
-            return -1.0
-        return min([_seg_distance(p, self.outer)] + [_seg_distance(p, h) for h in self.holes])
+        return float(self.many([p])[0])
+
+    def best(self, points: Sequence[np.ndarray]) -> tuple[np.ndarray, float]:
+        """The first of ``points`` with the most room, and its room (``max(points, key=self)``)."""
+        room = self.many(points)
+        k = int(np.argmax(room))
+        return points[k], float(room[k])
 
 
 # --- outer loops -------------------------------------------------------------------------
@@ -193,7 +229,7 @@ def _corner_loop(verts: Sequence[Sequence[float]], corners: Sequence[tuple[str, 
     P = [np.asarray(v, float) for v in verts]
     corners = list(corners) if corners is not None else [("sharp", 0.0)] * len(P)
     # rounding to the grid can merge neighbours: keep one of each run of equal vertices
-    scale = max(float(np.max(np.abs(np.stack(P)))), 1e-300)
+    scale = max(float(np.max(np.abs(np.array(P)))), 1e-300)
     keep = [i for i in range(len(P)) if np.hypot(*(P[i] - P[i - 1])) > 1e-9 * scale]
     P, corners = [P[i] for i in keep], [corners[i] for i in keep]
     n = len(P)
@@ -272,10 +308,21 @@ class _Grid:
         return max(minimum, round(v / self.step)) * self.step
 
 
+#: the keys and cumulative shares of each table of weights :func:`_pick` has drawn from
+_PICK_CDF: dict[tuple, tuple[list[str], np.ndarray]] = {}
+
+
 def _pick(rng: np.random.Generator, probs: dict[str, float]) -> str:
-    keys = list(probs)
-    p = np.array([probs[k] for k in keys], float)
-    return keys[int(rng.choice(len(keys), p=p / p.sum()))]
+    """A key of ``probs`` drawn with its weight: ``rng.choice(len(probs), p=shares)``'s draw
+    (one uniform, searched in the cumulative shares), the shares summed once a table."""
+    table = _PICK_CDF.get(key := tuple(probs.items()))
+    if table is None:
+        keys = list(probs)
+        p = np.array([probs[k] for k in keys], float)
+        cdf = (p / p.sum()).cumsum()
+        cdf /= cdf[-1]
+        table = _PICK_CDF[key] = (keys, cdf)
+    return table[0][int(table[1].searchsorted(rng.random(), side="right"))]
 
 
 class _Degenerate(Exception):
@@ -284,22 +331,23 @@ class _Degenerate(Exception):
 
 # --- regions from loops -----------------------------------------------------------------------
 
+#: the eight directions around a natural centre where :func:`_finish_region` looks for room
+_AROUND = [np.array([math.cos(a), math.sin(a)])
+           for a in (k * math.pi / 4 + math.pi / 8 for k in range(8))]
+
+
 def _finish_region(loops: list[list[Curve]], centers: Sequence[np.ndarray],
                    rect=None) -> Region | None:
     """The region of ``loops`` with its safe disk (the best natural centre's clearance)."""
     clear = _Clearance(loops[0], loops[1:])
-    outer_only = _Clearance(loops[0])
     cands = [np.asarray(c, float) for c in centers]
     if len(loops) > 1:
         # holes may sit on the natural centres: look around them too
-        for c in list(cands):
-            room = outer_only(c)
+        rooms = clear.outer_only().many(cands).tolist()
+        for c, room in zip(list(cands), rooms):
             for frac in (0.35, 0.6, 0.8):
-                for k in range(8):
-                    a = k * math.pi / 4 + math.pi / 8
-                    cands.append(c + frac * room * np.array([math.cos(a), math.sin(a)]))
-    best = max(cands, key=clear)
-    room = clear(best)
+                cands += [c + frac * room * d for d in _AROUND]
+    best, room = clear.best(cands)
     if room <= 0:
         return None
     return Region(loops, (np.asarray(best, float), 0.9 * room), rect)
