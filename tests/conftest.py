@@ -35,6 +35,15 @@ def load_benchmark(name: str):
     return module
 
 
+def native_off(monkeypatch, kernel) -> None:
+    """``DEEPCAD_LIT_NATIVE=0`` for this test, and ``kernel`` (a
+    :class:`deepcad_lit.native.NativeKernel`) to be loaded again under it; both as before
+    after the test."""
+    monkeypatch.setenv("DEEPCAD_LIT_NATIVE", "0")
+    for name in ("tried", "module", "reason"):
+        monkeypatch.setattr(kernel, name, {"tried": False}.get(name))
+
+
 def tiny_autoencoder_ckpt(path: Path) -> Path:
     """A checkpoint of an untrained tiny autoencoder (representation ``ours``, d_z 16) at
     ``path``, as a trainer writes it: for tests of the plumbing, whose numbers mean nothing."""

@@ -8,8 +8,9 @@ is an edge to ``P.name`` where that is a module of the project, else to ``P``. I
 
 The floors, lowest first (a module imports its own floor and those below it):
 
-- ``machine``, ``progress``, ``_numba_support``: the machine, the progress bar, and the
-  compiled loops' shared helpers (which ``models/`` and ``metrics/`` use);
+- ``machine``, ``progress``, ``native``, ``_numba_support``: the machine, the progress bar,
+  the compiled kernels' loading and the compiled loops' shared helpers (which ``models/`` and
+  ``metrics/`` use);
 - ``cad/`` (no torch), ``data/``, ``models/`` (no Lightning);
 - ``metrics/`` (torchmetrics classes: ``lit/``'s modules hold them);
 - ``lit/`` (the LightningModules);
@@ -31,7 +32,7 @@ PACKAGE = "deepcad_lit"
 TASKS = f"{PACKAGE}.tasks"
 
 #: the floor of each part of the package (its first name below ``deepcad_lit``)
-FLOORS = {"machine": 0, "progress": 0, "_numba_support": 0, "cad": 1, "data": 2, "models": 3, "metrics": 4,
+FLOORS = {"machine": 0, "progress": 0, "_numba_support": 0, "native": 0, "cad": 1, "data": 2, "models": 3, "metrics": 4,
           "lit": 5, "runs": 6, "run_status": 6, "tasks": 7, "__main__": 8}
 #: (part, a library it must not import, at any level, and why)
 FORBIDDEN = (("cad", "torch", "cad/ is the geometry and the format: no torch"),

@@ -158,9 +158,8 @@ def test_bad_clouds_are_a_clear_error():
 
 
 def test_kernel_switched_off_falls_back_to_torch(monkeypatch):
-    monkeypatch.setenv("DEEPCAD_LIT_NATIVE", "0")
-    monkeypatch.setattr(_kernel, "_tried", False)
-    monkeypatch.setattr(_kernel, "_loaded", None)
+    from conftest import native_off
+    native_off(monkeypatch, _kernel.KERNEL)
     monkeypatch.setattr(_kernel, "unavailable_reason", None)
     assert _kernel.load() is None and "DEEPCAD_LIT_NATIVE" in _kernel.unavailable_reason
     assert F.chamfer_backend() == "torch" and _kernel.describe()["path"] == "torch"

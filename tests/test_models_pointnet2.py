@@ -254,9 +254,8 @@ def test_the_default_paths_give_the_direct_forms_loss_and_gradients(paths):
 
 
 def test_native_off_by_the_environment_gives_the_torch_loops(monkeypatch):
-    monkeypatch.setenv("DEEPCAD_LIT_NATIVE", "0")
-    monkeypatch.setattr(P, "_kernel", None)
-    monkeypatch.setattr(P, "_kernel_tried", False)
+    from conftest import native_off
+    native_off(monkeypatch, P._KERNEL)
     monkeypatch.setattr(P, "native_unavailable_reason", None)
     assert P.native_kernel() is None and "DEEPCAD_LIT_NATIVE" in P.native_unavailable_reason
     clouds = torch.as_tensor(_clouds_with_ties(5))

@@ -17,20 +17,30 @@ imported or compile, or where ``DEEPCAD_LIT_NATIVE=0`` forces torch;
 
 from __future__ import annotations
 
-import os
-import threading
-import time
+import importlib
 from types import ModuleType
 
 import torch
 from torch import Tensor
 
+from deepcad_lit.native import NativeKernel, import_kernel
+
 #: The name of this path, as the benchmarks and ``chamfer_backend()`` report it.
 NAME = "numba"
 
-_lock = threading.Lock()
-_loaded: ModuleType | None = None
-_tried = False
+def _build() -> ModuleType:
+    """The kernel, compiled (or loaded from the cache) for both entry points now, for the only
+    argument types the callers pass, and checked on a tiny pair against its value."""
+    kernel = import_kernel(lambda: importlib.import_module(f"{__package__}._numba_chamfer"))
+    x = pack_rows(torch.tensor([[[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]]]))
+    y = pack_cols(torch.tensor([[[0.0, 0.0, 2.0]]]))
+    pairs, tile = cd_pairs(kernel, x, y), cd_tile(kernel, x, y)
+    if not (float(pairs[0]) == float(tile[0, 0]) == 8.5):      # (4 + 5) / 2 + 4
+        raise RuntimeError(f"self-check failed: {float(pairs[0])} != 8.5")
+    return kernel
+
+
+KERNEL = NativeKernel(_build)
 #: Why the kernel is not in use (None while it is, or before the first try).
 unavailable_reason: str | None = None
 #: Seconds the first :func:`load` of this process took to compile the kernel or to load it
@@ -38,43 +48,14 @@ unavailable_reason: str | None = None
 load_seconds: float | None = None
 
 
-def disabled() -> bool:
-    """True where ``DEEPCAD_LIT_NATIVE`` is 0 / false / no: the torch path is forced."""
-    return os.environ.get("DEEPCAD_LIT_NATIVE", "1").strip().lower() in ("0", "false", "no")
-
-
 def load() -> ModuleType | None:
     """The compiled kernel (a module with ``cd_tile`` and ``cd_pairs``), compiled or loaded
     from the cache on first use; None where it cannot be had (see :data:`unavailable_reason`).
     """
-    global _loaded, _tried, unavailable_reason, load_seconds
-    if _tried:
-        return _loaded
-    with _lock:
-        if _tried:
-            return _loaded
-        try:
-            if disabled():
-                raise RuntimeError("disabled by DEEPCAD_LIT_NATIVE=0")
-            t0 = time.perf_counter()
-            try:
-                from . import _numba_chamfer as kernel
-            except ImportError as e:
-                raise RuntimeError(f"numba cannot be imported ({e})") from e
-            # Compile (or load from the cache) both entry points now, under the lock, for the
-            # only argument types the callers pass: a tiny pair checked against its value.
-            x = pack_rows(torch.tensor([[[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]]]))
-            y = pack_cols(torch.tensor([[[0.0, 0.0, 2.0]]]))
-            pairs, tile = cd_pairs(kernel, x, y), cd_tile(kernel, x, y)
-            if not (float(pairs[0]) == float(tile[0, 0]) == 8.5):      # (4 + 5) / 2 + 4
-                raise RuntimeError(f"self-check failed: {float(pairs[0])} != 8.5")
-            load_seconds = time.perf_counter() - t0
-            _loaded = kernel
-        except Exception as e:          # any failure to build means: use the torch path
-            unavailable_reason = str(e) or type(e).__name__
-            _loaded = None
-        _tried = True
-        return _loaded
+    global unavailable_reason, load_seconds
+    kernel = KERNEL.get()
+    unavailable_reason, load_seconds = KERNEL.reason, KERNEL.seconds
+    return kernel
 
 
 def describe() -> dict:

@@ -63,7 +63,7 @@ Shapes: points (B, N, 3), features (B, N, C) or None; the encoder takes (B, N, 3
 
 from __future__ import annotations
 
-import os
+import importlib
 import threading
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -74,19 +74,26 @@ from types import ModuleType
 import torch
 from torch import nn
 
+from deepcad_lit.native import NATIVE_ENV, NativeKernel, import_kernel
+
 # Elements of the largest (chunk, S, N) distance block the ball query makes at once: bounds
 # its memory (~16 MiB of float32) whatever the batch.
 BALL_QUERY_BLOCK = 1 << 22
 
-#: ``DEEPCAD_LIT_NATIVE=0`` in the environment: the torch loops everywhere (module doc).
-NATIVE_ENV = "DEEPCAD_LIT_NATIVE"
+_paths = threading.local()
 
-_lock = threading.Lock()
-_kernel: ModuleType | None = None
-_kernel_tried = False
+
+def _build_kernel() -> ModuleType:
+    """The compiled loops, imported (compiled or loaded from numba's disk cache) and checked
+    against the torch loops."""
+    kernel = import_kernel(lambda: importlib.import_module(f"{__package__}._numba_pointnet2"))
+    _self_check(kernel)
+    return kernel
+
+
+_KERNEL = NativeKernel(_build_kernel)
 #: Why the compiled loops are not in use (None while they are, or before the first try).
 native_unavailable_reason: str | None = None
-_paths = threading.local()
 
 
 def native_kernel() -> ModuleType | None:
@@ -94,26 +101,10 @@ def native_kernel() -> ModuleType | None:
     loaded from numba's disk cache on first use and checked against the torch loops on a
     small cloud with ties; None where numba cannot be imported, compile or pass the check,
     or where ``DEEPCAD_LIT_NATIVE=0`` (:data:`native_unavailable_reason` says which)."""
-    global _kernel, _kernel_tried, native_unavailable_reason
-    if _kernel_tried:
-        return _kernel
-    with _lock:
-        if _kernel_tried:
-            return _kernel
-        try:
-            if os.environ.get(NATIVE_ENV, "1").strip().lower() in ("0", "false", "no"):
-                raise RuntimeError(f"disabled by {NATIVE_ENV}=0")
-            try:
-                from . import _numba_pointnet2 as kernel
-            except ImportError as e:
-                raise RuntimeError(f"numba cannot be imported ({e})") from e
-            _self_check(kernel)
-            _kernel = kernel
-        except Exception as e:          # any failure to build means: use the torch loops
-            native_unavailable_reason = str(e) or type(e).__name__
-            _kernel = None
-        _kernel_tried = True
-        return _kernel
+    global native_unavailable_reason
+    kernel = _KERNEL.get()
+    native_unavailable_reason = _KERNEL.reason
+    return kernel
 
 
 def _self_check(kernel: ModuleType) -> None:
